@@ -1,0 +1,237 @@
+"""taoreg's application options: one typed table, read from the PETSc options database.
+
+Every option lives under the prefix ``-taoreg_``.  Values are parsed here, so every
+malformed value gives the same kind of one-line message naming the option.  An
+option that is not in the table, or that was given but never read by the run, is an
+error: a misspelled option must not be silently ignored.
+"""
+import difflib
+import math
+from dataclasses import dataclass
+
+from petsc4py import PETSc
+
+from .errors import InputError
+
+PREFIX = "taoreg_"
+
+
+@dataclass(frozen=True)
+class Option:
+    name: str  # without the -taoreg_ prefix
+    kind: str  # one of PARSERS
+    default: object
+    help: str
+    section: str
+    choices: tuple = ()
+
+
+def _table():
+    S = []
+
+    def add(section, name, kind, default, help, choices=()):
+        S.append(Option(name, kind, default, help, section, tuple(choices)))
+
+    g = "general"
+    add(g, "mode", "choice", "forward", "what to run", ("forward",))
+    add(g, "output", "path", "out", "output folder (created if missing)")
+    add(g, "label_names", "namemap", {}, "names of labels in messages and reports, e.g. 1:prostate,2:bladder")
+    add(g, "debug", "bool", False, "show the traceback of an error")
+    add(g, "quiet", "bool", False, "print no progress lines")
+
+    m = "mesh"
+    add(m, "moving_mesh", "path", None, "tetrahedral mesh of the moving anatomy (.msh, .vtu, .xdmf; mm)")
+    add(m, "region_key", "string", "auto",
+        "cell-data array with the region id of each tetrahedron (auto: gmsh:physical, region, ...)")
+    add(m, "partition", "choice", "petsc", "how nodes are split over ranks: PETSc MatPartitioning "
+        "(-part_mat_partitioning_type) or recursive coordinate bisection", ("petsc", "rcb"))
+
+    p = "physics"
+    add(p, "E0", "labelmap", {None: 10.0},
+        "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, e.g. 10,3:30")
+    add(p, "poisson", "labelmap", {None: 0.45}, "Poisson ratio per region, same syntax as -taoreg_E0")
+    add(p, "fixed_labels", "labels", (), "regions whose nodes do not move (bone), e.g. 5,6")
+    add(p, "fix_outer_boundary", "bool", False, "also fix the nodes of the outer boundary of the mesh")
+
+    f = "forward"
+    add(f, "pressure", "labelmap", {},
+        "forward: pressure in kPa on the boundary of a region, pushing it outwards (inflating it), e.g. 2:1.5")
+    add(f, "nodal_forces", "path", None,
+        "forward: CSV with header node,fx,fy,fz (node index in the mesh file, force in mN)")
+    return S
+
+
+OPTIONS = {o.name: o for o in _table()}
+
+
+# ---------------------------------------------------------------- parsing of values
+def _finite(name, text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"option -{PREFIX}{name}: '{text}' is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"option -{PREFIX}{name}: '{text}' is not a finite number")
+    return v
+
+
+def _int(name, text):
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(f"option -{PREFIX}{name}: '{text}' is not an integer") from None
+
+
+def _bool(name, text):
+    t = text.strip().lower()
+    if t in ("", "1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise InputError(f"option -{PREFIX}{name}: '{text}' is not true or false")
+
+
+def _items(text):
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _labels(name, text):
+    if text.strip().lower() in ("", "none"):
+        return ()
+    return tuple(_int(name, t) for t in _items(text))
+
+
+def _labelmap(name, text):
+    """'10,3:30' -> {None: 10.0, 3: 30.0}; None is the value for every other label."""
+    out = {}
+    for item in _items(text):
+        if ":" in item:
+            k, v = item.split(":", 1)
+            out[_int(name, k.strip())] = _finite(name, v.strip())
+        else:
+            if None in out:
+                raise InputError(f"option -{PREFIX}{name}: two default values in '{text}'")
+            out[None] = _finite(name, item)
+    return out
+
+
+def _namemap(name, text):
+    out = {}
+    for item in _items(text):
+        if ":" not in item:
+            raise InputError(f"option -{PREFIX}{name}: '{item}' is not LABEL:NAME")
+        k, v = item.split(":", 1)
+        out[_int(name, k.strip())] = v.strip()
+    return out
+
+
+def _reals(name, text):
+    return tuple(_finite(name, t) for t in _items(text))
+
+
+PARSERS = {
+    "bool": _bool,
+    "int": _int,
+    "real": _finite,
+    "string": lambda name, text: text,
+    "path": lambda name, text: text,
+    "choice": None,  # checked against Option.choices
+    "labels": _labels,
+    "labelmap": _labelmap,
+    "namemap": _namemap,
+    "reals": _reals,
+}
+
+
+def lookup(mapping, label, what):
+    """The value of a labelmap for one label: its own entry, else the default (None key)."""
+    if label in mapping:
+        return mapping[label]
+    if None in mapping:
+        return mapping[None]
+    raise InputError(f"option -{PREFIX}{what}: no value for label {label} and no default value")
+
+
+def _format_default(opt):
+    d = opt.default
+    if d is None:
+        return "(none)"
+    if isinstance(d, bool):
+        return "true" if d else "false"
+    if isinstance(d, dict):
+        if not d:
+            return "(none)"
+        return ",".join(f"{v:g}" if k is None else f"{k}:{v}" for k, v in d.items())
+    if isinstance(d, tuple):
+        return ",".join(str(x) for x in d) if d else "(none)"
+    return str(d)
+
+
+class AppOptions:
+    """Typed access to the -taoreg_ options; remembers what the run read."""
+
+    def __init__(self, db=None):
+        self.db = db if db is not None else PETSc.Options()
+        self.read = set()
+
+    def given(self, name):
+        """True when the user gave the option (on the command line or in an options file)."""
+        self._spec(name)
+        return self.db.hasName(PREFIX + name)
+
+    def __getitem__(self, name):
+        opt = self._spec(name)
+        self.read.add(name)
+        key = PREFIX + name
+        if not self.db.hasName(key):
+            return opt.default
+        text = self.db.getString(key, "")
+        text = "" if text is None else str(text)
+        if opt.kind == "choice":
+            if text not in opt.choices:
+                raise InputError(f"option -{key}: '{text}' is not one of {', '.join(opt.choices)}")
+            return text
+        if opt.kind in ("path", "string", "int", "real", "labelmap", "namemap", "reals") and text == "":
+            raise InputError(f"option -{key} needs a value")
+        return PARSERS[opt.kind](name, text)
+
+    def _spec(self, name):
+        try:
+            return OPTIONS[name]
+        except KeyError:
+            raise KeyError(f"taoreg bug: option {name} is not in the table") from None
+
+    def given_names(self):
+        return sorted(k[len(PREFIX):] for k in self.db.getAll() if k.startswith(PREFIX))
+
+    def check_known(self):
+        """Refuse -taoreg_ options that are not in the table, suggesting the closest name."""
+        for name in self.given_names():
+            if name not in OPTIONS:
+                close = difflib.get_close_matches(name, OPTIONS, n=1)
+                hint = f" (did you mean -{PREFIX}{close[0]}?)" if close else ""
+                raise InputError(f"unknown option -{PREFIX}{name}{hint}; -help lists the options")
+
+    def check_used(self):
+        """Refuse options that were given but that this run never read (they would do nothing)."""
+        for name in self.given_names():
+            if name in OPTIONS and name not in self.read:
+                mode = self.db.getString(PREFIX + "mode", OPTIONS["mode"].default)
+                raise InputError(f"option -{PREFIX}{name} was given but is not used by this run "
+                                 f"(-{PREFIX}mode {mode}); remove it")
+
+
+def help_table():
+    """taoreg's own option table, grouped by section, as printed by -help."""
+    lines = ["taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
+             "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -part_* for the partitioner):", ""]
+    width = max(len(o.name) for o in OPTIONS.values()) + len(PREFIX) + 2
+    section = None
+    for opt in OPTIONS.values():
+        if opt.section != section:
+            section = opt.section
+            lines.append(f"  [{section}]")
+        kind = "|".join(opt.choices) if opt.kind == "choice" else opt.kind
+        lines.append(f"  -{PREFIX + opt.name:<{width}} <{kind}> default {_format_default(opt)}")
+        lines.append(f"  {'':<{width + 1}} {opt.help}")
+    return "\n".join(lines)

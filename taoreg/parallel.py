@@ -1,0 +1,54 @@
+"""MPI helpers: rank-0 work whose errors reach every rank, gathers and scatters of numpy arrays."""
+import numpy as np
+from petsc4py import PETSc
+
+from .errors import TaoregError
+
+
+def world():
+    """The mpi4py communicator behind PETSc.COMM_WORLD."""
+    return PETSc.COMM_WORLD.tompi4py()
+
+
+def on_root(comm, fn, *args, **kwargs):
+    """Run fn on rank 0 only; an error there is raised on every rank (so none waits forever).
+
+    Returns fn's result on rank 0 and None elsewhere.
+    """
+    result, error = None, None
+    if comm.rank == 0:
+        try:
+            result = fn(*args, **kwargs)
+        except TaoregError as exc:
+            error = exc
+    error = comm.bcast(error, root=0)
+    if error is not None:
+        raise error
+    return result
+
+
+def bcast_on_root(comm, fn, *args, **kwargs):
+    """Like on_root, and the result is broadcast to every rank."""
+    return comm.bcast(on_root(comm, fn, *args, **kwargs), root=0)
+
+
+def any_error(comm, error):
+    """Collective: if any rank holds an error, raise the first one on every rank."""
+    errors = comm.allgather(error)
+    for e in errors:
+        if e is not None:
+            raise e
+
+
+def print0(comm, *args, **kwargs):
+    """Print from rank 0 only, flushed so progress lines appear as they happen."""
+    if comm.rank == 0:
+        print(*args, **kwargs, flush=True)
+
+
+def gather_rows(comm, local, root=0):
+    """Concatenate the rows of a local array from every rank, in rank order, on root."""
+    parts = comm.gather(np.ascontiguousarray(local), root=root)
+    if comm.rank == root:
+        return np.concatenate(parts, axis=0)
+    return None

@@ -1,0 +1,69 @@
+"""The elasticity solver: one KSP for forward and adjoint solves (K is symmetric).
+
+Default CG + GAMG with the six rigid-body modes as near-null space, to a tight relative
+tolerance (gradients are checked against finite differences, which needs accurate
+solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_type,
+-elast_pc_type; options/direct.opts selects a Cholesky factorization.  The
+preconditioner or factorization is rebuilt only when K changes, i.e. when E changes.
+"""
+import time
+
+from petsc4py import PETSc
+
+from .errors import SolverError
+
+DEFAULT_RTOL = 1e-10
+
+
+class ElasticSolver:
+    def __init__(self, K, owned_coords, prefix="elast_"):
+        """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes."""
+        self.prefix = prefix
+        coords = K.createVecRight()
+        coords.setBlockSize(3)
+        coords.getArray()[:] = owned_coords.ravel()
+        self.nullspace = PETSc.NullSpace().createRigidBody(coords)
+        coords.destroy()
+        K.setNearNullSpace(self.nullspace)
+
+        ksp = PETSc.KSP().create(comm=K.getComm())
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(K)
+        ksp.setType(PETSc.KSP.Type.CG)
+        ksp.getPC().setType(PETSc.PC.Type.GAMG)
+        ksp.setTolerances(rtol=DEFAULT_RTOL, atol=1e-50, max_it=5000)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setFromOptions()
+        self.ksp = ksp
+        self.solves = 0
+        self.iterations = 0
+        self.seconds = 0.0
+        self.setup_seconds = 0.0
+
+    def solve(self, b, x, what="forward"):
+        """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options."""
+        t0 = time.perf_counter()
+        self.ksp.solve(b, x)
+        self.seconds += time.perf_counter() - t0
+        self.solves += 1
+        its = self.ksp.getIterationNumber()
+        self.iterations += its
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            name = _reason_name(reason)
+            raise SolverError(
+                f"the elasticity solve ({what}) diverged: {name} after {its} iterations; "
+                f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
+                f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)")
+        return its
+
+    def destroy(self):
+        self.ksp.destroy()
+        self.nullspace.destroy()
+
+
+def _reason_name(reason):
+    for name in dir(PETSc.KSP.ConvergedReason):
+        if not name.startswith("_") and getattr(PETSc.KSP.ConvergedReason, name) == reason:
+            return name
+    return str(reason)

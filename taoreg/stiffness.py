@@ -1,0 +1,249 @@
+"""The stiffness matrix K(E) = sum_r E_r K_r as a PETSc AIJ matrix (block size 3).
+
+Element matrices are computed once, with unit Young's modulus and each region's Poisson
+ratio, and summed per region into stored values aligned with the owned rows of K.  A new E
+only rescales and adds these stored values into the same preallocated matrix: no element
+matrix is recomputed and nothing is reallocated, and dK/dE_r = K_r exactly.
+
+Each rank computes only its own elements.  Their contributions to rows owned by other
+ranks are sent to the owners once, during set-up.
+
+Dirichlet (fixed) nodes are imposed symmetrically, as MatZeroRowsColumns would do, but
+once, on the stored values: the rows and columns of fixed dofs are zeroed except the
+diagonal, which keeps its stiffness.  So K stays symmetric positive definite, K(E) stays
+linear in E, and u = 0 at fixed dofs whenever the right-hand side is 0 there.
+"""
+import numpy as np
+from petsc4py import PETSc
+
+from . import element
+
+CHUNK = 20000  # elements per vectorized batch: 20000 x 144 doubles is 23 MB
+
+
+def element_blocks(X, lam, mu):
+    """The 16 3x3 blocks of each element matrix, as (n, 16, 9): block (a, b) at 4a + b."""
+    G, V = element.shape_gradients(X)
+    Ke = element.stiffness(G, V, lam, mu)
+    n = len(V)
+    return Ke.reshape(n, 4, 3, 4, 3).transpose(0, 1, 3, 2, 4).reshape(n, 16, 9)
+
+
+def _block_rows_cols(tets_global):
+    a = np.repeat(np.arange(4), 4)
+    b = np.tile(np.arange(4), 4)
+    return tets_global[:, a], tets_global[:, b]
+
+
+def _sum_by_key(keys, vals):
+    """Sum the rows of vals with equal keys; returns the unique keys and the sums."""
+    order = np.argsort(keys, kind="stable")
+    ks = keys[order]
+    first = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
+    return ks[first], np.add.reduceat(vals[order], first, axis=0)
+
+
+class Stiffness:
+    """Owner of K: stored per-region values, the PETSc Mat, and products with dK/dE_r."""
+
+    def __init__(self, lm, poisson, fixed, prefix="elast_"):
+        """lm: LocalMesh; poisson: Poisson ratio per entry of lm.labels; fixed: global bool per node."""
+        self.lm = lm
+        self.labels = lm.labels
+        self.nreg = len(self.labels)
+        N, lo, hi = lm.n_nodes, lm.lo, lm.hi
+        indptr, indices = lm.pattern_indptr, lm.pattern_indices
+        self.nnzb = len(indices)
+        self.block_row = np.repeat(np.arange(lm.n_owned), np.diff(indptr))  # local owned row
+        self._keys = self.block_row * N + indices  # sorted: rows ascending, columns sorted
+        self._row_start = indptr[:-1]
+        self._row_len = np.diff(indptr)
+
+        gl = lm.l2g[lm.tets]  # global node numbers of the local elements
+        rid = np.searchsorted(self.labels, lm.regions)
+        nu = np.asarray(poisson, dtype=np.float64)[rid]
+        lam, mu = element.lame(1.0, nu)
+        received = self._exchange(gl, rid, lam, mu)
+
+        # Dirichlet mask: blocks coupling a fixed node to another node, and the
+        # off-diagonal entries inside the diagonal block of a fixed node.
+        rows_g = self.block_row + lo
+        frow, fcol = fixed[rows_g], fixed[indices]
+        diag = rows_g == indices
+        self._zero_block = (frow | fcol) & ~diag
+        self._fixed_diag = frow & diag
+        self.fixed_owned = fixed[lo:hi].copy()
+
+        self.region_pos, self.region_vals = [], []
+        acc = np.zeros((self.nnzb, 9))
+        touched = np.zeros(self.nnzb, dtype=bool)
+        for r in range(self.nreg):
+            acc[:] = 0.0
+            touched[:] = False
+            for sel in _chunks(np.flatnonzero(rid == r)):
+                rows, cols = _block_rows_cols(gl[sel])
+                blocks = element_blocks(lm.coords[lm.tets[sel]], lam[sel], mu[sel])
+                own = (rows >= lo) & (rows < hi)
+                pos = np.searchsorted(self._keys, (rows[own] - lo) * N + cols[own])
+                upos, sums = _sum_by_key(pos, blocks[own])
+                acc[upos] += sums
+                touched[upos] = True
+            rk, rv = received
+            here = (rk % self.nreg) == r
+            if here.any():
+                rc = rk[here] // self.nreg
+                pos = np.searchsorted(self._keys, (rc // N - lo) * N + rc % N)
+                acc[pos] += rv[here]
+                touched[pos] = True
+            acc[self._zero_block] = 0.0
+            acc[np.ix_(self._fixed_diag, [1, 2, 3, 5, 6, 7])] = 0.0
+            pos = np.flatnonzero(touched)
+            self.region_pos.append(pos)
+            self.region_vals.append(acc[pos].copy())
+        del acc, touched
+
+        # Scalar CSR of the owned rows, and the matrix preallocated with it exactly.
+        self.indptr, self.indices = self._scalar_pattern(indptr, indices)
+        self.values = np.zeros(len(self.indices))
+        n = 3 * lm.n_owned
+        self.mat = PETSc.Mat().createAIJ(size=((n, 3 * N), (n, 3 * N)), bsize=3,
+                                         csr=(self.indptr, self.indices), comm=PETSc.COMM_WORLD)
+        self.mat.setOptionsPrefix(prefix)
+        for opt in ("NEW_NONZERO_ALLOCATION_ERR", "NO_OFF_PROC_ENTRIES", "SYMMETRIC",
+                    "SYMMETRY_ETERNAL", "SPD"):
+            self.mat.setOption(getattr(PETSc.Mat.Option, opt), True)
+        self.E = None
+        self._col_scatter = None
+
+    # ---------------------------------------------------------------- set-up helpers
+    def _exchange(self, gl, rid, lam, mu):
+        """Send the contributions of local elements to rows owned by other ranks; receive ours."""
+        lm, comm = self.lm, self.lm.comm
+        N, lo, hi = lm.n_nodes, lm.lo, lm.hi
+        empty = (np.zeros(0, dtype=np.int64), np.zeros((0, 9)))
+        if comm.size == 1:
+            return empty
+        keys, vals = [], []
+        foreign = np.flatnonzero(np.any((gl < lo) | (gl >= hi), axis=1))
+        for sel in _chunks(foreign):
+            rows, cols = _block_rows_cols(gl[sel])
+            blocks = element_blocks(lm.coords[lm.tets[sel]], lam[sel], mu[sel])
+            out = (rows < lo) | (rows >= hi)
+            r = np.broadcast_to(rid[sel][:, None], rows.shape)[out]
+            keys.append((rows[out] * N + cols[out]) * self.nreg + r)
+            vals.append(blocks[out])
+        if keys:
+            k, v = _sum_by_key(np.concatenate(keys), np.concatenate(vals))
+        else:
+            k, v = empty
+        dest = lm.owner_of(k // self.nreg // N)
+        sends = [(k[dest == p], v[dest == p]) for p in range(comm.size)]
+        recv = comm.alltoall(sends)
+        return (np.concatenate([x[0] for x in recv]), np.concatenate([x[1] for x in recv]))
+
+    def _scalar_pattern(self, indptr, indices):
+        nown = len(indptr) - 1
+        ln = np.diff(indptr)
+        rowlen = np.repeat(3 * ln, 3)  # each block row gives 3 scalar rows of 3 * len entries
+        sptr = np.concatenate([[0], np.cumsum(rowlen)]).astype(PETSc.IntType)
+        # columns of scalar row 3I+i: 3J+j for J in block row I, j = 0..2 (the same for every i)
+        cols_block_row = (3 * indices[:, None] + np.arange(3)).reshape(-1)
+        starts3 = 3 * indptr
+        sidx = np.empty(sptr[-1], dtype=PETSc.IntType)
+        for i in range(3):
+            # scalar row 3I+i starts at 9*indptr[I] + 3*len_I*i
+            dst = _ranges(9 * indptr[:-1] + 3 * ln * i, 3 * ln)
+            src = _ranges(starts3[:-1], 3 * ln)
+            sidx[dst] = cols_block_row[src]
+        assert nown == 0 or sidx.max() < 3 * self.lm.n_nodes
+        return sptr, sidx
+
+    def scalar_positions(self, pos):
+        """Positions in the scalar CSR values of the 9 entries (i, j) of each block position."""
+        row = self.block_row[pos]
+        start, ln = self._row_start[row], self._row_len[row]
+        base = 9 * start + 3 * (pos - start)
+        i = np.arange(3)[:, None]
+        j = np.arange(3)[None, :]
+        return (base[:, None, None] + 3 * ln[:, None, None] * i + j).reshape(len(pos), 9)
+
+    # ---------------------------------------------------------------- K(E)
+    def set_E(self, E):
+        """Write K(E) = sum_r E_r K_r into the matrix; E has one entry per label in self.labels."""
+        E = np.asarray(E, dtype=np.float64).copy()
+        if self.E is not None and np.array_equal(E, self.E):
+            return False  # unchanged: keep the matrix state, so the preconditioner is reused
+        self.values[:] = 0.0
+        for r in range(self.nreg):
+            if len(self.region_pos[r]):
+                spos = self.scalar_positions(self.region_pos[r])
+                self.values[spos] += E[r] * self.region_vals[r]
+        self.mat.setValuesCSR(self.indptr, self.indices, self.values, PETSc.InsertMode.INSERT_VALUES)
+        self.mat.assemble()
+        self.E = E
+        return True
+
+    # ---------------------------------------------------------------- products with K_r = dK/dE_r
+    def _columns(self):
+        """Scatter of the dofs this rank's rows couple to (owned and ghost), made on first use."""
+        if self._col_scatter is None:
+            nodes = np.unique(self.lm.pattern_indices)
+            dofs = (3 * nodes[:, None] + np.arange(3)).ravel().astype(PETSc.IntType)
+            iset = PETSc.IS().createGeneral(dofs, comm=PETSc.COMM_SELF)
+            self._col_vec = PETSc.Vec().createSeq(len(dofs), comm=PETSc.COMM_SELF)
+            template = self.mat.createVecRight()
+            self._col_scatter = PETSc.Scatter().create(template, iset, self._col_vec, None)
+            template.destroy()
+            iset.destroy()
+            self._col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
+        return self._col_scatter
+
+    def column_values(self, vec):
+        """(k, 3) values of a distributed dof Vec at every node this rank's rows couple to."""
+        sc = self._columns()
+        sc.scatter(vec, self._col_vec, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        return self._col_vec.getArray(readonly=True).reshape(-1, 3)
+
+    def region_products(self, lam, u):
+        """[lam^T K_r u for every region r]: the derivatives of lam^T K(E) u (collective)."""
+        uc = self.column_values(u)
+        la = lam.getArray(readonly=True).reshape(-1, 3)
+        out = np.zeros(self.nreg)
+        for r in range(self.nreg):
+            pos = self.region_pos[r]
+            V = self.region_vals[r].reshape(-1, 3, 3)
+            out[r] = np.einsum("bi,bij,bj->", la[self.block_row[pos]], V, uc[self._col_of_pos[pos]])
+        return self.lm.comm.allreduce(out)
+
+    def region_apply(self, r, u, out):
+        """out = K_r u (collective)."""
+        uc = self.column_values(u)
+        pos = self.region_pos[r]
+        V = self.region_vals[r].reshape(-1, 3, 3)
+        y = np.einsum("bij,bj->bi", V, uc[self._col_of_pos[pos]])
+        rows = self.block_row[pos]
+        o = out.getArray().reshape(-1, 3)
+        for i in range(3):
+            o[:, i] = np.bincount(rows, y[:, i], minlength=len(o))
+        return out
+
+    def destroy(self):
+        if self._col_scatter is not None:
+            self._col_scatter.destroy()
+            self._col_vec.destroy()
+        self.mat.destroy()
+
+
+def _chunks(idx, size=CHUNK):
+    for s in range(0, len(idx), size):
+        yield idx[s:s + size]
+
+
+def _ranges(starts, lengths):
+    """Concatenation of arange(s, s + l) for each start s and length l."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.repeat(np.asarray(starts, dtype=np.int64) - np.cumsum(lengths) + lengths, lengths)
+    return offsets + np.arange(total)

@@ -1,0 +1,98 @@
+"""Mesh input: the formats, the region ids, and a clear refusal of every bad mesh."""
+import meshio
+import numpy as np
+import pytest
+
+from meshes import box_mesh
+from taoreg.errors import InputError
+from taoreg.mesh import boundary_faces, make_mesh, read_mesh, signed_volumes
+
+TET = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+
+
+def write(tmp_path, name, points, cells, cell_data=None):
+    path = str(tmp_path / name)
+    meshio.write(path, meshio.Mesh(points, cells, cell_data=cell_data or {}))
+    return path
+
+
+@pytest.mark.parametrize("name, key", [("m.vtu", "region"), ("m.xdmf", "region"),
+                                       ("m.msh", "gmsh:physical")])
+def test_formats_round_trip(tmp_path, name, key):
+    box = box_mesh((2, 2, 2), (2.0, 2.0, 2.0), regions=lambda c: 1 + (c[:, 0] > 1))
+    cd = {key: [box.regions]}
+    if key.startswith("gmsh"):
+        cd["gmsh:geometrical"] = [box.regions]
+    kw = dict(file_format="gmsh22", binary=False) if name.endswith(".msh") else {}
+    path = str(tmp_path / name)
+    meshio.write(path, meshio.Mesh(box.points, [("tetra", box.tets)], cell_data=cd), **kw)
+    m = read_mesh(path)
+    assert np.allclose(m.points, box.points)
+    assert np.array_equal(m.tets, box.tets)
+    assert np.array_equal(m.regions, box.regions)
+
+
+def test_region_key_named_array(tmp_path):
+    path = write(tmp_path, "m.vtu", TET, [("tetra", [[0, 1, 2, 3]])],
+                 {"organ": [np.array([4])], "quality": [np.array([0.5])]})
+    assert read_mesh(path, "organ").regions.tolist() == [4]
+    with pytest.raises(InputError, match="region_key"):
+        read_mesh(path)  # two arrays, none with a known name: ambiguous
+    with pytest.raises(InputError, match="no cell-data array 'tissue'"):
+        read_mesh(path, "tissue")
+
+
+def test_missing_and_corrupt_files(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        read_mesh(str(tmp_path / "nothing.msh"))
+    bad = tmp_path / "bad.msh"
+    bad.write_text("$MeshFormat\ngarbage\n")
+    with pytest.raises(InputError, match="cannot read mesh file .*bad.msh"):
+        read_mesh(str(bad))
+    other = tmp_path / "mesh.stl2"
+    other.write_text("x")
+    with pytest.raises(InputError, match="unknown format"):
+        read_mesh(str(other))
+
+
+def test_no_tetrahedra(tmp_path):
+    path = write(tmp_path, "tri.vtu", TET, [("triangle", [[0, 1, 2]])], {"region": [np.array([1])]})
+    with pytest.raises(InputError, match="no tetrahedra"):
+        read_mesh(path)
+
+
+def test_non_finite_coordinates():
+    p = TET.copy()
+    p[2, 1] = np.nan
+    with pytest.raises(InputError, match="1 nodes have non-finite coordinates"):
+        make_mesh(p, [[0, 1, 2, 3]], [1])
+
+
+def test_degenerate_tetrahedra_counted_with_worst():
+    p = np.vstack([TET, [[0.5, 0.5, 0.0]]])  # node 4 in the plane of nodes 0, 1, 2
+    with pytest.raises(InputError, match=r"2 degenerate \(zero-volume\) tetrahedra; worst: tetrahedron"):
+        make_mesh(p, [[0, 1, 2, 3], [0, 1, 2, 4], [0, 4, 1, 2]], [1, 1, 1])
+
+
+def test_reversed_orientation_fixed_and_unused_nodes_dropped():
+    p = np.vstack([[9, 9, 9], TET])  # node 0 is not used by any element
+    m = make_mesh(p, [[1, 3, 2, 4]], [3])
+    assert len(m.points) == 4 and m.node_ids.tolist() == [1, 2, 3, 4]
+    assert np.all(signed_volumes(m.points, m.tets) > 0)
+    assert any("reoriented 1" in n for n in m.notes) and any("dropped 1" in n for n in m.notes)
+
+
+def test_boundary_faces_of_two_regions():
+    box = box_mesh((2, 2, 2), (2.0, 2.0, 2.0), regions=lambda c: 1 + (c[:, 0] > 1))
+    faces, inner, outer = boundary_faces(box.tets, box.regions)
+    # outside: 6 sides x 4 squares x 2 triangles; interface: 4 squares x 2 triangles, seen twice
+    assert np.sum(outer < 0) == 48
+    assert np.sum(outer >= 0) == 16
+    # outward normals: on the interface x = 1, region 1 faces point to +x
+    x = box.points[faces]
+    n = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
+    iface = (inner == 1) & (outer == 2)
+    assert np.all(n[iface, 0] > 0)
+    c = x.mean(axis=1)
+    out = outer < 0
+    assert np.all(np.einsum("ij,ij->i", n[out], c[out] - 1.0) > 0)
