@@ -46,15 +46,19 @@ def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
     return fixed
 
 
-def pressure_forces(mesh, pressures):
+def pressure_forces(mesh, pressures, against=None):
     """Nodal forces (n, 3) of a pressure (kPa) on the boundary of each given region, pointing out of it.
 
     Each boundary face carries p * area along its outer normal, a third on each of its nodes.
+    against: if given, only the faces between the region and these regions (-1: the outside).
     """
     forces = np.zeros_like(mesh.points)
     if not pressures:
         return forces
-    faces, inner, _ = boundary_faces(mesh.tets, mesh.regions)
+    faces, inner, outer = boundary_faces(mesh.tets, mesh.regions)
+    if against is not None:
+        keep = np.isin(outer, list(against))
+        faces, inner = faces[keep], inner[keep]
     an = face_area_normals(mesh.points, faces)
     for label, p in pressures.items():
         if label is None:

@@ -25,6 +25,8 @@ def main(want_help=False):
         mode = opts["mode"]
         if mode == "forward":
             run_forward(comm, opts)
+        else:
+            run_registration(comm, opts)
         return 0
     except TaoregError as exc:
         # Collective errors: every rank raises the same one; rank 0 says it once.
@@ -71,6 +73,22 @@ def load_mesh(comm, opts):
         raise InputError("no mesh: set -taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)")
     path, key = opts["moving_mesh"], opts["region_key"]
     return on_root(comm, read_mesh, path, key)
+
+
+def run_registration(comm, opts):
+    """Registration of the moving mesh to reference organ surfaces."""
+    from .register import run_register
+    from .surfaces import read_surface
+
+    mesh = load_mesh(comm, opts)
+    files = opts["reference_surfaces"]
+    if not files:
+        raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)")
+    reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
+    if comm.rank == 0 and not opts["quiet"]:
+        for note in mesh.notes:
+            print(f"taoreg: {mesh.source}: {note}", flush=True)
+    run_register(comm, opts, mesh, reference)
 
 
 def run_forward(comm, opts):
@@ -124,9 +142,9 @@ def run_forward(comm, opts):
             "time_setup_s": t_setup, "time_solve_s": t_solve,
         }
         with output.Staging(folder) as st:
-            output.write_xdmf(st.path("forward.xdmf"), mesh.points, mesh.tets,
-                              point_data={"displacement": U, "force": forces},
-                              cell_data={"region": mesh.regions, "E": E_cells})
+            output.write_result(st.path("forward.h5"), st.path("forward.xdmf"), mesh.points, mesh.tets,
+                                point_data={"displacement": U, "force": forces},
+                                cell_data={"region": mesh.regions, "E": E_cells})
             output.write_json(st.path("summary.json"), summary)
         if not quiet:
             print(f"taoreg: solved in {t_solve:.2f} s ({its} iterations); max |u| = {umax:.4g} mm")

@@ -17,29 +17,39 @@ def shape_gradients(X):
 
     X: (n, 4, 3) node coordinates.  Returns G (n, 4, 3) with G[e, a] = grad N_a, and V (n,).
     """
-    D = X[:, 1:, :] - X[:, :1, :]  # rows are the edges from node 0
-    V = np.linalg.det(D) / 6.0
-    # x - x0 = D^T xi, so grad xi = D^-T: row a of D^-T is the gradient of N_{a+1}.
+    d1, d2, d3 = (X[:, k, :] - X[:, 0, :] for k in (1, 2, 3))
+    # grad N_a is the dual basis of the edges from node 0: grad N_1 . d1 = 1, . d2 = . d3 = 0
+    c23, c31, c12 = np.cross(d2, d3), np.cross(d3, d1), np.cross(d1, d2)
+    det = np.einsum("ij,ij->i", d1, c23)  # 6 V
     G = np.empty_like(X)
-    G[:, 1:, :] = np.linalg.inv(D).transpose(0, 2, 1)
-    G[:, 0, :] = -G[:, 1:, :].sum(axis=1)
-    return G, V
+    inv = 1.0 / det[:, None]
+    G[:, 1, :] = c23 * inv
+    G[:, 2, :] = c31 * inv
+    G[:, 3, :] = c12 * inv
+    G[:, 0, :] = -(G[:, 1, :] + G[:, 2, :] + G[:, 3, :])
+    return G, det / 6.0
+
+
+def stiffness_blocks(G, V, lam, mu):
+    """The 3x3 blocks (n, 4, 4, 3, 3) of the element stiffness matrices: [e, a, b, i, j].
+
+    K[a i, b j] = V (lam G_ai G_bj + mu G_aj G_bi + mu delta_ij G_a . G_b)
+    Small batches (about 1000 elements) keep the temporaries in cache.
+    """
+    outer = G[:, :, None, :, None] * G[:, None, :, None, :]  # G_ai G_bj
+    vl, vm = (V * lam)[:, None, None, None, None], (V * mu)[:, None, None, None, None]
+    K = outer * vl
+    K += outer.swapaxes(3, 4) * vm  # G_aj G_bi
+    GG = np.einsum("eak,ebk->eab", G, G) * vm[:, :, :, 0, 0]
+    for i in range(3):
+        K[:, :, :, i, i] += GG
+    return K
 
 
 def stiffness(G, V, lam, mu):
-    """Element stiffness matrices (n, 12, 12) of isotropic linear elasticity.
-
-    K[a i, b j] = V (lam G_ai G_bj + mu G_aj G_bi + mu delta_ij G_a . G_b)
-    """
+    """Element stiffness matrices (n, 12, 12), dofs ordered 3 a + i."""
     n = len(V)
-    outer = G[:, :, :, None, None] * G[:, None, None, :, :]  # [e, a, i, b, j] = G_ai G_bj
-    K = lam[:, None, None, None, None] * outer
-    K += mu[:, None, None, None, None] * outer.transpose(0, 1, 4, 3, 2)  # G_aj G_bi
-    GG = np.einsum("eak,ebk->eab", G, G)
-    idx = np.arange(3)
-    K[:, :, idx, :, idx] += (mu[:, None, None] * GG)[None]  # delta_ij term, [i, e, a, b]
-    K *= V[:, None, None, None, None]
-    return K.reshape(n, 12, 12)
+    return stiffness_blocks(G, V, lam, mu).transpose(0, 1, 3, 2, 4).reshape(n, 12, 12)
 
 
 def strain(G, ue):

@@ -24,16 +24,18 @@ class Option:
     help: str
     section: str
     choices: tuple = ()
+    default_text: str = None  # how -help shows a default that is not a plain value
 
 
 def _table():
     S = []
 
-    def add(section, name, kind, default, help, choices=()):
-        S.append(Option(name, kind, default, help, section, tuple(choices)))
+    def add(section, name, kind, default, help, choices=(), default_text=None):
+        S.append(Option(name, kind, default, help, section, tuple(choices), default_text))
 
     g = "general"
-    add(g, "mode", "choice", "forward", "what to run", ("forward",))
+    add(g, "mode", "choice", "register", "what to run: a registration, or one forward simulation",
+        ("register", "forward"))
     add(g, "output", "path", "out", "output folder (created if missing)")
     add(g, "label_names", "namemap", {}, "names of labels in messages and reports, e.g. 1:prostate,2:bladder")
     add(g, "debug", "bool", False, "show the traceback of an error")
@@ -52,6 +54,35 @@ def _table():
     add(p, "poisson", "labelmap", {None: 0.45}, "Poisson ratio per region, same syntax as -taoreg_E0")
     add(p, "fixed_labels", "labels", (), "regions whose nodes do not move (bone), e.g. 5,6")
     add(p, "fix_outer_boundary", "bool", False, "also fix the nodes of the outer boundary of the mesh")
+
+    r = "registration"
+    add(r, "reference_surfaces", "namemap", {},
+        "closed reference surface of each organ, LABEL:FILE pairs, e.g. 2:prostate.stl,3:bladder.stl")
+    add(r, "tissue_label", "int", -1,
+        "region whose E stays at E0 and so fixes the scale of E and F", default_text="-1: the largest "
+        "region that is neither an organ nor fixed")
+    add(r, "estimate_labels", "labels", None, "regions whose E is estimated", default_text="all organs")
+    add(r, "force_labels", "labels", None, "organs whose surface nodes carry estimated forces",
+        default_text="all organs")
+    add(r, "E_min", "labelmap", {None: 0.1}, "lower bound of E in kPa per region (> 0)")
+    add(r, "E_max", "labelmap", {None: 1e4}, "upper bound of E in kPa per region")
+    add(r, "weights", "choice", "unit", "weight of a surface node: 1 (the seed) or its share of the "
+        "organ's surface area", ("unit", "area"))
+    add(r, "distance_spacing", "real", 1.0, "grid spacing of the distance maps (mm)")
+    add(r, "distance_margin", "real", 10.0, "margin of the distance-map grids around each reference surface (mm)")
+    add(r, "init", "choice", "distance", "initial forces: reactions to the closest-point displacements "
+        "(seed section 2.2), or zero", ("distance", "zero"))
+    add(r, "gradient", "choice", "adjoint", "gradient by one adjoint solve, or by one solve per "
+        "parameter (the seed's Eq. 7-8, slow; for checks)", ("adjoint", "jacobian"))
+    add(r, "alternate", "bool", True, "alternate force and elasticity phases (seed section 2.2); "
+        "0 optimizes all parameters jointly")
+    add(r, "alternate_its", "int", 5, "TAO iterations per phase of the alternating scheme")
+    add(r, "alternate_cycles", "int", 20, "maximum number of force+elasticity cycles")
+    add(r, "alternate_rtol", "real", 1e-3, "stop when a cycle improves the objective by less than this (relative)")
+    add(r, "rms_tol", "real", 1e-3, "stop when the RMS surface distance falls below this (mm)")
+    add(r, "force_penalty", "real", 0.0, "alpha of the force penalty alpha/2 sum |F_v|^2 (mm^2/mN^2; 0: none)")
+    add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "
+        "nodal force of the initial guess)")
 
     f = "forward"
     add(f, "pressure", "labelmap", {},
@@ -153,6 +184,8 @@ def lookup(mapping, label, what):
 
 
 def _format_default(opt):
+    if opt.default_text:
+        return opt.default_text
     d = opt.default
     if d is None:
         return "(none)"
@@ -224,7 +257,8 @@ class AppOptions:
 def help_table():
     """taoreg's own option table, grouped by section, as printed by -help."""
     lines = ["taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
-             "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -part_* for the partitioner):", ""]
+             "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
+             "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):", ""]
     width = max(len(o.name) for o in OPTIONS.values()) + len(PREFIX) + 2
     section = None
     for opt in OPTIONS.values():

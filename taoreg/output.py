@@ -42,14 +42,52 @@ class Staging:
         return False
 
 
-def write_xdmf(path, points, tets, point_data=None, cell_data=None):
-    """Mesh and fields as XDMF + HDF5 (ParaView).  meshio puts the .h5 next to the .xdmf."""
-    import meshio
+def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,
+                 attrs=None):
+    """Mesh and fields in one self-describing HDF5 file, and an XDMF file that lets ParaView
+    (or meshio) open it: /mesh/{points,tetrahedra}, /point_data/NAME, /cell_data/NAME, plus
+    any `groups` {group: {name: array}} and root attributes."""
+    import h5py
 
-    mesh = meshio.Mesh(points, [("tetra", tets)],
-                       point_data={k: np.asarray(v) for k, v in (point_data or {}).items()},
-                       cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()})
-    meshio.write(path, mesh, file_format="xdmf")
+    point_data, cell_data = point_data or {}, cell_data or {}
+    with h5py.File(h5_path, "w") as h5:
+        h5.create_dataset("mesh/points", data=np.asarray(points, dtype=np.float64))
+        h5.create_dataset("mesh/tetrahedra", data=np.asarray(tets, dtype=np.int64))
+        for kind, data in (("point_data", point_data), ("cell_data", cell_data)):
+            for name, v in data.items():
+                h5.create_dataset(f"{kind}/{name}", data=np.asarray(v))
+        for group, data in (groups or {}).items():
+            for name, v in data.items():
+                h5.create_dataset(f"{group}/{name}", data=np.asarray(v))
+        for k, v in (attrs or {}).items():
+            h5.attrs[k] = v
+    _write_xdmf(xdmf_path, os.path.basename(h5_path), len(points), len(tets), point_data, cell_data)
+
+
+def _dataitem(h5name, path, array, n):
+    a = np.asarray(array)
+    kind = "Float" if np.issubdtype(a.dtype, np.floating) else "Int"
+    dims = f"{n}" if a.ndim == 1 else f"{n} {a.shape[1]}"
+    return (f'<DataItem Dimensions="{dims}" NumberType="{kind}" Precision="{a.dtype.itemsize}" '
+            f'Format="HDF">{h5name}:{path}</DataItem>')
+
+
+def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data):
+    lines = ['<?xml version="1.0"?>', '<Xdmf Version="3.0"><Domain><Grid Name="taoreg" GridType="Uniform">',
+             f'<Topology TopologyType="Tetrahedron" NumberOfElements="{n_cells}">',
+             _dataitem(h5name, "/mesh/tetrahedra", np.zeros((1, 4), dtype=np.int64), n_cells),
+             "</Topology>", '<Geometry GeometryType="XYZ">',
+             _dataitem(h5name, "/mesh/points", np.zeros((1, 3)), n_points), "</Geometry>"]
+    for center, data, n, group in (("Node", point_data, n_points, "point_data"),
+                                   ("Cell", cell_data, n_cells, "cell_data")):
+        for name, v in data.items():
+            a = np.asarray(v)
+            kind = "Vector" if a.ndim == 2 and a.shape[1] == 3 else "Scalar"
+            lines += [f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">',
+                      _dataitem(h5name, f"/{group}/{name}", a, n), "</Attribute>"]
+    lines.append("</Grid></Domain></Xdmf>")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 def write_json(path, data):

@@ -18,15 +18,19 @@ from petsc4py import PETSc
 
 from . import element
 
-CHUNK = 20000  # elements per vectorized batch: 20000 x 144 doubles is 23 MB
+CHUNK = 20000  # elements per batch of the assembly (block bookkeeping)
+KERNEL_CHUNK = 1000  # elements per batch of the element kernel (its temporaries stay in cache)
 
 
 def element_blocks(X, lam, mu):
     """The 16 3x3 blocks of each element matrix, as (n, 16, 9): block (a, b) at 4a + b."""
-    G, V = element.shape_gradients(X)
-    Ke = element.stiffness(G, V, lam, mu)
-    n = len(V)
-    return Ke.reshape(n, 4, 3, 4, 3).transpose(0, 1, 3, 2, 4).reshape(n, 16, 9)
+    n = len(X)
+    out = np.empty((n, 16, 9))
+    for s in range(0, n, KERNEL_CHUNK):
+        e = slice(s, s + KERNEL_CHUNK)
+        G, V = element.shape_gradients(X[e])
+        out[e] = element.stiffness_blocks(G, V, lam[e], mu[e]).reshape(-1, 16, 9)
+    return out
 
 
 def _block_rows_cols(tets_global):

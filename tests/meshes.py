@@ -37,3 +37,22 @@ def model(comm, mesh, fixed=None, poisson=0.3, partition="petsc"):
     if comm.rank == 0:
         f = np.zeros(len(mesh.points), dtype=bool) if fixed is None else fixed(mesh)
     return ForwardModel(comm, mesh, f, {None: poisson}, partition)
+
+
+def ball_surface(center, radius, voxel=0.5):
+    """A closed triangle surface of a ball (marching cubes of its distance function)."""
+    from skimage import measure
+
+    from taoreg.surfaces import make_surface
+
+    g = np.arange(-radius - 2 * voxel, radius + 2.5 * voxel, voxel)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    v, f, _, _ = measure.marching_cubes(np.sqrt(X**2 + Y**2 + Z**2), radius, spacing=(voxel,) * 3)
+    return make_surface(v + g[0] + np.asarray(center), f, source="ball")
+
+
+def cube_with_organ(n=6, size=12.0):
+    """A cube of tissue (label 1) with a cubic organ (label 2) in its middle third."""
+    lo, hi = size / 3, 2 * size / 3
+    return box_mesh((n, n, n), (size,) * 3,
+                    regions=lambda c: np.where(np.all((c > lo) & (c < hi), axis=1), 2, 1))

@@ -1,0 +1,123 @@
+"""The inverse problem: objective and gradient of the registration as functions of x.
+
+    Phi(x) = misfit(u(x)) + alpha/2 sum_v |F_v|^2,   K(E) u = F
+
+Gradient by the adjoint method: one forward and one adjoint solve per evaluation,
+    K lambda = dPhi/du,  dPhi/dF = lambda at the force dofs (+ alpha F),
+    dPhi/dE_r = -lambda^T K_r u.
+The seed's route (Eqs. 7-8), one solve per parameter, is kept for checking and benchmarks:
+    K J_j = e_j (forces),  K J_j = -K_r u (E),  dPhi/dx_j = J_j^T dPhi/du.
+"""
+import numpy as np
+
+
+class RegistrationProblem:
+    def __init__(self, forward, misfit, params, force_penalty=0.0, gradient="adjoint"):
+        self.forward = forward
+        self.misfit = misfit
+        self.params = params
+        self.alpha = float(force_penalty)
+        self.gradient_method = gradient
+        self.u, self.f = forward.vec(), forward.vec()
+        self.lam, self.dphi = forward.vec(), forward.vec()
+        self.forward_solves = 0
+        self.adjoint_solves = 0
+        self.evaluations = 0
+        self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
+
+    # ---------------------------------------------------------------- evaluation
+    def _solve_state(self, x):
+        E = self.params.E(x)
+        self.forward.set_E(E)
+        self.params.force_vector(x, self.f)
+        self.forward.solve(self.f, self.u, "forward")
+        self.forward_solves += 1
+        return E
+
+    def _penalty(self, x):
+        if self.alpha == 0.0:
+            return 0.0
+        F = self.params.forces_owned(x)
+        return 0.5 * self.alpha * self.forward.comm.allreduce(float(np.sum(F * F)))
+
+    def objective(self, x):
+        """Phi(x): one forward solve."""
+        E = self._solve_state(x)
+        phi = self.misfit(self.u) + self._penalty(x)
+        self._remember(x, phi, E)
+        return phi
+
+    def objective_gradient(self, x, g):
+        """Phi(x), and dPhi/dx written into g: one forward and one adjoint solve (adjoint route),
+        or one solve per parameter (jacobian route, -taoreg_gradient jacobian)."""
+        E = self._solve_state(x)
+        phi = self.misfit(self.u, grad=self.dphi) + self._penalty(x)
+        if self.gradient_method == "jacobian":
+            self._gradient_jacobian(x, g)
+        else:
+            self._gradient_adjoint(x, g)
+        self._remember(x, phi, E)
+        return phi
+
+    def _gradient_adjoint(self, x, g):
+        p = self.params
+        self.forward.solve(self.dphi, self.lam, "adjoint")  # K symmetric: K^T lambda = dPhi/du
+        self.adjoint_solves += 1
+        dE = -self.forward.stiffness.region_products(self.lam, self.u)[p.est]
+        dF = self.lam.getArray(readonly=True).reshape(-1, 3)[p.force_local]
+        if self.alpha:
+            dF = dF + self.alpha * p.forces_owned(x)
+        p.gradient(g, dE, dF)
+
+    def _gradient_jacobian(self, x, g):
+        """The seed's sensitivity route: one solve per parameter (collective, slow)."""
+        p, fw = self.params, self.forward
+        rhs, J = fw.vec(), fw.vec()
+        dE = np.zeros(p.n_E)
+        for k, r in enumerate(p.est):
+            fw.stiffness.region_apply(r, self.u, rhs)
+            rhs.scale(-1.0)
+            fw.solve(rhs, J, "sensitivity")
+            dE[k] = J.dot(self.dphi)
+        self.adjoint_solves += p.n_E  # counted as sensitivity solves
+        # force parameters: J_j = K^-1 e_j, in the global order of the force dofs
+        counts = fw.comm.allgather(len(p.force_local))
+        dF_all = []
+        lm = fw.lm
+        owned_nodes = np.concatenate(fw.comm.allgather(p.force_local + lm.lo))
+        for node in owned_nodes:
+            for i in range(3):
+                rhs.set(0.0)
+                if lm.lo <= node < lm.hi:
+                    rhs.getArray()[3 * (node - lm.lo) + i] = 1.0
+                fw.solve(rhs, J, "sensitivity")
+                dF_all.append(J.dot(self.dphi))
+        self.adjoint_solves += 3 * len(owned_nodes)
+        start = 3 * sum(counts[:fw.comm.rank])
+        dF = np.array(dF_all[start:start + 3 * counts[fw.comm.rank]]).reshape(-1, 3)
+        if self.alpha:
+            dF = dF + self.alpha * p.forces_owned(x)
+        p.gradient(g, dE, dF)
+        rhs.destroy()
+        J.destroy()
+
+    def _remember(self, x, phi, E):
+        self.evaluations += 1
+        self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())
+
+    def state_at(self, x):
+        """(Phi, misfit sums, E) at x, from the last evaluation if it was there."""
+        if self.last is not None:
+            xl, phi, sums, E = self.last
+            diff = xl.copy()
+            diff.axpy(-1.0, x)
+            same = diff.norm() == 0.0
+            diff.destroy()
+            if same:
+                return phi, sums, E
+        phi = self.objective(x)
+        return phi, self.misfit.last.copy(), self.last[3]
+
+    def destroy(self):
+        for v in (self.u, self.f, self.lam, self.dphi):
+            v.destroy()

@@ -1,0 +1,76 @@
+"""The data misfit: squared distances of the deformed moving organ surfaces to the reference ones.
+
+Phi(u) = 1/2 sum_k sum_{v in S_m^k} w_v phi_k(v + u_v)^2   (seed Eq. 5, organ by organ)
+
+Each rank evaluates the surface nodes it owns; the sums are reduced over ranks.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class OrganSurface:
+    label: int
+    local: np.ndarray  # owned-node indices (node - lo) of this rank's surface nodes
+    X: np.ndarray  # (k, 3) their coordinates
+    w: np.ndarray  # (k,) weights
+    dmap: object  # DistanceMap of the reference surface
+
+
+class SurfaceMisfit:
+    def __init__(self, lm, organs, maps):
+        """organs: {label: (global node numbers in the distributed numbering, weights)} (all ranks);
+        maps: {label: DistanceMap}."""
+        self.comm = lm.comm
+        self.labels = sorted(organs)
+        self.organs = []
+        for label in self.labels:
+            nodes, w = organs[label]
+            own = (nodes >= lm.lo) & (nodes < lm.hi)
+            local = nodes[own] - lm.lo
+            self.organs.append(OrganSurface(label, local, lm.owned_coords[local], w[own], maps[label]))
+        self.last = None  # per-organ (sum w phi^2, sum w) of the last evaluation
+
+    def __call__(self, u, grad=None):
+        """Phi at displacement Vec u; with grad (a Vec), also dPhi/du written into it."""
+        ua = u.getArray(readonly=True).reshape(-1, 3)
+        if grad is not None:
+            grad.set(0.0)
+            ga = grad.getArray().reshape(-1, 3)
+        sums = np.zeros((len(self.organs), 2))
+        for k, o in enumerate(self.organs):
+            if len(o.local) == 0:
+                continue
+            y = o.X + ua[o.local]
+            if grad is None:
+                phi = o.dmap(y, gradient=False)
+            else:
+                phi, dphi = o.dmap(y)
+                ga[o.local] += (o.w * phi)[:, None] * dphi
+            sums[k] = np.sum(o.w * phi * phi), np.sum(o.w)
+        sums = self.comm.allreduce(sums)
+        self.last = sums
+        return 0.5 * float(sums[:, 0].sum())
+
+    def rms(self, sums=None):
+        """RMS surface distance (mm) per organ label, from the last evaluation."""
+        s = self.last if sums is None else sums
+        return {o.label: float(np.sqrt(s[k, 0] / s[k, 1])) if s[k, 1] > 0 else 0.0
+                for k, o in enumerate(self.organs)}
+
+    def total_rms(self, sums=None):
+        s = self.last if sums is None else sums
+        return float(np.sqrt(s[:, 0].sum() / max(s[:, 1].sum(), 1e-300)))
+
+    def closest_point_vectors(self):
+        """Per owned surface node: the vector to the closest point of its reference surface(s),
+        averaged over the organs a node belongs to.  Returns (owned-node indices, vectors)."""
+        parts = [(o.local, o.dmap.closest_point_vectors(o.X)) for o in self.organs if len(o.local)]
+        if not parts:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        idx = np.concatenate([p[0] for p in parts])
+        vec = np.concatenate([p[1] for p in parts])
+        nodes, inv = np.unique(idx, return_inverse=True)
+        total = np.stack([np.bincount(inv, vec[:, k], minlength=len(nodes)) for k in range(3)], axis=1)
+        return nodes, total / np.bincount(inv, minlength=len(nodes))[:, None]

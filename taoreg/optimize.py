@@ -1,0 +1,218 @@
+"""TAO BLMVM on the registration, jointly or alternating between forces and elasticities.
+
+The seed's alternating scheme (section 2.2): n iterations on the forces with E fixed, then
+n on E with the forces fixed, repeated until a cycle improves Phi by less than a relative
+tolerance.  Each phase is a fresh TAO solve restricted to an index set of x (the force
+entries or the E entries), so that the quasi-Newton memory of one phase does not pollute
+the other.  Any -tao_* option applies to every phase; in alternating mode the length of a
+phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).
+"""
+import time
+
+import numpy as np
+from petsc4py import PETSc
+
+from .errors import SolverError
+
+
+def reason_name(reason):
+    for name in dir(PETSc.TAO.Reason):
+        if not name.startswith("_") and getattr(PETSc.TAO.Reason, name) == reason:
+            return name
+    return str(reason)
+
+
+class Optimizer:
+    def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
+                 rms_tol=0.0, joint_max_it=200, label_names=None):
+        self.problem = problem
+        self.params = problem.params
+        self.log = log
+        self.alternate = alternate and self.params.n_E > 0
+        self.phase_its = phase_its
+        self.max_cycles = max_cycles
+        self.cycle_rtol = cycle_rtol
+        self.rms_tol = rms_tol
+        self.joint_max_it = joint_max_it
+        self.names = label_names or {}
+        self.history = []
+        self.reasons = []
+        self.t0 = time.perf_counter()
+        self.stop_reason = None
+        self._phases = {}
+
+    # ---------------------------------------------------------------- driving
+    def run(self, x):
+        """Optimize x in place; returns the reason the optimization stopped."""
+        p = self.params
+        if not self.alternate:
+            name = "joint" if p.n_E else "F"
+            reason = self._phase(x, None, name, 0, self.joint_max_it, joint=True)
+            self.stop_reason = f"TAO: {reason}"
+            return self.stop_reason
+        for cycle in range(1, self.max_cycles + 1):
+            start = self.problem.state_at(x)[0]
+            for name, iset in (("F", p.is_F), ("E", p.is_E)):
+                reason = self._phase(x, iset, name, cycle, self.phase_its)
+                if self._converged_rms():
+                    self.stop_reason = f"RMS distance below -taoreg_rms_tol ({self.rms_tol} mm)"
+                    return self.stop_reason
+            end = self.problem.state_at(x)[0]
+            if start - end <= self.cycle_rtol * start:
+                self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
+                                    f" (relative), below -taoreg_alternate_rtol {self.cycle_rtol:g}; "
+                                    f"last TAO phase: {reason}")
+                return self.stop_reason
+        self.stop_reason = f"reached -taoreg_alternate_cycles {self.max_cycles}; last TAO phase: {reason}"
+        return self.stop_reason
+
+    def _converged_rms(self):
+        return self.rms_tol > 0 and self.history and self.history[-1]["rms_mm"] <= self.rms_tol
+
+    def _phase(self, x, iset, name, cycle, max_it, joint=False):
+        """One TAO solve over the entries `iset` of x (all of x when iset is None).
+
+        Each phase is a new TaoSolve from the current x.  The TAO object of a phase kind is
+        kept, and BLMVM recycles its quasi-Newton matrix by default (-tao_blmvm_recycle), so
+        that the curvature learnt in one force phase is not thrown away at the next.
+        """
+        if name not in self._phases:
+            self._phases[name] = _Phase(self, x, iset, name, max_it, joint)
+        ph = self._phases[name]
+        ph.cycle = cycle
+        try:
+            ph.solve(x)
+        except SolverError as exc:
+            raise SolverError(f"{exc} (during the {name} phase, cycle {cycle})") from None
+        reason = reason_name(ph.tao.getConvergedReason())
+        self.reasons.append((name, cycle, reason))
+        return reason
+
+    def destroy(self):
+        for ph in self._phases.values():
+            ph.destroy()
+        self._phases = {}
+
+    # ---------------------------------------------------------------- progress and history
+    def _record(self, x, phase, cycle, its, gnorm):
+        problem = self.problem
+        phi, sums, E = problem.state_at(x)
+        misfit = problem.misfit
+        rms = misfit.rms(sums)
+        total = misfit.total_rms(sums)
+        labels = problem.params.labels
+        est = problem.params.est
+        entry = dict(phase=phase, cycle=cycle, iteration=its, objective=phi, rms_mm=total,
+                     rms_by_organ={int(k): v for k, v in rms.items()},
+                     E={int(labels[r]): float(E[r]) for r in range(len(labels))},
+                     gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
+                     adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+        self.history.append(entry)
+        Etxt = " ".join(f"{self._name(labels[r])}={E[r]:.4g}" for r in est)
+        organs = " ".join(f"{self._name(k)}={v:.3f}" for k, v in rms.items())
+        self.log(f"taoreg: {phase:5s} cycle {cycle:2d} it {its:3d}  Phi {phi:.4e} mm^2  "
+                 f"RMS {total:.4f} mm ({organs})  E[kPa] {Etxt or '-'}  |g| {gnorm:.3e}  "
+                 f"solves {problem.forward_solves}+{problem.adjoint_solves}")
+
+    def _name(self, label):
+        return self.names.get(int(label), str(int(label)))
+
+    def history_arrays(self):
+        """The history as columns (for result.h5)."""
+        if not self.history:
+            return {}
+        h = self.history
+        out = {k: np.array([e[k] for e in h]) for k in ("cycle", "iteration", "objective", "rms_mm",
+                                                         "gradient_norm", "forward_solves",
+                                                         "adjoint_solves", "time_s")}
+        out["phase"] = np.array([e["phase"] for e in h], dtype="S5")
+        labels = sorted(h[0]["E"])
+        out["E_labels"] = np.array(labels)
+        out["E"] = np.array([[e["E"][l] for l in labels] for e in h])
+        organs = sorted(h[0]["rms_by_organ"])
+        out["organ_labels"] = np.array(organs)
+        out["rms_by_organ_mm"] = np.array([[e["rms_by_organ"][l] for l in organs] for e in h])
+        return out
+
+
+class _Phase:
+    """A TAO BLMVM solver over one index set of x, with the scatters between x and its part."""
+
+    def __init__(self, opt, x, iset, name, max_it, joint):
+        comm = PETSc.COMM_WORLD
+        self.opt, self.name, self.cycle = opt, name, 0
+        problem = opt.problem
+        self.G = x.duplicate()
+        lb, ub = opt.params.bounds()
+        if iset is None:
+            self.xp, self.scatter = x.duplicate(), None
+            self.lb, self.ub = lb, ub
+        else:
+            self.xp = PETSc.Vec().createMPI((iset.getLocalSize(), PETSc.DECIDE), comm=comm)
+            self.scatter = PETSc.Scatter().create(x, iset, self.xp, None)
+            self.lb, self.ub = self.xp.duplicate(), self.xp.duplicate()
+            self._forward(lb, self.lb)
+            self._forward(ub, self.ub)
+            lb.destroy()
+            ub.destroy()
+        self.x = x
+
+        def objgrad(tao, xs, g):
+            if self.scatter is None:
+                return problem.objective_gradient(xs, g)
+            self._reverse(xs, self.x)
+            phi = problem.objective_gradient(self.x, self.G)
+            self._forward(self.G, g)
+            return phi
+
+        def monitor(tao):
+            its, f, gnorm, _, _, _ = tao.getSolutionStatus()
+            if its == 0 and opt.history:
+                return  # the start of a phase is the end of the previous one
+            self._to_x(tao.getSolution())
+            opt._record(self.x, self.name, self.cycle, its, gnorm)
+
+        tao = PETSc.TAO().create(comm=comm)
+        tao.setType(PETSc.TAO.Type.BLMVM)
+        tao.setObjectiveGradient(objgrad, self.xp.duplicate())
+        tao.setVariableBounds((self.lb, self.ub))
+        tao.setMonitor(monitor)
+        tao.setMaximumIterations(max_it)
+        db = PETSc.Options()
+        if not db.hasName("tao_blmvm_recycle"):
+            db.setValue("tao_blmvm_recycle", "1")
+            tao.setFromOptions()
+            db.delValue("tao_blmvm_recycle")
+        else:
+            tao.setFromOptions()
+        if not joint:
+            tao.setMaximumIterations(max_it)
+        self.tao = tao
+
+    def _forward(self, full, part):
+        self.scatter.scatter(full, part, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+
+    def _reverse(self, part, full):
+        self.scatter.scatter(part, full, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.REVERSE)
+
+    def _to_x(self, xs):
+        if self.scatter is None:
+            xs.copy(self.x)
+        else:
+            self._reverse(xs, self.x)
+
+    def solve(self, x):
+        self.x = x
+        if self.scatter is None:
+            x.copy(self.xp)
+        else:
+            self._forward(x, self.xp)
+        self.tao.solve(self.xp)
+        self._to_x(self.xp)
+
+    def destroy(self):
+        self.tao.destroy()
+        for v in (self.G, self.xp, self.lb, self.ub):
+            v.destroy()
+        if self.scatter is not None:
+            self.scatter.destroy()

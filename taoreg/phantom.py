@@ -1,0 +1,131 @@
+"""A pelvis-like phantom built with gmsh: tissue block, fixed bone, prostate, bladder, rectum.
+
+Coordinates in mm, ITK's LPS convention: x to the patient's left, y posterior, z superior.
+The prostate (an ellipsoid) sits between the bladder above it (a sphere) and the rectum
+behind it (a cylinder along z); both touch the prostate, sharing a conforming interface.
+The pubic bone is a bar in front and below, with two side walls.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import gmshmesh
+
+TISSUE, PROSTATE, BLADDER, RECTUM, BONE = 1, 2, 3, 4, 5
+NAMES = {TISSUE: "tissue", PROSTATE: "prostate", BLADDER: "bladder", RECTUM: "rectum", BONE: "bone"}
+
+
+@dataclass
+class Geometry:
+    block: tuple = (100.0, 90.0, 100.0)  # extent of the tissue block, centred at the origin
+    prostate_radii: tuple = (20.0, 15.0, 16.0)
+    prostate_center: tuple = (0.0, 0.0, 0.0)
+    bladder_radius: float = 18.0
+    bladder_center: tuple = (0.0, -8.0, 30.0)  # overlaps the prostate: they share an interface
+    rectum_radius: float = 13.0
+    rectum_axis: tuple = (0.0, 25.0)  # (x, y) of the axis, along z; overlaps the prostate
+    rectum_z: tuple = (-45.0, 35.0)
+    pubis_radius: float = 9.0
+    pubis_axis: tuple = (-33.0, -10.0)  # (y, z) of the bar, along x
+    pubis_half_length: float = 32.0
+    side_walls_x: tuple = (40.0, 47.0)  # |x| range of the two side walls
+    side_walls_yz: tuple = ((-30.0, 25.0), (-40.0, 5.0))
+    extras: dict = field(default_factory=dict)
+
+    def scaled(self, s):
+        """The same anatomy scaled by s (about the origin)."""
+        g = Geometry(**{k: v for k, v in self.__dict__.items()})
+        for k in ("block", "prostate_radii", "prostate_center", "bladder_center", "rectum_axis",
+                  "rectum_z", "pubis_axis", "side_walls_x"):
+            setattr(g, k, tuple(np.multiply(getattr(self, k), s)))
+        for k in ("bladder_radius", "rectum_radius", "pubis_radius", "pubis_half_length"):
+            setattr(g, k, getattr(self, k) * s)
+        g.side_walls_yz = tuple(tuple(np.multiply(r, s)) for r in self.side_walls_yz)
+        return g
+
+
+def build(g, geometry):
+    """Add the phantom's volumes to the gmsh model `g`, fragmented so that all interfaces conform,
+    with one physical volume per label."""
+    occ = g.model.occ
+    geo = geometry
+    bx, by, bz = geo.block
+    block = occ.addBox(-bx / 2, -by / 2, -bz / 2, bx, by, bz)
+    prostate = occ.addSphere(*geo.prostate_center, 1.0)
+    rx, ry, rz = geo.prostate_radii
+    occ.dilate([(3, prostate)], *geo.prostate_center, rx, ry, rz)
+    bladder = occ.addSphere(*geo.bladder_center, geo.bladder_radius)
+    ax, ay = geo.rectum_axis
+    z0, z1 = geo.rectum_z
+    rectum = occ.addCylinder(ax, ay, z0, 0, 0, z1 - z0, geo.rectum_radius)
+    py, pz = geo.pubis_axis
+    L = geo.pubis_half_length
+    pubis = occ.addCylinder(-L, py, pz, 2 * L, 0, 0, geo.pubis_radius)
+    (y0, y1), (w0, w1) = geo.side_walls_yz
+    a, b = geo.side_walls_x
+    walls = [occ.addBox(s * a if s > 0 else -b, y0, w0, b - a, y1 - y0, w1 - w0) for s in (1, -1)]
+    tools = [prostate, bladder, rectum, pubis] + walls
+    _, children = occ.fragment([(3, block)], [(3, t) for t in tools])
+    occ.synchronize()
+    # children[i] are the pieces of input i; a piece shared by two inputs goes to the first
+    # in this priority order (bone before organs, the prostate before its neighbours).
+    owner = {}
+    order = [(4, BONE), (5, BONE), (6, BONE), (1, PROSTATE), (2, BLADDER), (3, RECTUM), (0, TISSUE)]
+    for i, label in order:
+        for dim, tag in children[i]:
+            if dim == 3 and tag not in owner:
+                owner[tag] = label
+    for label in (TISSUE, PROSTATE, BLADDER, RECTUM, BONE):
+        tags = sorted(t for t, l in owner.items() if l == label)
+        if tags:
+            g.model.addPhysicalGroup(3, tags, label)
+            g.model.setPhysicalName(3, label, NAMES[label])
+
+
+def pelvis_mesh(h, geometry=None, path=None):
+    """The phantom meshed with element size h (mm); optionally saved as gmsh .msh."""
+    geometry = geometry or Geometry()
+    with gmshmesh.session("pelvis") as g:
+        build(g, geometry)
+        gmshmesh.mesh_volumes(g, h)
+        if path:
+            g.option.setNumber("Mesh.MshFileVersion", 4.1)
+            g.write(path)
+        return gmshmesh.tetmesh(g, source=path or f"pelvis phantom h={h:g}")
+
+
+def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=True, poisson=0.45,
+             against=(TISSUE,), passive=(PROSTATE,)):
+    """Collective forward simulation of the phantom: displacement (n, 3) on rank 0 (None elsewhere).
+
+    mesh on rank 0; E: {label: kPa}; pressures: {label: kPa} on the walls of those organs that
+    face the regions `against` (default: the tissue); no force acts on the surface nodes of
+    the `passive` organs (default: the prostate), also where they touch a loaded organ.
+    """
+    from . import boundary
+    from .forward import ForwardModel, region_values
+    from .parallel import on_root
+
+    fixed = on_root(comm, boundary.fixed_nodes, mesh, fixed_labels, fix_outer_boundary)
+    def loads():
+        from .surfaces import organ_surface_nodes
+
+        F = boundary.pressure_forces(mesh, pressures, against)
+        for label in passive:
+            F[organ_surface_nodes(mesh, label)[0]] = 0.0
+        return F
+
+    F = on_root(comm, loads)
+    model = ForwardModel(comm, mesh, fixed, {None: poisson})
+    model.set_E(region_values(model.labels, E, "E0", 0.0))
+    u = model.vec()
+    model.solve(model.scatter_nodal(F), u)
+    U = model.gather_nodal(u)
+    model.destroy()
+    return U
+
+
+def deformed(mesh, U):
+    from .mesh import TetMesh
+
+    return TetMesh(mesh.points + U, mesh.tets, mesh.regions, mesh.node_ids, source=f"{mesh.source} deformed")
