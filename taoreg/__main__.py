@@ -3,15 +3,12 @@ import sys
 
 
 def _main():
-    import petsc4py
+    from .cli import init_petsc
 
-    # taoreg prints its own option table before PETSc's, so -help reaches PETSc later.
-    help_flags = ("-help", "--help", "-h")
-    argv = [a for a in sys.argv if a not in help_flags]
-    petsc4py.init(argv)
+    want_help = init_petsc(sys.argv)
     from .driver import main
 
-    return main(want_help=len(argv) != len(sys.argv))
+    return main(want_help=want_help)
 
 
 if __name__ == "__main__":

@@ -11,28 +11,36 @@ from . import boundary, output
 from .errors import InputError, TaoregError
 from .forward import ForwardModel, region_values
 from .mesh import read_mesh
-from .options import AppOptions, help_table
+from .options import HELP_INTRO, AppOptions, help_table
 from .parallel import on_root, print0, world
 
 
 def main(want_help=False):
-    comm = world()
-    opts = AppOptions()
-    try:
-        opts.check_known()
-        if want_help:
-            return print_help(comm)
-        mode = opts["mode"]
-        if mode == "forward":
+    """taoreg's command line: a registration, or one forward simulation (-taoreg_mode)."""
+    def dispatch(comm, opts):
+        if opts["mode"] == "forward":
             run_forward(comm, opts)
         else:
             run_registration(comm, opts)
+
+    return run_app(dispatch, want_help=want_help)
+
+
+def run_app(fn, table=None, prefix="taoreg_", intro=HELP_INTRO, want_help=False):
+    """Run fn(comm, opts) with the errors a user should see turned into one clear line."""
+    comm = world()
+    opts = AppOptions(table=table, prefix=prefix)
+    try:
+        opts.check_known()
+        if want_help:
+            return print_help(comm, opts, intro)
+        fn(comm, opts)
         return 0
     except TaoregError as exc:
         # Collective errors: every rank raises the same one; rank 0 says it once.
-        if opts.db.hasName("taoreg_debug"):
+        if opts.db.hasName(prefix + "debug"):
             traceback.print_exc()
-        print0(comm, f"taoreg: error: {exc}", file=sys.stderr)
+        print0(comm, f"{prefix.rstrip('_')}: error: {exc}", file=sys.stderr)
         return exc.exit_status
     except Exception:
         # A bug or a failure on this rank only: say where, and stop every rank (no hang).
@@ -43,9 +51,9 @@ def main(want_help=False):
         return 1
 
 
-def print_help(comm):
-    print0(comm, help_table())
-    print0(comm, "\nPETSc options of the objects taoreg creates (elasticity solver, partitioner):")
+def print_help(comm, opts, intro):
+    print0(comm, help_table(opts.table, opts.prefix, intro))
+    print0(comm, "\nPETSc options of the objects created (elasticity solver, partitioner, optimizer):")
     # Creating the objects with -help set makes PETSc list their options.
     PETSc.Options().setValue("help", None)
     ksp = PETSc.KSP().create()
@@ -56,8 +64,11 @@ def print_help(comm):
     part = PETSc.MatPartitioning().create()
     part.setOptionsPrefix("part_")
     part.setFromOptions()
-    ksp.destroy()
-    part.destroy()
+    tao = PETSc.TAO().create()
+    tao.setType(PETSc.TAO.Type.BLMVM)
+    tao.setFromOptions()
+    for o in (ksp, part, tao):
+        o.destroy()
     return 0
 
 

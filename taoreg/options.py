@@ -100,9 +100,9 @@ def _finite(name, text):
     try:
         v = float(text)
     except ValueError:
-        raise InputError(f"option -{PREFIX}{name}: '{text}' is not a number") from None
+        raise InputError(f"option -{name}: '{text}' is not a number") from None
     if not math.isfinite(v):
-        raise InputError(f"option -{PREFIX}{name}: '{text}' is not a finite number")
+        raise InputError(f"option -{name}: '{text}' is not a finite number")
     return v
 
 
@@ -110,7 +110,7 @@ def _int(name, text):
     try:
         return int(text)
     except ValueError:
-        raise InputError(f"option -{PREFIX}{name}: '{text}' is not an integer") from None
+        raise InputError(f"option -{name}: '{text}' is not an integer") from None
 
 
 def _bool(name, text):
@@ -119,7 +119,7 @@ def _bool(name, text):
         return True
     if t in ("0", "false", "no", "off"):
         return False
-    raise InputError(f"option -{PREFIX}{name}: '{text}' is not true or false")
+    raise InputError(f"option -{name}: '{text}' is not true or false")
 
 
 def _items(text):
@@ -141,7 +141,7 @@ def _labelmap(name, text):
             out[_int(name, k.strip())] = _finite(name, v.strip())
         else:
             if None in out:
-                raise InputError(f"option -{PREFIX}{name}: two default values in '{text}'")
+                raise InputError(f"option -{name}: two default values in '{text}'")
             out[None] = _finite(name, item)
     return out
 
@@ -150,7 +150,7 @@ def _namemap(name, text):
     out = {}
     for item in _items(text):
         if ":" not in item:
-            raise InputError(f"option -{PREFIX}{name}: '{item}' is not LABEL:NAME")
+            raise InputError(f"option -{name}: '{item}' is not LABEL:NAME")
         k, v = item.split(":", 1)
         out[_int(name, k.strip())] = v.strip()
     return out
@@ -194,28 +194,32 @@ def _format_default(opt):
     if isinstance(d, dict):
         if not d:
             return "(none)"
-        return ",".join(f"{v:g}" if k is None else f"{k}:{v}" for k, v in d.items())
+        return ",".join(f"{v:g}" if k is None else f"{k}:{v:g}" if isinstance(v, float) else f"{k}:{v}"
+                        for k, v in d.items())
     if isinstance(d, tuple):
         return ",".join(str(x) for x in d) if d else "(none)"
     return str(d)
 
 
 class AppOptions:
-    """Typed access to the -taoreg_ options; remembers what the run read."""
+    """Typed access to one table of options under one prefix; remembers what the run read."""
 
-    def __init__(self, db=None):
+    def __init__(self, db=None, table=None, prefix=PREFIX, mode_option="mode"):
         self.db = db if db is not None else PETSc.Options()
+        self.table = OPTIONS if table is None else table
+        self.prefix = prefix
+        self.mode_option = mode_option
         self.read = set()
 
     def given(self, name):
         """True when the user gave the option (on the command line or in an options file)."""
         self._spec(name)
-        return self.db.hasName(PREFIX + name)
+        return self.db.hasName(self.prefix + name)
 
     def __getitem__(self, name):
         opt = self._spec(name)
         self.read.add(name)
-        key = PREFIX + name
+        key = self.prefix + name
         if not self.db.hasName(key):
             return opt.default
         text = self.db.getString(key, "")
@@ -226,46 +230,54 @@ class AppOptions:
             return text
         if opt.kind in ("path", "string", "int", "real", "labelmap", "namemap", "reals") and text == "":
             raise InputError(f"option -{key} needs a value")
-        return PARSERS[opt.kind](name, text)
+        return PARSERS[opt.kind](key, text)
 
     def _spec(self, name):
         try:
-            return OPTIONS[name]
+            return self.table[name]
         except KeyError:
             raise KeyError(f"taoreg bug: option {name} is not in the table") from None
 
     def given_names(self):
-        return sorted(k[len(PREFIX):] for k in self.db.getAll() if k.startswith(PREFIX))
+        return sorted(k[len(self.prefix):] for k in self.db.getAll() if k.startswith(self.prefix))
 
     def check_known(self):
-        """Refuse -taoreg_ options that are not in the table, suggesting the closest name."""
+        """Refuse options under our prefix that are not in the table, suggesting the closest name."""
         for name in self.given_names():
-            if name not in OPTIONS:
-                close = difflib.get_close_matches(name, OPTIONS, n=1)
-                hint = f" (did you mean -{PREFIX}{close[0]}?)" if close else ""
-                raise InputError(f"unknown option -{PREFIX}{name}{hint}; -help lists the options")
+            if name not in self.table:
+                close = difflib.get_close_matches(name, self.table, n=1)
+                hint = f" (did you mean -{self.prefix}{close[0]}?)" if close else ""
+                raise InputError(f"unknown option -{self.prefix}{name}{hint}; -help lists the options")
 
     def check_used(self):
         """Refuse options that were given but that this run never read (they would do nothing)."""
         for name in self.given_names():
-            if name in OPTIONS and name not in self.read:
-                mode = self.db.getString(PREFIX + "mode", OPTIONS["mode"].default)
-                raise InputError(f"option -{PREFIX}{name} was given but is not used by this run "
-                                 f"(-{PREFIX}mode {mode}); remove it")
+            if name in self.table and name not in self.read:
+                where = ""
+                if self.mode_option in self.table:
+                    mode = self.db.getString(self.prefix + self.mode_option, self.table[self.mode_option].default)
+                    where = f" (-{self.prefix}{self.mode_option} {mode})"
+                raise InputError(f"option -{self.prefix}{name} was given but is not used by this run"
+                                 f"{where}; remove it")
 
 
-def help_table():
-    """taoreg's own option table, grouped by section, as printed by -help."""
-    lines = ["taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
-             "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
-             "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):", ""]
-    width = max(len(o.name) for o in OPTIONS.values()) + len(PREFIX) + 2
+HELP_INTRO = [
+    "taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
+    "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
+    "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):"]
+
+
+def help_table(table=None, prefix=PREFIX, intro=HELP_INTRO):
+    """An option table, grouped by section, as printed by -help."""
+    table = OPTIONS if table is None else table
+    lines = list(intro) + [""]
+    width = max(len(o.name) for o in table.values()) + len(prefix) + 2
     section = None
-    for opt in OPTIONS.values():
+    for opt in table.values():
         if opt.section != section:
             section = opt.section
             lines.append(f"  [{section}]")
         kind = "|".join(opt.choices) if opt.kind == "choice" else opt.kind
-        lines.append(f"  -{PREFIX + opt.name:<{width}} <{kind}> default {_format_default(opt)}")
+        lines.append(f"  -{prefix + opt.name:<{width}} <{kind}> default {_format_default(opt)}")
         lines.append(f"  {'':<{width + 1}} {opt.help}")
     return "\n".join(lines)

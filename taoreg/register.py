@@ -195,12 +195,24 @@ def build(comm, cfg, mesh, reference):
     return Setup(model, misfit, params, problem, roles, maps, x0, rms_before, timing)
 
 
-def run_register(comm, opts, mesh, reference):
-    """Registration mode of the command line.  mesh, reference: on rank 0."""
+@dataclass
+class Result:
+    """A finished registration; U, F, E_cells and summary['time_s'] are on rank 0 only."""
+
+    summary: dict
+    U: np.ndarray
+    F: np.ndarray
+    E: np.ndarray
+    E_cells: np.ndarray
+    optimizer: object
+    setup: Setup
+    x: object
+
+
+def register(comm, cfg, mesh, reference, log=None):
+    """Collective: build the problem, optimize, gather the results.  mesh, reference: on rank 0."""
     t0 = time.perf_counter()
-    cfg = Config.from_options(opts)
-    opts.check_used()
-    log = (lambda s: None) if cfg.quiet else (lambda s: print0(comm, s))
+    log = log or ((lambda s: None) if cfg.quiet else (lambda s: print0(comm, s)))
     names = cfg.label_names
     name = lambda l: names.get(int(l), str(int(l)))  # noqa: E731
 
@@ -220,6 +232,7 @@ def run_register(comm, opts, mesh, reference):
                     max_cycles=cfg.alternate_cycles, cycle_rtol=cfg.alternate_rtol, rms_tol=cfg.rms_tol,
                     label_names=names)
     stop = opt.run(x)
+    opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     phi = problem.objective(x)  # leaves the final state in problem.u
     rms_after = misfit.rms()
@@ -229,7 +242,6 @@ def run_register(comm, opts, mesh, reference):
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) + "; E " +
         ", ".join(f"{name(labels[r])} {E[r]:.4g} kPa" for r in params.est))
 
-    t = time.perf_counter()
     U = model.gather_nodal(problem.u)
     Fv = model.vec()
     params.force_vector(x, Fv)
@@ -246,26 +258,38 @@ def run_register(comm, opts, mesh, reference):
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
         force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=stop,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
-        solver_iterations=model.solver.iterations, time_s=None, timing=s.timing)
+        solver_iterations=model.solver.iterations, time_s=time.perf_counter() - t0, timing=s.timing)
+    return Result(summary, U, F, E, E_cells, opt, s, x)
+
+
+def run_register(comm, opts, mesh, reference):
+    """Registration mode of the command line on a mesh and reference surfaces (rank 0)."""
+    t0 = time.perf_counter()
+    cfg = Config.from_options(opts)
+    opts.check_used()
+    res = register(comm, cfg, mesh, reference)
     if comm.rank == 0:
-        summary["time_s"] = time.perf_counter() - t0
-        write_results(cfg.output, mesh, U, F, E_cells, labels, E, roles, opt, summary)
-    s.timing["output_s"] = time.perf_counter() - t
-    log(f"taoreg: wrote {os.path.join(cfg.output, 'result.h5')}, result.xdmf and summary.json "
-        f"in {time.perf_counter() - t0:.1f} s")
+        t = time.perf_counter()
+        with output.Staging(cfg.output) as st:
+            write_results(st, mesh, res)
+            res.summary["timing"]["output_s"] = time.perf_counter() - t
+            res.summary["time_s"] = time.perf_counter() - t0
+            output.write_json(st.path("summary.json"), res.summary)
+        if not cfg.quiet:
+            print(f"taoreg: wrote {os.path.join(cfg.output, 'result.h5')}, result.xdmf and summary.json "
+                  f"in {time.perf_counter() - t0:.1f} s", flush=True)
     comm.Barrier()
-    return dict(summary, setup=s, optimizer=opt, x=x, E_array=E)
+    return res
 
 
-def write_results(folder, mesh, U, F, E_cells, labels, E, roles, opt, summary):
-    hist = opt.history_arrays()
-    with output.Staging(folder) as st:
-        output.write_result(
-            st.path("result.h5"), st.path("result.xdmf"), mesh.points, mesh.tets,
-            point_data={"displacement": U, "force": F},
-            cell_data={"region": mesh.regions, "E": E_cells},
-            groups={"parameters": {"labels": np.asarray(labels), "E": E,
-                                   "estimated": np.asarray(roles["estimate"])},
-                    "history": hist},
-            attrs={"objective": summary["objective"], "stop_reason": summary["stop_reason"]})
-        output.write_json(st.path("summary.json"), summary)
+def write_results(staging, mesh, res):
+    """result.h5 and result.xdmf into a staging folder (rank 0)."""
+    labels = res.setup.model.labels
+    output.write_result(
+        staging.path("result.h5"), staging.path("result.xdmf"), mesh.points, mesh.tets,
+        point_data={"displacement": res.U, "force": res.F},
+        cell_data={"region": mesh.regions, "E": res.E_cells},
+        groups={"parameters": {"labels": np.asarray(labels), "E": res.E,
+                               "estimated": np.asarray(res.setup.roles["estimate"])},
+                "history": res.optimizer.history_arrays()},
+        attrs={"objective": res.summary["objective"], "stop_reason": res.summary["stop_reason"]})

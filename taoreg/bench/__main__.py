@@ -11,9 +11,9 @@ def main():
     petsc4py.init(argv)
     from petsc4py import PETSc
 
-    from . import forward, machine
+    from . import forward, gradient, machine
 
-    suites = {"forward": forward.main}
+    suites = {"forward": forward.main, "gradient": gradient.main}
     names = names or list(suites)
     opts = PETSc.Options("bench_")
     out = opts.getString("output", "out/bench/bench.md")

@@ -5,11 +5,11 @@ The prostate (an ellipsoid) sits between the bladder above it (a sphere) and the
 behind it (a cylinder along z); both touch the prostate, sharing a conforming interface.
 The pubic bone is a bar in front and below, with two side walls.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import gmshmesh
+from .. import gmshmesh
 
 TISSUE, PROSTATE, BLADDER, RECTUM, BONE = 1, 2, 3, 4, 5
 NAMES = {TISSUE: "tissue", PROSTATE: "prostate", BLADDER: "bladder", RECTUM: "rectum", BONE: "bone"}
@@ -30,7 +30,6 @@ class Geometry:
     pubis_half_length: float = 32.0
     side_walls_x: tuple = (40.0, 47.0)  # |x| range of the two side walls
     side_walls_yz: tuple = ((-30.0, 25.0), (-40.0, 5.0))
-    extras: dict = field(default_factory=dict)
 
     def scaled(self, s):
         """The same anatomy scaled by s (about the origin)."""
@@ -41,6 +40,21 @@ class Geometry:
         for k in ("bladder_radius", "rectum_radius", "pubis_radius", "pubis_half_length"):
             setattr(g, k, getattr(self, k) * s)
         g.side_walls_yz = tuple(tuple(np.multiply(r, s)) for r in self.side_walls_yz)
+        return g
+
+    def jittered(self, rng, amount=0.08):
+        """Another patient: organ sizes and positions varied by about `amount` (relative)."""
+        g = self.scaled(1.0)
+        f = lambda: 1.0 + amount * rng.uniform(-1, 1)  # noqa: E731
+        g.prostate_radii = tuple(r * f() for r in self.prostate_radii)
+        g.bladder_radius = self.bladder_radius * f()
+        g.rectum_radius = self.rectum_radius * f()
+        # keep the contacts: the bladder sits on the prostate, the rectum against its back
+        top = g.prostate_center[2] + g.prostate_radii[2]
+        g.bladder_center = (self.bladder_center[0] + 2 * rng.uniform(-1, 1), self.bladder_center[1],
+                            top + g.bladder_radius - 4.0)
+        back = g.prostate_center[1] + g.prostate_radii[1]
+        g.rectum_axis = (self.rectum_axis[0] + 2 * rng.uniform(-1, 1), back + g.rectum_radius - 3.0)
         return g
 
 
@@ -102,13 +116,13 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
     face the regions `against` (default: the tissue); no force acts on the surface nodes of
     the `passive` organs (default: the prostate), also where they touch a loaded organ.
     """
-    from . import boundary
-    from .forward import ForwardModel, region_values
-    from .parallel import on_root
+    from .. import boundary
+    from ..forward import ForwardModel, region_values
+    from ..parallel import on_root
 
     fixed = on_root(comm, boundary.fixed_nodes, mesh, fixed_labels, fix_outer_boundary)
     def loads():
-        from .surfaces import organ_surface_nodes
+        from ..surfaces import organ_surface_nodes
 
         F = boundary.pressure_forces(mesh, pressures, against)
         for label in passive:
@@ -126,6 +140,6 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
 
 
 def deformed(mesh, U):
-    from .mesh import TetMesh
+    from ..mesh import TetMesh
 
     return TetMesh(mesh.points + U, mesh.tets, mesh.regions, mesh.node_ids, source=f"{mesh.source} deformed")

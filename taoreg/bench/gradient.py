@@ -1,0 +1,104 @@
+"""Gradient benchmark: one objective+gradient evaluation in units of one forward solve, and the
+adjoint gradient against the seed's Jacobian-column gradient (one solve per parameter).
+
+python -m taoreg.bench gradient [-bench_gradient_h 4] [-bench_jacobian_max 1000]
+Jacobian gradients with more parameters than -bench_jacobian_max are extrapolated from the
+measured time per sensitivity solve (and marked so).
+"""
+import sys
+import time
+
+import numpy as np
+
+from . import run_case, table
+
+
+def _median_time(fn, repeat=3):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def case(h, counts, jacobian_max):
+    import petsc4py
+
+    petsc4py.init(sys.argv[:1])
+    from .. import phantom as P
+    from .. import surfaces
+    from ..inverse import RegistrationProblem
+    from ..parallel import world
+    from ..parameters import ParameterSpace
+    from ..register import Config, build
+
+    comm = world()
+    mesh = P.pelvis_mesh(h) if comm.rank == 0 else None
+    E = {P.TISSUE: 10.0, P.PROSTATE: 30.0, P.BLADDER: 5.0, P.RECTUM: 5.0, P.BONE: 1e3}
+    U = P.simulate(comm, mesh, E, {P.BLADDER: 20.0, P.RECTUM: 15.0})
+    ref = None
+    if comm.rank == 0:
+        moved = P.deformed(mesh, U)
+        ref = {l: surfaces.boundary_surface(moved, l) for l in (P.PROSTATE, P.BLADDER, P.RECTUM)}
+    cfg = Config(fixed_labels=(P.BONE,), fix_outer_boundary=True, quiet=True)
+    s = build(comm, cfg, mesh, ref)
+    model, p0 = s.model, s.params
+    f, u = model.vec(), model.vec()
+    p0.force_vector(s.x0, f)
+    model.set_E(p0.E(s.x0))
+    model.solve(f, u)  # preconditioner or factorization set up
+    t_solve = _median_time(lambda: model.solve(f, u))
+    all_nodes = np.flatnonzero(s.roles["force_mask"])
+    rows = []
+    for n_params in counts:
+        k = max(1, min(len(all_nodes), (n_params - p0.n_E) // 3))
+        # a spread-out subset of the force nodes, the same on every rank
+        nodes = all_nodes[np.linspace(0, len(all_nodes) - 1, k).round().astype(int)]
+        p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles["estimate"], p0.E_min, p0.E_max,
+                           np.unique(nodes), p0.force_scale)
+        problem = RegistrationProblem(model, s.misfit, p)
+        x, g = p.initial(), p.vec()
+        xa = x.getArray()
+        xa[p.n_E_local:] = np.random.default_rng(comm.rank).normal(size=len(xa) - p.n_E_local)
+        problem.objective_gradient(x, g)
+        t_adj = _median_time(lambda: problem.objective_gradient(x, g))
+        measured = p.size <= jacobian_max
+        if measured:
+            problem.gradient_method = "jacobian"
+            t0 = time.perf_counter()
+            problem.objective_gradient(x, g)
+            t_jac = time.perf_counter() - t0
+        else:
+            t_jac = t_solve * (p.size + 1)  # one sensitivity solve per parameter, plus the forward
+        rows.append(dict(params=p.size, adjoint_s=t_adj, jacobian_s=t_jac, measured=measured))
+        p.destroy()
+    if comm.rank == 0:
+        import json
+
+        print(json.dumps(dict(n_tets=model.lm.n_elements, ranks=comm.size, solve_s=t_solve,
+                              n_force_nodes=len(all_nodes), rows=rows)), flush=True)
+
+
+def main(opts):
+    h = float(opts.getString("gradient_h", "4"))
+    counts = [int(c) for c in opts.getString("gradient_params", "100,1000,10000").split(",")]
+    jmax = int(opts.getString("jacobian_max", "1000"))
+    res = run_case("taoreg.bench.gradient", ["case", h, ",".join(map(str, counts)), jmax])
+    t = res["solve_s"]
+    rows = []
+    for r in res["rows"]:
+        rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['adjoint_s'] / t:.2f}",
+                     f"{r['jacobian_s']:.1f}" + ("" if r["measured"] else " (extrapolated)"),
+                     f"{r['jacobian_s'] / r['adjoint_s']:,.0f}x"])
+    head = (f"### Gradient: adjoint against the seed's Jacobian columns ({res['n_tets']:,} tets, "
+            f"{res['ranks']} rank(s), {res['n_force_nodes']} force nodes available; one forward "
+            f"solve {t:.3f} s)")
+    return "\n".join([head, "", table(["parameters", "adjoint objective+gradient (s)",
+                                        "in forward solves", "Jacobian-column gradient (s)",
+                                        "Jacobian / adjoint"], rows)])
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 5 and sys.argv[1] == "case":
+        case(float(sys.argv[2]), [int(c) for c in sys.argv[3].split(",")], int(sys.argv[4]))

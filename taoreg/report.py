@@ -1,0 +1,76 @@
+"""report.png: the seed's Fig. 1 (moving image before and after, reference organ contours in
+red, the moving prostate contour in blue) beside the convergence of the objective and of E."""
+import numpy as np
+import SimpleITK as sitk
+
+
+def _slices(image, index):
+    """Axial (constant z) and sagittal (constant x) slices of a sitk image as 2-D arrays."""
+    a = sitk.GetArrayFromImage(image)  # [z, y, x]
+    i, _, k = index
+    return a[k], a[:, :, i]
+
+
+def _extent(image, plane):
+    sx, sy, sz = image.GetSpacing()
+    nx, ny, nz = image.GetSize()
+    if plane == "axial":
+        return (0, nx * sx, ny * sy, 0)
+    return (0, ny * sy, 0, nz * sz)  # sagittal: y across, z up
+
+
+def write_report(path, moving_image, warped_image, reference_labels, moving_labels, warped_labels,
+                 prostate, organs, history, names=None, title=""):
+    """Write the figure.  history: the optimizer's list of iteration records."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # no screen on the machines that make reports
+    import matplotlib.pyplot as plt
+
+    names = names or {}
+    ref = sitk.GetArrayFromImage(reference_labels)
+    zz, yy, xx = np.nonzero(ref == prostate)
+    if len(xx) == 0:
+        zz, yy, xx = (np.array([s // 2]) for s in ref.shape)
+    centre = (int(np.median(xx)), int(np.median(yy)), int(np.median(zz)))
+    fig = plt.figure(figsize=(15, 8.5))
+    grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 1.1])
+    panels = [("before", moving_image, moving_labels), ("after", warped_image, warped_labels)]
+    for col, (label, img, labels) in enumerate(panels):
+        for row, plane in enumerate(("axial", "sagittal")):
+            ax = fig.add_subplot(grid[row, col])
+            pick = 0 if plane == "axial" else 1
+            ax.imshow(_slices(img, centre)[pick], cmap="gray", vmin=-200, vmax=250, extent=_extent(img, plane),
+                      origin="upper" if plane == "axial" else "lower", aspect="equal")
+            ref_s = _slices(reference_labels, centre)[pick]
+            mov_s = _slices(labels, centre)[pick]
+            ext = _extent(img, plane)
+            for organ in organs:
+                ax.contour((ref_s == organ).astype(float), [0.5], colors="red", linewidths=1.0, extent=ext,
+                           origin="upper" if plane == "axial" else "lower")
+            ax.contour((mov_s == prostate).astype(float), [0.5], colors="deepskyblue", linewidths=1.2,
+                       extent=ext, origin="upper" if plane == "axial" else "lower")
+            ax.set_title(f"{plane}, {label} registration")
+            ax.set_xticks([])
+            ax.set_yticks([])
+    if history:
+        its = np.arange(len(history))
+        ax = fig.add_subplot(grid[0, 2])
+        ax.semilogy(its, [max(h["objective"], 1e-12) for h in history], "k-")
+        ax.set_ylabel("objective Φ (mm²)")
+        ax2 = ax.twinx()
+        ax2.plot(its, [h["rms_mm"] for h in history], "b--")
+        ax2.set_ylabel("RMS surface distance (mm)", color="b")
+        ax.set_title("convergence")
+        ax = fig.add_subplot(grid[1, 2])
+        for label in history[0]["E"]:
+            values = [h["E"][label] for h in history]
+            if max(values) != min(values) or int(label) in organs:
+                ax.plot(its, values, label=names.get(int(label), str(label)))
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("E (kPa)")
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "taoreg: red = reference organs, blue = moving prostate", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
