@@ -42,7 +42,9 @@ $(VENV)/.taoreg-setup: setup.cfg pyproject.toml
 	$(PY) -m pip install -q --disable-pip-version-check -c $(VENV)/constraints.txt -e '.[test]'
 	touch $@
 
+# The whole chain on the phantom: images with known truth, then the registration.
 demo: setup
+	$(PY) -m taoreg.phantom -options_file options/phantom.opts
 	$(PY) -m taoreg -options_file options/demo.opts
 
 # Serial run of the whole suite, then the tests marked `mpi` on 2 ranks; fails if either fails.

@@ -81,7 +81,8 @@ def label_text(label, names):
 def load_mesh(comm, opts):
     """Read the moving mesh on rank 0 (every rank gets the same error if it is bad)."""
     if opts["moving_mesh"] is None:
-        raise InputError("no mesh: set -taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)")
+        raise InputError("no moving anatomy: set -taoreg_moving_labels FILE (a label image) or "
+                         "-taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)")
     path, key = opts["moving_mesh"], opts["region_key"]
     return on_root(comm, read_mesh, path, key)
 
@@ -91,6 +92,10 @@ def run_registration(comm, opts):
     from .register import run_register
     from .surfaces import read_surface
 
+    if opts["moving_labels"] is not None:
+        from .pipeline import run_images
+
+        return run_images(comm, opts)
     mesh = load_mesh(comm, opts)
     files = opts["reference_surfaces"]
     if not files:
@@ -110,6 +115,7 @@ def run_forward(comm, opts):
     fixed_labels, fix_outer = opts["fixed_labels"], opts["fix_outer_boundary"]
     pressure, nodal = opts["pressure"], opts["nodal_forces"]
     E_map, poisson, partition = opts["E0"], opts["poisson"], opts["partition"]
+    direct_max = opts["direct_max_tets"]
     folder, names = opts["output"], opts["label_names"]
 
     def loads():
@@ -124,7 +130,7 @@ def run_forward(comm, opts):
 
     fixed, forces = on_root(comm, loads) or (None, None)
     opts.check_used()
-    model = ForwardModel(comm, mesh, fixed, poisson, partition)
+    model = ForwardModel(comm, mesh, fixed, poisson, partition, direct_max)
     E = region_values(model.labels, E_map, "E0", 0.0)
     t_setup = time.perf_counter() - t0
     if comm.rank == 0 and not quiet:

@@ -14,6 +14,11 @@ from .solver import ElasticSolver
 from .stiffness import Stiffness
 
 
+# Above this many tetrahedra a Cholesky factor takes more memory and time than CG + GAMG
+# (taoreg.bench forward: at 1M tetrahedra CHOLMOD needs 11 GB and 65 s, GAMG 1.8 GB).
+DIRECT_MAX_TETS = 300000
+
+
 def region_values(labels, mapping, what, low=None, high=None, low_open=True, high_open=True):
     """One value per label from a labelmap option, checked against open/closed bounds."""
     out = np.array([lookup(mapping, int(l), what) for l in labels], dtype=np.float64)
@@ -28,8 +33,10 @@ def region_values(labels, mapping, what, low=None, high=None, low_open=True, hig
 
 
 class ForwardModel:
-    def __init__(self, comm, mesh, fixed, poisson, partition="petsc"):
-        """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only."""
+    def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=DIRECT_MAX_TETS):
+        """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only.
+        Meshes of up to direct_max_tets tetrahedra are solved by a Cholesky factorization by
+        default, larger ones by CG + GAMG (see solver.py)."""
         self.comm = comm
         self.mesh = mesh  # rank 0 only
         self.lm = distribute(comm, mesh, partition)
@@ -38,7 +45,8 @@ class ForwardModel:
         fixed_new = comm.bcast(self.lm.to_new(fixed) if comm.rank == 0 else None, root=0)
         self.fixed = fixed_new
         self.stiffness = Stiffness(self.lm, self.poisson, fixed_new)
-        self.solver = ElasticSolver(self.stiffness.mat, self.lm.owned_coords)
+        self.direct = self.lm.n_elements <= direct_max_tets
+        self.solver = ElasticSolver(self.stiffness.mat, self.lm.owned_coords, direct=self.direct)
         self.K = self.stiffness.mat
 
     @property
@@ -109,7 +117,7 @@ class ForwardModel:
         diag = kdiag.sum() / kdiag.getSize()
         kdiag.destroy()
         A.zeroRowsColumns(rows.astype(PETSc.IntType), diag=diag, x=x, b=b)
-        solver = ElasticSolver(A, lm.owned_coords, prefix)
+        solver = ElasticSolver(A, lm.owned_coords, prefix, direct=self.direct)
         try:
             u.set(0.0)
             solver.solve(b, u, "with prescribed displacements")

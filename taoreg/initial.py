@@ -1,31 +1,53 @@
 """The initial guess of the forces (seed section 2.2).
 
-The closest-point vectors of the force nodes to their reference surfaces are prescribed
-as displacements and the model is solved with E0; the reaction forces K u0 at those
-nodes are the initial forces F0.
+The closest-point vectors of the surface nodes to their reference surfaces are prescribed
+as displacements at the force nodes, and the model is solved with E0; the reaction forces
+K u0 at those nodes are the initial forces F0.
+
+Closest points of neighbouring nodes can disagree sharply (a faceted or staircase reference
+surface, a node shared by two organs), and prescribing such jagged displacements inverts
+elements next to the surface.  So the vectors are first smoothed over the organ surfaces
+(-taoreg_init_smoothing iterations of averaging with the surface neighbours; 0 keeps them).
 """
 import numpy as np
+import scipy.sparse as sp
+
+from .surfaces import organ_faces
 
 
-def initial_forces(forward, misfit, params, E0, force_mask):
+def closest_point_field(mesh, organ_nodes, maps, smoothing):
+    """(n, 3) vectors to the closest reference points at the organs' surface nodes (zero elsewhere),
+    averaged over the organs a node belongs to, then smoothed along the surfaces.  Rank 0."""
+    n = len(mesh.points)
+    D, count = np.zeros((n, 3)), np.zeros(n)
+    for label, (nodes, _) in organ_nodes.items():
+        D[nodes] += maps[label].closest_point_vectors(mesh.points[nodes])
+        count[nodes] += 1
+    on = count > 0
+    D[on] /= count[on, None]
+    if smoothing > 0:
+        faces = np.concatenate([organ_faces(mesh, label) for label in organ_nodes])
+        i = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+        j = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+        A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+        A.data[:] = 1.0  # each surface edge once
+        degree = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
+        for _ in range(smoothing):
+            D[on] = 0.5 * D[on] + 0.5 * (A @ D)[on] / degree[on, None]
+    return D
+
+
+def initial_forces(forward, params, E0, force_mask, d):
     """F0 at this rank's force nodes ((n_force_local, 3), mN) and the displacement u0 (a Vec).
 
-    force_mask: bool per global node (distributed numbering), True at force nodes.
+    force_mask: bool per global node (distributed numbering), True at force nodes;
+    d: Vec of the prescribed displacements (used at the force nodes only).
     """
     forward.set_E(E0)
-    idx, vec = misfit.closest_point_vectors()
-    d = forward.vec()
-    da = d.getArray().reshape(-1, 3)
-    da[idx] = vec
-    # Force nodes that are no matched organ's surface node keep their place (d = 0).
-    keep = np.zeros(len(da), dtype=bool)
-    keep[params.force_local] = True
-    da[~keep] = 0.0
     u0 = forward.vec()
     reaction = forward.solve_prescribed(force_mask, d, forward.vec(), u0)
     F0 = reaction.getArray(readonly=True).reshape(-1, 3)[params.force_local].copy()
     reaction.destroy()
-    d.destroy()
     return F0, u0
 
 

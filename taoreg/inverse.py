@@ -1,6 +1,9 @@
 """The inverse problem: objective and gradient of the registration as functions of x.
 
-    Phi(x) = misfit(u(x)) + alpha/2 sum_v |F_v|^2,   K(E) u = F
+    Phi(x) = misfit(u(x)) + alpha/2 sum_v |F_v|^2 + beta/2 F.u,   K(E) u = F
+
+(beta/2 F.u = beta/2 u^T K u is the elastic energy: among the deformations that explain the
+shapes it prefers the one that costs least energy, and so smooth loads to point loads.)
 
 Gradient by the adjoint method: one forward and one adjoint solve per evaluation,
     K lambda = dPhi/du,  dPhi/dF = lambda at the force dofs (+ alpha F),
@@ -12,11 +15,12 @@ import numpy as np
 
 
 class RegistrationProblem:
-    def __init__(self, forward, misfit, params, force_penalty=0.0, gradient="adjoint"):
+    def __init__(self, forward, misfit, params, force_penalty=0.0, gradient="adjoint", energy_penalty=0.0):
         self.forward = forward
         self.misfit = misfit
         self.params = params
         self.alpha = float(force_penalty)
+        self.beta = float(energy_penalty)
         self.gradient_method = gradient
         self.u, self.f = forward.vec(), forward.vec()
         self.lam, self.dphi = forward.vec(), forward.vec()
@@ -35,10 +39,14 @@ class RegistrationProblem:
         return E
 
     def _penalty(self, x):
-        if self.alpha == 0.0:
-            return 0.0
-        F = self.params.forces_owned(x)
-        return 0.5 * self.alpha * self.forward.comm.allreduce(float(np.sum(F * F)))
+        """The force and energy penalties at x (after the forward solve)."""
+        out = 0.0
+        if self.alpha:
+            F = self.params.forces_owned(x)
+            out += 0.5 * self.alpha * self.forward.comm.allreduce(float(np.sum(F * F)))
+        if self.beta:
+            out += 0.5 * self.beta * self.f.dot(self.u)
+        return out
 
     def objective(self, x):
         """Phi(x): one forward solve."""
@@ -63,8 +71,13 @@ class RegistrationProblem:
         p = self.params
         self.forward.solve(self.dphi, self.lam, "adjoint")  # K symmetric: K^T lambda = dPhi/du
         self.adjoint_solves += 1
+        if self.beta:
+            # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
+            self.lam.axpy(0.5 * self.beta, self.u)
         dE = -self.forward.stiffness.region_products(self.lam, self.u)[p.est]
         dF = self.lam.getArray(readonly=True).reshape(-1, 3)[p.force_local]
+        if self.beta:
+            dF = dF + 0.5 * self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
         if self.alpha:
             dF = dF + self.alpha * p.forces_owned(x)
         p.gradient(g, dE, dF)
@@ -97,6 +110,9 @@ class RegistrationProblem:
         dF = np.array(dF_all[start:start + 3 * counts[fw.comm.rank]]).reshape(-1, 3)
         if self.alpha:
             dF = dF + self.alpha * p.forces_owned(x)
+        if self.beta:
+            dE = dE - 0.5 * self.beta * fw.stiffness.region_products(self.u, self.u)[p.est]
+            dF = dF + self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
         p.gradient(g, dE, dF)
         rhs.destroy()
         J.destroy()

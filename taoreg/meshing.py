@@ -36,7 +36,7 @@ TINY_COMPONENT = 0.01
 
 def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=5.0,
                      facet_distance_mm=None, seed=0, min_facet_angle=25.0,
-                     max_radius_edge_ratio=3.0):
+                     max_radius_edge_ratio=3.0, extra_labels=()):
     """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
 
     label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
@@ -52,6 +52,8 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     (before any reorientation; quality() reports it), and mesh.roi = (lo, hi), the inclusive
     voxel-index bounds (x, y, z) of the meshed region of interest.
     min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape criteria.
+    extra_labels: labels kept as regions of their own where they occur inside the ROI (bone),
+    without enlarging the ROI and without being required.
     """
     import SimpleITK as sitk
 
@@ -90,7 +92,9 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     # CGAL meshes label > 0 only, in 8 or 16 bits: small codes 1 (tissue), 2, 3, ... (organs)
     # whatever the label values, and a one-voxel border of 0 around the ROI so that the
     # domain ends at the ROI's outer voxel faces (half a voxel beyond the outer centres).
-    region_of_code = np.array([0, tissue] + [lab for lab in organs if lab != tissue], dtype=np.int64)
+    extra = [int(lab) for lab in extra_labels if int(lab) not in organs and int(lab) != tissue
+             and np.any(roi == int(lab))]
+    region_of_code = np.array([0, tissue] + [lab for lab in organs + extra if lab != tissue], dtype=np.int64)
     codes = np.ones(roi.shape, dtype=np.uint8 if len(region_of_code) < 256 else np.uint16)
     for code, lab in enumerate(region_of_code[2:], start=2):
         codes[roi == lab] = code

@@ -166,9 +166,9 @@ class _Phase:
             return phi
 
         def monitor(tao):
+            # iteration 0 of a phase is its start (the previous phase's end): recorded too, so
+            # that the history shows every phase, also one that ends without a step
             its, f, gnorm, _, _, _ = tao.getSolutionStatus()
-            if its == 0 and opt.history:
-                return  # the start of a phase is the end of the previous one
             self._to_x(tao.getSolution())
             opt._record(self.x, self.name, self.cycle, its, gnorm)
 

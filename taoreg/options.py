@@ -48,12 +48,27 @@ def _table():
     add(m, "partition", "choice", "petsc", "how nodes are split over ranks: PETSc MatPartitioning "
         "(-part_mat_partitioning_type) or recursive coordinate bisection", ("petsc", "rcb"))
 
+    add(m, "direct_max_tets", "int", 300000, "meshes up to this size are solved by a Cholesky factorization "
+        "by default, larger ones by CG + GAMG (-elast_ksp_type/-elast_pc_type override both)")
+
     p = "physics"
     add(p, "E0", "labelmap", {None: 10.0},
         "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, e.g. 10,3:30")
     add(p, "poisson", "labelmap", {None: 0.45}, "Poisson ratio per region, same syntax as -taoreg_E0")
     add(p, "fixed_labels", "labels", (), "regions whose nodes do not move (bone), e.g. 5,6")
     add(p, "fix_outer_boundary", "bool", False, "also fix the nodes of the outer boundary of the mesh")
+
+    i = "images"
+    add(i, "moving_labels", "path", None, "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
+    add(i, "reference_labels", "path", None, "label image of the reference anatomy")
+    add(i, "moving_image", "path", None, "intensity image of the moving anatomy, to warp (optional)")
+    add(i, "landmarks", "path", None, "CSV with header x,y,z: points in the moving image (mm) to carry over")
+    add(i, "organs", "labels", None, "labels matched and estimated", default_text="all labels except tissue and fixed")
+    add(i, "margin", "real", 10.0, "margin of tissue meshed around the organs (mm)")
+    add(i, "mesh_size", "real", 4.0, "largest tetrahedron (circumradius, mm) of the mesh made from the labels")
+    add(i, "mesh_facet_distance", "real", 0.0, "largest distance of a mesh face from the label surface "
+        "(mm; 0: half the smallest voxel spacing)")
+    add(i, "report", "bool", True, "write report.png (slices before and after, convergence)")
 
     r = "registration"
     add(r, "reference_surfaces", "namemap", {},
@@ -81,6 +96,10 @@ def _table():
     add(r, "alternate_rtol", "real", 1e-3, "stop when a cycle improves the objective by less than this (relative)")
     add(r, "rms_tol", "real", 1e-3, "stop when the RMS surface distance falls below this (mm)")
     add(r, "force_penalty", "real", 0.0, "alpha of the force penalty alpha/2 sum |F_v|^2 (mm^2/mN^2; 0: none)")
+    add(r, "energy_penalty", "real", 0.0, "beta of the elastic-energy penalty beta/2 F.u (mm^2 per mN mm; "
+        "0: none): prefers the least-energy deformation that explains the shapes")
+    add(r, "init_smoothing", "int", 5, "smoothing iterations of the closest-point displacements of the "
+        "initial guess along the surfaces (0: none)")
     add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "
         "nodal force of the initial guess)")
 

@@ -24,8 +24,11 @@ class Staging:
         return os.path.join(self.tmp, name)
 
     def commit(self):
+        mode = 0o666 & ~_umask()  # temporary files are private; results are not
         for name in sorted(os.listdir(self.tmp)):
-            os.replace(os.path.join(self.tmp, name), os.path.join(self.folder, name))
+            src = os.path.join(self.tmp, name)
+            os.chmod(src, mode)
+            os.replace(src, os.path.join(self.folder, name))
         os.rmdir(self.tmp)
 
     def abort(self):
@@ -40,6 +43,12 @@ class Staging:
         else:
             self.abort()
         return False
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,

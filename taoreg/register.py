@@ -9,7 +9,7 @@ from . import boundary, output, surfaces
 from .distance import distance_map
 from .errors import InputError
 from .forward import ForwardModel, region_values
-from .initial import initial_forces, rms_force
+from .initial import closest_point_field, initial_forces, rms_force
 from .inverse import RegistrationProblem
 from .misfit import SurfaceMisfit
 from .optimize import Optimizer
@@ -92,8 +92,11 @@ class Config:
     alternate_rtol: float = 1e-3
     rms_tol: float = 1e-3
     force_penalty: float = 0.0
+    energy_penalty: float = 0.0
+    init_smoothing: int = 5
     force_scale: float = 0.0
     partition: str = "petsc"
+    direct_max_tets: int = 300000
     output: str = "out"
     label_names: dict = field(default_factory=dict)
     quiet: bool = False
@@ -109,8 +112,9 @@ class Config:
             raise InputError("-taoreg_distance_spacing must be > 0 and -taoreg_distance_margin >= 0")
         if self.alternate_its < 1 or self.alternate_cycles < 1:
             raise InputError("-taoreg_alternate_its and -taoreg_alternate_cycles must be at least 1")
-        if self.force_penalty < 0 or self.force_scale < 0:
-            raise InputError("-taoreg_force_penalty and -taoreg_force_scale must be >= 0")
+        if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing) < 0:
+            raise InputError("-taoreg_force_penalty, -taoreg_energy_penalty, -taoreg_force_scale and "
+                             "-taoreg_init_smoothing must be >= 0")
 
 
 @dataclass
@@ -161,7 +165,11 @@ def build(comm, cfg, mesh, reference):
     timing["distance_maps_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    model = ForwardModel(comm, mesh, roles["fixed"] if comm.rank == 0 else None, cfg.poisson, cfg.partition)
+    need_F0 = cfg.init == "distance" or not cfg.force_scale  # F0 also gives the force unit
+    prescribed = on_root(comm, lambda: closest_point_field(mesh, roles["organ_nodes"], maps, cfg.init_smoothing)
+                         if need_F0 else None)
+    model = ForwardModel(comm, mesh, roles["fixed"] if comm.rank == 0 else None, cfg.poisson, cfg.partition,
+                         cfg.direct_max_tets)
     lm = model.lm
     labels = model.labels
 
@@ -182,10 +190,15 @@ def build(comm, cfg, mesh, reference):
     misfit = SurfaceMisfit(lm, roles["organ_nodes"], maps)
     force_nodes = np.flatnonzero(roles["force_mask"])
     params = ParameterSpace(lm, labels, E0, roles["estimate"], E_min, E_max, force_nodes)
-    F0, u0 = initial_forces(model, misfit, params, E0, roles["force_mask"])
-    u0.destroy()
+    F0 = None
+    if need_F0:
+        d = model.scatter_nodal(prescribed)
+        F0, u0 = initial_forces(model, params, E0, roles["force_mask"], d)
+        d.destroy()
+        u0.destroy()
     params.force_scale = cfg.force_scale or rms_force(comm, F0, params.n_force_nodes) or 1.0
-    problem = RegistrationProblem(model, misfit, params, cfg.force_penalty, cfg.gradient)
+    problem = RegistrationProblem(model, misfit, params, cfg.force_penalty, cfg.gradient,
+                                  energy_penalty=cfg.energy_penalty)
     x0 = params.initial(F0 if cfg.init == "distance" else None)
     zero = model.vec()
     misfit(zero)

@@ -45,11 +45,14 @@ def write_report(path, moving_image, warped_image, reference_labels, moving_labe
             ref_s = _slices(reference_labels, centre)[pick]
             mov_s = _slices(labels, centre)[pick]
             ext = _extent(img, plane)
+            origin = "upper" if plane == "axial" else "lower"
             for organ in organs:
-                ax.contour((ref_s == organ).astype(float), [0.5], colors="red", linewidths=1.0, extent=ext,
-                           origin="upper" if plane == "axial" else "lower")
-            ax.contour((mov_s == prostate).astype(float), [0.5], colors="deepskyblue", linewidths=1.2,
-                       extent=ext, origin="upper" if plane == "axial" else "lower")
+                if np.any(ref_s == organ):  # an organ may miss the slice
+                    ax.contour((ref_s == organ).astype(float), [0.5], colors="red", linewidths=1.0,
+                               extent=ext, origin=origin)
+            if np.any(mov_s == prostate):
+                ax.contour((mov_s == prostate).astype(float), [0.5], colors="deepskyblue", linewidths=1.2,
+                           extent=ext, origin=origin)
             ax.set_title(f"{plane}, {label} registration")
             ax.set_xticks([])
             ax.set_yticks([])

@@ -16,8 +16,9 @@ DEFAULT_RTOL = 1e-10
 
 
 class ElasticSolver:
-    def __init__(self, K, owned_coords, prefix="elast_"):
-        """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes."""
+    def __init__(self, K, owned_coords, prefix="elast_", direct=False):
+        """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes;
+        direct: default to a Cholesky factorization rather than CG + GAMG."""
         self.prefix = prefix
         coords = K.createVecRight()
         coords.setBlockSize(3)
@@ -29,8 +30,16 @@ class ElasticSolver:
         ksp = PETSc.KSP().create(comm=K.getComm())
         ksp.setOptionsPrefix(prefix)
         ksp.setOperators(K)
-        ksp.setType(PETSc.KSP.Type.CG)
-        ksp.getPC().setType(PETSc.PC.Type.GAMG)
+        if direct:
+            ksp.setType(PETSc.KSP.Type.PREONLY)
+            pc = ksp.getPC()
+            pc.setType(PETSc.PC.Type.CHOLESKY)
+            serial = K.getComm().getSize() == 1
+            pc.setFactorSolverType("cholmod" if serial and PETSc.Sys.hasExternalPackage("suitesparse")
+                                   else "mumps")
+        else:
+            ksp.setType(PETSc.KSP.Type.CG)
+            ksp.getPC().setType(PETSc.PC.Type.GAMG)
         ksp.setTolerances(rtol=DEFAULT_RTOL, atol=1e-50, max_it=5000)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         ksp.setFromOptions()

@@ -53,7 +53,9 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
                     "-taoreg_output", str(tmp_path / "d"), "-elast_ksp_view"])
     assert r.returncode == 0, r.stderr
     assert "type: mumps" in r.stdout or "MUMPS" in r.stdout
-    r2 = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path / "g")])
+    r2 = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path / "g"), "-options_file",
+                            os.path.join(ROOT, "options", "gamg.opts"), "-elast_ksp_view"])
+    assert r2.returncode == 0 and "type: gamg" in r2.stdout
     assert np.abs(displacement(tmp_path / "d") - displacement(tmp_path / "g")).max() < 1e-8
 
 
@@ -89,7 +91,8 @@ def test_missing_mesh(tmp_path, taoreg_cli):
 
 
 def test_diverged_solve_names_reason_and_options(tmp_path, taoreg_cli):
-    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-elast_ksp_max_it", "2"])
+    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-elast_ksp_type", "cg", "-elast_pc_type", "gamg",
+                           "-elast_ksp_max_it", "2"])
     assert r.returncode == 3
     assert "DIVERGED_MAX_IT" in r.stderr and "-elast_ksp_type" in r.stderr
     assert not (tmp_path / "forward.xdmf").exists()

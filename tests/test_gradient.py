@@ -33,8 +33,9 @@ def perturbed_point(s, seed=3):
     return x, dx
 
 
-def test_adjoint_gradient_matches_jacobian_route(comm):
-    s = tiny_setup(comm)
+@pytest.mark.parametrize("energy", [0.0, 0.05])
+def test_adjoint_gradient_matches_jacobian_route(comm, energy):
+    s = tiny_setup(comm, energy_penalty=energy)
     x, _ = perturbed_point(s)
     g_adj, g_jac = x.duplicate(), x.duplicate()
     s.problem.gradient_method = "adjoint"
@@ -50,9 +51,9 @@ def test_adjoint_gradient_matches_jacobian_route(comm):
     assert abs(g_adj.getValue(0) if comm.rank == 0 else 0) >= 0  # E entry present
 
 
-@pytest.mark.parametrize("penalty", [0.0, 0.5])
-def test_taylor_remainder_is_second_order(comm, penalty):
-    s = tiny_setup(comm, force_penalty=penalty)
+@pytest.mark.parametrize("penalty, energy", [(0.0, 0.0), (0.5, 0.0), (0.0, 0.05)])
+def test_taylor_remainder_is_second_order(comm, penalty, energy):
+    s = tiny_setup(comm, force_penalty=penalty, energy_penalty=energy)
     x, dx = perturbed_point(s)
     eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
     assert rem[0] > 1e-10  # the test is not vacuous

@@ -67,12 +67,12 @@ def test_recovery_on_a_coarser_mesh_one_and_two_ranks(case, tmp_path, taoreg_cli
         assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
     # one line per iteration, with the objective and the RMS distance in mm
     lines = [l for l in r1.stdout.splitlines() if " it " in l]
-    assert len(lines) == s1["iterations"] + 1 and "mm" in lines[-1]
+    assert len(lines) == s1["iterations"] + len(s1["phases"]) and "mm" in lines[-1]
     # the outputs ParaView and h5py read
     m = meshio.read(tmp_path / "one" / "result.xdmf")
     assert m.point_data["displacement"].shape == (len(m.points), 3)
     with h5py.File(tmp_path / "one" / "result.h5") as h5:
-        assert h5["history/objective"].shape[0] == s1["iterations"] + 1
+        assert h5["history/objective"].shape[0] == len(lines)
         assert list(h5["parameters/labels"][:]) == [1, 2, 3, 4, 5]
     for key in ("E", "objective", "surface_rms_mm", "iterations", "forward_solves", "adjoint_solves",
                 "time_s", "ranks"):
@@ -91,7 +91,7 @@ def test_history_alternates_and_E_stays_in_bounds(case, tmp_path, taoreg_cli):
         cycle = h5["history/cycle"][:]
         E = h5["history/E"][:]
         labels = list(h5["history/E_labels"][:])
-    # F then E in every cycle, at most 3 iterations each
+    # F then E in every cycle, at most 3 iterations each (plus the start of each phase)
     runs = [phase[0]]
     for p in phase[1:]:
         if p != runs[-1]:

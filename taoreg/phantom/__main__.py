@@ -14,12 +14,12 @@ def main():
     want_help = init_petsc(sys.argv)
     from ..driver import run_app
 
-    return run_app(run_phantom, table=TABLE, prefix="phantom_", want_help=want_help,
+    return run_app(run_phantom, table=_table(), prefix="phantom_", want_help=want_help,
                    intro=["taoreg.phantom options (the truth simulation's solver: -elast_*):"])
 
 
 def _table():
-    from ..options import Option
+    from ..options import Option  # imports PETSc: only after init_petsc()
 
     S = []
 
@@ -40,9 +40,6 @@ def _table():
     add("noise", "real", 8.0, "standard deviation of the image noise (HU)")
     add("quiet", "bool", False, "print nothing but errors")
     return {o.name: o for o in S}
-
-
-TABLE = _table()
 
 
 def run_phantom(comm, opts):
@@ -87,7 +84,7 @@ def run_phantom(comm, opts):
         labels_m, image_m, _ = render(template, mesh, np.zeros_like(U), marks, seed, noise, deformed=False)
         labels_r, image_r, field = render(template, mesh, U, marks, seed, noise, deformed=True)
         marks_r, outside = transport_points(marks, mesh.points, mesh.tets, U)
-        truth = dict(seed=seed, scale=scale, E={str(k): v for k, v in E.items()},
+        truth = dict(seed=seed, scale=scale, E={("default" if k is None else str(k)): v for k, v in E.items()},
                      pressure={str(k): v for k, v in pressure.items()}, poisson=nu,
                      labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
                      max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__,
