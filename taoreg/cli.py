@@ -1,18 +1,74 @@
 """Start-up shared by the entry points (taoreg, taoreg.phantom, taoreg.compare).
 
 petsc4py.init() comes before anything imports PETSc.  -help is held back from PETSc so that
-the application's own option table can be printed before PETSc's.
+the application's own option table can be printed before PETSc's.  Options files are
+checked first: PETSc aborts with a page of diagnostics on a bad one (and crashes on one
+that includes itself), where a user should get one line naming the file.
 """
+import os
 import sys
 
 HELP_FLAGS = ("-help", "--help", "-h")
+MAX_DEPTH = 10
 
 
-def init_petsc(argv=None):
+class StartupError(Exception):
+    pass
+
+
+def check_options_file(path, depth=0, seen=()):
+    """Refuse an options file PETSc could not read: missing, not text, not '-option value'
+    lines, or including itself."""
+    if depth > MAX_DEPTH or os.path.abspath(path) in seen:
+        raise StartupError(f"options file {path} includes itself (through -options_file)")
+    if not os.path.isfile(path):
+        raise StartupError(f"options file {path} does not exist")
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read().decode("utf-8")
+    except UnicodeDecodeError:
+        raise StartupError(f"options file {path} is not text (it has bytes that are not UTF-8)") from None
+    except OSError as exc:
+        raise StartupError(f"cannot read options file {path}: {exc.strerror}") from None
+    for number, line in enumerate(text.splitlines(), start=1):
+        words = line.split()
+        if not words or words[0][0] in "#!" or words[0] == "alias":
+            continue
+        if not words[0].startswith("-") or any(not c.isprintable() for c in line):
+            raise StartupError(f"options file {path}, line {number}: expected '-option value', "
+                               f"found {words[0][:40]!r}")
+        if words[0] == "-options_file":
+            if len(words) < 2:
+                raise StartupError(f"options file {path}, line {number}: -options_file needs a file name")
+            nested = words[1]
+            if not os.path.isabs(nested) and not os.path.exists(nested):
+                nested = os.path.join(os.path.dirname(path), nested)
+            check_options_file(words[1] if os.path.exists(words[1]) else nested, depth + 1,
+                               seen + (os.path.abspath(path),))
+
+
+def check_arguments(argv):
+    for i, a in enumerate(argv[1:], start=1):
+        try:
+            a.encode("utf-8")
+        except UnicodeEncodeError:
+            raise StartupError(f"argument {i} of the command line is not valid UTF-8 text") from None
+        if a == "-options_file":
+            if i + 1 >= len(argv):
+                raise StartupError("-options_file needs a file name")
+            check_options_file(argv[i + 1])
+
+
+def init_petsc(argv=None, program="taoreg"):
     """Initialize PETSc from the command line; returns True when -help was asked for."""
     import petsc4py
 
     argv = list(sys.argv if argv is None else argv)
+    try:
+        check_arguments(argv)
+    except StartupError as exc:
+        print(f"{program}: error: {exc}", file=sys.stderr, flush=True)
+        sys.exit(2)
     kept = [a for a in argv if a not in HELP_FLAGS]
     petsc4py.init(kept)
     return len(kept) != len(argv)

@@ -114,7 +114,10 @@ def run_taoreg(folder, options_file, log):
     r = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if r.returncode != 0:
-        raise RuntimeError(f"taoreg failed on {folder}: {r.stderr.strip().splitlines()[-1] if r.stderr else ''}")
+        from .errors import TaoregError
+
+        last = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit status {r.returncode}"
+        raise TaoregError(f"taoreg failed on {folder}: {last}")
     field = sitk.Cast(sitk.ReadImage(os.path.join(out, "displacement.nii.gz")), sitk.sitkVectorFloat64)
     return field, seconds
 
@@ -250,7 +253,7 @@ def write_outputs(folder, rows, methods, seeds):
 def main():
     from .cli import init_petsc
 
-    want_help = init_petsc(sys.argv)
+    want_help = init_petsc(sys.argv, program="compare")
     from .driver import run_app
 
     return run_app(run_compare, table=_table(), prefix="compare_", want_help=want_help,

@@ -20,6 +20,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .errors import InputError
+from .quiet import captured_stderr
 from .locate import TetLocator
 
 # Voxels handled at once when building fields and checking labels.
@@ -135,7 +136,8 @@ def read_image(path, what):
     if not os.path.isfile(path):
         raise InputError(f"{what} image {path} does not exist")
     try:
-        image = sitk.ReadImage(path)
+        with captured_stderr():  # ITK's MetaIO/NIfTI readers complain on the console
+            image = sitk.ReadImage(path)
     except RuntimeError as exc:
         raise InputError(f"cannot read {what} image {path}: {_sitk_reason(exc)}") from None
     short = _nifti_shortfall(path)

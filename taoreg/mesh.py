@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .quiet import captured_stderr
 
 # Region-id arrays tried, in order, when -taoreg_region_key is auto.
 REGION_KEYS = ("gmsh:physical", "region", "regions", "region_id", "label", "labels",
@@ -64,11 +65,13 @@ def read_mesh(path, region_key="auto"):
                          f"{', '.join(sorted(READERS))})")
     reader = importlib.import_module(f"meshio.{READERS[ext]}")
     try:
-        raw = reader.read(path)
+        with captured_stderr():  # meshio warns on the console about damaged sections
+            raw = reader.read(path)
     except Exception as exc:  # meshio raises many kinds for corrupt or unknown files
         text = str(exc).strip()
-        reason = text.splitlines()[0] if text else f"not a valid {READERS[ext]} file"
-        raise InputError(f"cannot read mesh file {path}: {reason}") from None
+        detail = text.splitlines()[0][:120] if text else type(exc).__name__
+        raise InputError(f"cannot read mesh file {path}: not a valid {READERS[ext]} file, truncated or "
+                         f"corrupt ({detail})") from None
     return mesh_from_meshio(raw, region_key, source=path)
 
 

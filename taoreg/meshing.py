@@ -11,17 +11,13 @@ Coordinates: CGAL meshes the image in its own frame, voxel (i, j, k) at (i vx, j
 (voxel centres, tested); this module maps them to ITK's physical frame (LPS, mm),
 physical = origin + direction @ (spacing * index).
 """
-import os
-import sys
-import tempfile
-from contextlib import contextmanager
-
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
 from .errors import InputError
 from .mesh import TET_FACES, make_mesh, signed_volumes
+from .quiet import captured_stderr, last_line
 
 # A tetrahedron whose smallest dihedral angle is below this is counted as a sliver: such
 # flat elements are the ones that hurt the conditioning of K.  CGAL's exuder removes the
@@ -262,29 +258,6 @@ def _bounding_box(mask):
 
 # --- CGAL -----------------------------------------------------------------------------------
 
-@contextmanager
-def _captured_stderr():
-    """Send file descriptor 2 to a temporary file (CGAL prints megabytes there), and restore it."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    log = tempfile.TemporaryFile()
-    try:
-        os.dup2(log.fileno(), 2)
-        yield log
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        log.close()
-
-
-def _last_line(log):
-    log.seek(0, os.SEEK_END)
-    log.seek(max(0, log.tell() - 4096))
-    text = log.read().decode("ascii", "replace").replace("\r", "\n")
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return lines[-1][:200] if lines else ""
-
-
 def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, seed):
     import pygalmesh
 
@@ -292,7 +265,7 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
     # process even with a fixed seed (it walks sets ordered by memory address); the exuder
     # alone is repeatable and still leaves no tetrahedron below SLIVER_DEGREES in the tests.
     # lloyd and odt are off: they are slow and the exuded mesh is good enough for P1 elasticity.
-    with _captured_stderr() as log:
+    with captured_stderr() as log:
         try:
             return pygalmesh.generate_from_array(
                 codes, voxel_size=voxel_size, max_cell_circumradius=float(size),
@@ -300,7 +273,7 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
                 min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
                 lloyd=False, odt=False, perturb=False, exude=True, verbose=False, seed=int(seed))
         except Exception as exc:  # CGAL's errors arrive as RuntimeError or from meshio's reader
-            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else _last_line(log)
+            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
             raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
 
 

@@ -24,7 +24,7 @@ def reason_name(reason):
 
 class Optimizer:
     def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
-                 rms_tol=0.0, joint_max_it=200, label_names=None):
+                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=False):
         self.problem = problem
         self.params = problem.params
         self.log = log
@@ -35,6 +35,7 @@ class Optimizer:
         self.rms_tol = rms_tol
         self.joint_max_it = joint_max_it
         self.names = label_names or {}
+        self.lag_pc = lag_pc
         self.history = []
         self.reasons = []
         self.t0 = time.perf_counter()
@@ -80,10 +81,16 @@ class Optimizer:
             self._phases[name] = _Phase(self, x, iset, name, max_it, joint)
         ph = self._phases[name]
         ph.cycle = cycle
+        solver = self.problem.forward.solver
+        # E changes at every evaluation of an E phase: keep the factor or preconditioner of the
+        # phase's first E instead of rebuilding it each time (-taoreg_lag_pc)
+        solver.lag(self.lag_pc and name == "E")
         try:
             ph.solve(x)
         except SolverError as exc:
             raise SolverError(f"{exc} (during the {name} phase, cycle {cycle})") from None
+        finally:
+            solver.lag(False)
         reason = reason_name(ph.tao.getConvergedReason())
         self.reasons.append((name, cycle, reason))
         return reason

@@ -100,6 +100,8 @@ def _table():
         "0: none): prefers the least-energy deformation that explains the shapes")
     add(r, "init_smoothing", "int", 5, "smoothing iterations of the closest-point displacements of the "
         "initial guess along the surfaces (0: none)")
+    add(r, "lag_pc", "bool", False, "keep the elasticity factor or preconditioner through an E phase "
+        "(CG preconditioned by it) instead of rebuilding it at every new E")
     add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "
         "nodal force of the initial guess)")
 
@@ -119,7 +121,7 @@ def _finite(name, text):
     try:
         v = float(text)
     except ValueError:
-        raise InputError(f"option -{name}: '{text}' is not a number") from None
+        raise InputError(f"option -{name}: '{printable(text)}' is not a number") from None
     if not math.isfinite(v):
         raise InputError(f"option -{name}: '{text}' is not a finite number")
     return v
@@ -127,9 +129,12 @@ def _finite(name, text):
 
 def _int(name, text):
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise InputError(f"option -{name}: '{text}' is not an integer") from None
+        raise InputError(f"option -{name}: '{printable(text)}' is not an integer") from None
+    if abs(value) >= 2**31:  # PETSc's integers are 32-bit
+        raise InputError(f"option -{name}: {text} is too large")
+    return value
 
 
 def _bool(name, text):
@@ -138,7 +143,13 @@ def _bool(name, text):
         return True
     if t in ("0", "false", "no", "off"):
         return False
-    raise InputError(f"option -{name}: '{text}' is not true or false")
+    raise InputError(f"option -{name}: '{printable(text)}' is not true or false")
+
+
+def printable(text, limit=60):
+    """Text safe to show on one line: control characters escaped, long values cut."""
+    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
+    return out if len(out) <= limit else out[:limit] + "..."
 
 
 def _items(text):
@@ -245,7 +256,7 @@ class AppOptions:
         text = "" if text is None else str(text)
         if opt.kind == "choice":
             if text not in opt.choices:
-                raise InputError(f"option -{key}: '{text}' is not one of {', '.join(opt.choices)}")
+                raise InputError(f"option -{key}: '{printable(text)}' is not one of {', '.join(opt.choices)}")
             return text
         if opt.kind in ("path", "string", "int", "real", "labelmap", "namemap", "reals") and text == "":
             raise InputError(f"option -{key} needs a value")
@@ -258,7 +269,11 @@ class AppOptions:
             raise KeyError(f"taoreg bug: option {name} is not in the table") from None
 
     def given_names(self):
-        return sorted(k[len(self.prefix):] for k in self.db.getAll() if k.startswith(self.prefix))
+        try:
+            names = self.db.getAll()
+        except UnicodeDecodeError:  # e.g. from PETSC_OPTIONS
+            raise InputError("an option is not valid UTF-8 text") from None
+        return sorted(k[len(self.prefix):] for k in names if k.startswith(self.prefix))
 
     def check_known(self):
         """Refuse options under our prefix that are not in the table, suggesting the closest name."""
@@ -266,7 +281,7 @@ class AppOptions:
             if name not in self.table:
                 close = difflib.get_close_matches(name, self.table, n=1)
                 hint = f" (did you mean -{self.prefix}{close[0]}?)" if close else ""
-                raise InputError(f"unknown option -{self.prefix}{name}{hint}; -help lists the options")
+                raise InputError(f"unknown option -{self.prefix}{printable(name)}{hint}; -help lists the options")
 
     def check_used(self):
         """Refuse options that were given but that this run never read (they would do nothing)."""

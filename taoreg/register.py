@@ -97,6 +97,7 @@ class Config:
     force_scale: float = 0.0
     partition: str = "petsc"
     direct_max_tets: int = 300000
+    lag_pc: bool = False
     output: str = "out"
     label_names: dict = field(default_factory=dict)
     quiet: bool = False
@@ -243,7 +244,7 @@ def register(comm, cfg, mesh, reference, log=None):
     t = time.perf_counter()
     opt = Optimizer(problem, log=log, alternate=cfg.alternate, phase_its=cfg.alternate_its,
                     max_cycles=cfg.alternate_cycles, cycle_rtol=cfg.alternate_rtol, rms_tol=cfg.rms_tol,
-                    label_names=names)
+                    label_names=names, lag_pc=cfg.lag_pc)
     stop = opt.run(x)
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
@@ -271,8 +272,15 @@ def register(comm, cfg, mesh, reference, log=None):
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
         force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=stop,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
-        solver_iterations=model.solver.iterations, time_s=time.perf_counter() - t0, timing=s.timing)
+        solver_iterations=model.solver.iterations, time_s=time.perf_counter() - t0, timing=s.timing,
+        peak_rss_mb=comm.allreduce(_peak_rss_mb()))
     return Result(summary, U, F, E, E_cells, opt, s, x)
+
+
+def _peak_rss_mb():
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def run_register(comm, opts, mesh, reference):

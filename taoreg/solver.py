@@ -16,9 +16,11 @@ DEFAULT_RTOL = 1e-10
 
 
 class ElasticSolver:
-    def __init__(self, K, owned_coords, prefix="elast_", direct=False):
+    def __init__(self, K, owned_coords, prefix="elast_", direct=False, warm_start=True):
         """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes;
-        direct: default to a Cholesky factorization rather than CG + GAMG."""
+        direct: default to a Cholesky factorization rather than CG + GAMG; warm_start: an
+        iterative solve starts from the solution vector's current values (the previous
+        solution, in a registration), not from zero."""
         self.prefix = prefix
         coords = K.createVecRight()
         coords.setBlockSize(3)
@@ -42,8 +44,14 @@ class ElasticSolver:
             ksp.getPC().setType(PETSc.PC.Type.GAMG)
         ksp.setTolerances(rtol=DEFAULT_RTOL, atol=1e-50, max_it=5000)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        self.warm_start = warm_start
+        if warm_start and not direct:
+            ksp.setInitialGuessNonzero(True)
         ksp.setFromOptions()
+        if ksp.getType() == PETSc.KSP.Type.PREONLY:
+            ksp.setInitialGuessNonzero(False)  # PETSc refuses a guess for a direct solve
         self.ksp = ksp
+        self._lagging = None
         self.solves = 0
         self.iterations = 0
         self.seconds = 0.0
@@ -65,6 +73,27 @@ class ElasticSolver:
                 f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
                 f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)")
         return its
+
+    def lag(self, on):
+        """Keep the current preconditioner or factorization while K changes (through an E
+        phase, where each evaluation has a new E): the solves become CG preconditioned by it,
+        which for a factor of a nearby K converges in a few iterations instead of a new
+        factorization.  Off again, the next solve rebuilds it for the current K."""
+        ksp = self.ksp
+        if on and self._lagging is None:
+            self._lagging = (ksp.getType(), ksp.getInitialGuessNonzero())
+            if ksp.getType() == PETSc.KSP.Type.PREONLY:
+                ksp.setType(PETSc.KSP.Type.CG)
+                ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+            ksp.setInitialGuessNonzero(self.warm_start)
+            ksp.getPC().setReusePreconditioner(True)
+        elif not on and self._lagging is not None:
+            kind, guess = self._lagging
+            self._lagging = None
+            ksp.getPC().setReusePreconditioner(False)
+            ksp.setInitialGuessNonzero(False)
+            ksp.setType(kind)
+            ksp.setInitialGuessNonzero(guess)
 
     def destroy(self):
         self.ksp.destroy()

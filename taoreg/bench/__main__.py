@@ -11,9 +11,9 @@ def main():
     petsc4py.init(argv)
     from petsc4py import PETSc
 
-    from . import forward, gradient, machine
+    from . import forward, gradient, machine, registration
 
-    suites = {"forward": forward.main, "gradient": gradient.main}
+    suites = {"forward": forward.main, "gradient": gradient.main, "registration": registration.main}
     names = names or list(suites)
     opts = PETSc.Options("bench_")
     out = opts.getString("output", "out/bench/bench.md")

@@ -11,7 +11,7 @@ import sys
 def main():
     from ..cli import init_petsc
 
-    want_help = init_petsc(sys.argv)
+    want_help = init_petsc(sys.argv, program="phantom")
     from ..driver import run_app
 
     return run_app(run_phantom, table=_table(), prefix="phantom_", want_help=want_help,

@@ -1,0 +1,110 @@
+"""Registration benchmark: the demo phantom registered end to end (meshing included) with
+several solver configurations, on 1 and 2 ranks, beside SimpleITK's B-spline and Demons on
+the same images; and the time per optimizer iteration against the mesh size.
+
+python -m taoreg.bench registration [-bench_registration_mesh_size 2.8] [-bench_registration_cycles 10]
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+
+from . import table
+
+CONFIGS = {
+    # name: (ranks, extra options)
+    "direct (default)": (1, []),
+    "direct, lagged factor in E phases": (1, ["-taoreg_lag_pc"]),
+    "CG+GAMG, warm start": (1, ["-options_file", "options/gamg.opts"]),
+    "CG+GAMG, lagged in E phases": (1, ["-options_file", "options/gamg.opts", "-taoreg_lag_pc"]),
+    "direct (MUMPS), 2 ranks": (2, []),
+}
+
+
+def ensure_phantom(folder):
+    if not os.path.exists(os.path.join(folder, "truth.json")):
+        r = subprocess.run([sys.executable, "-m", "taoreg.phantom", "-options_file", "options/phantom.opts",
+                            "-phantom_output", folder], capture_output=True, text=True)
+        if r.returncode:
+            raise RuntimeError(r.stderr)
+
+
+def run_taoreg(folder, out, mesh_size, cycles, ranks, extra):
+    cmd = [sys.executable, "-m", "taoreg", "-options_file", "options/demo.opts",
+           "-taoreg_moving_labels", f"{folder}/moving_labels.nii.gz",
+           "-taoreg_reference_labels", f"{folder}/reference_labels.nii.gz",
+           "-taoreg_moving_image", f"{folder}/moving_image.nii.gz",
+           "-taoreg_landmarks", f"{folder}/landmarks_moving.csv",
+           "-taoreg_mesh_size", str(mesh_size), "-taoreg_alternate_cycles", str(cycles),
+           "-taoreg_output", out, "-taoreg_quiet", *extra]
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    if ranks > 1:
+        cmd = ["mpirun", "--oversubscribe", "-n", str(ranks), *cmd]
+        env["OMP_NUM_THREADS"] = "1"  # one core per rank
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t0
+    if r.returncode:
+        raise RuntimeError(f"{' '.join(cmd)}\n{r.stderr[-3000:]}")
+    with open(os.path.join(out, "summary.json")) as fh:
+        s = json.load(fh)
+    s["wall_s"] = wall
+    return s
+
+
+def landmark_error(out, folder):
+    import numpy as np
+
+    from ..images import read_landmarks
+
+    a, _ = read_landmarks(os.path.join(out, "landmarks.csv"))
+    b, _ = read_landmarks(os.path.join(folder, "landmarks_reference.csv"))
+    return float(np.linalg.norm(a - b, axis=1).mean())
+
+
+def main(opts):
+    mesh_size = float(opts.getString("registration_mesh_size", "2.8"))
+    cycles = int(opts.getString("registration_cycles", "10"))
+    names = [n for n in CONFIGS if opts.getString("registration_configs", "all") in ("all",) or
+             n in opts.getString("registration_configs", "").split(";")]
+    folder = "out/bench/phantom"
+    ensure_phantom(folder)
+    rows, split = [], []
+    for name in names:
+        ranks, extra = CONFIGS[name]
+        print(f"registration: {name} ...", file=sys.stderr, flush=True)
+        out = f"out/bench/registration/{len(rows)}"
+        s = run_taoreg(folder, out, mesh_size, cycles, ranks, extra)
+        t = s["timing"]
+        rms = max(s["surface_rms_mm"].values())
+        rows.append([name, s["ranks"], f"{s['mesh_quality']['tetrahedra']:,}", f"{s['wall_s']:.1f}",
+                     f"{s['time_s']:.1f}", s["iterations"], f"{s['forward_solves']}+{s['adjoint_solves']}",
+                     f"{rms:.3f}", f"{landmark_error(out, folder):.3f}",
+                     f"{s['peak_rss_mb']:.0f}"])
+        split.append([name, f"{t['input_and_meshing_s']:.1f}", f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}",
+                      f"{t['optimization_s']:.1f}", f"{t['output_s']:.1f}"])
+    base = []
+    from .. import baselines
+    from ..compare import evaluate, load_case
+
+    case = load_case(folder)
+    for method, fn in (("SimpleITK B-spline", lambda: baselines.bspline(case["reference_image"], case["moving_image"])),
+                       ("SimpleITK Demons", lambda: baselines.demons(case["reference_image"], case["moving_image"],
+                                                                     case["moving_labels"], replace_label=2,
+                                                                     reference_labels=case["reference_labels"]))):
+        print(f"registration: {method} ...", file=sys.stderr, flush=True)
+        field, seconds = fn()
+        m = evaluate(field, case)
+        base.append([method, f"{seconds:.1f}", f"{sum(m['landmark_errors_mm']) / len(m['landmark_errors_mm']):.3f}",
+                     f"{m['dice_3']:.3f}"])
+    out = [f"### Registration of the demo phantom (meshing included; -taoreg_mesh_size {mesh_size:g}, "
+           f"{cycles} cycles)", "",
+           table(["configuration", "ranks", "tets", "wall (s)", "taoreg time_s", "iterations",
+                  "forward+adjoint solves", "worst organ RMS (mm)", "mean landmark error (mm)",
+                  "peak RSS, all ranks (MB)"], rows), "",
+           "Time split (s):", "",
+           table(["configuration", "images + meshing", "distance maps", "set-up", "optimization", "output"], split),
+           "", "The same images with the intensity-based baselines (same run):", "",
+           table(["method", "time (s)", "mean landmark error (mm)", "Dice bladder"], base)]
+    return "\n".join(out)
