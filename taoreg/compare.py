@@ -137,11 +137,12 @@ def run_compare(comm, opts):
     opts.check_used()
     bad = [m for m in methods if m not in METHODS]
     if bad:
-        raise InputError(f"-compare_methods: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})")
+        raise InputError(f"-compare_methods: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})",
+                         collective=True)
     if taoreg_options and not os.path.isfile(taoreg_options):
-        raise InputError(f"-compare_taoreg_options: {taoreg_options} does not exist")
+        raise InputError(f"-compare_taoreg_options: {taoreg_options} does not exist", collective=True)
     if comm.size > 1:
-        raise InputError("taoreg.compare runs serially (taoreg itself can run on more ranks)")
+        raise InputError("taoreg.compare runs serially (taoreg itself can run on more ranks)", collective=True)
     log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
     rows = []
     for seed in seeds:

@@ -8,7 +8,7 @@ import numpy as np
 from petsc4py import PETSc
 
 from . import boundary, output
-from .errors import InputError, TaoregError
+from .errors import InputError, SolverError, TaoregError
 from .forward import ForwardModel, region_values
 from .mesh import read_mesh
 from .options import HELP_INTRO, AppOptions, help_table
@@ -19,9 +19,10 @@ def main(want_help=False):
     """taoreg's command line: a registration, or one forward simulation (-taoreg_mode)."""
     def dispatch(comm, opts):
         if opts["mode"] == "forward":
-            run_forward(comm, opts)
-        else:
-            run_registration(comm, opts)
+            return run_forward(comm, opts)
+        res = run_registration(comm, opts)
+        # solver trouble: the best result so far is written, but the run did not finish
+        return SolverError.exit_status if res is not None and res.summary.get("solver_failure") else 0
 
     return run_app(dispatch, want_help=want_help)
 
@@ -34,14 +35,18 @@ def run_app(fn, table=None, prefix="taoreg_", intro=HELP_INTRO, want_help=False)
         opts.check_known()
         if want_help:
             return print_help(comm, opts, intro)
-        fn(comm, opts)
-        return 0
+        return fn(comm, opts) or 0
     except TaoregError as exc:
-        # Collective errors: every rank raises the same one; rank 0 says it once.
         if opts.db.hasName(prefix + "debug"):
             traceback.print_exc()
-        print0(comm, f"{prefix.rstrip('_')}: error: {exc}", file=sys.stderr)
-        return exc.exit_status
+        program = prefix.rstrip("_")
+        if exc.collective or comm.size == 1:
+            # every rank raises the same error: rank 0 says it once, all exit
+            print0(comm, f"{program}: error: {exc}", file=sys.stderr)
+            return exc.exit_status
+        # met by this rank alone: say it here, and stop the others (they may wait in a collective)
+        print(f"{program}: error (rank {comm.rank}): {exc}", file=sys.stderr, flush=True)
+        comm.Abort(exc.exit_status)
     except Exception:
         # A bug or a failure on this rank only: say where, and stop every rank (no hang).
         traceback.print_exc()
@@ -82,7 +87,7 @@ def load_mesh(comm, opts):
     """Read the moving mesh on rank 0 (every rank gets the same error if it is bad)."""
     if opts["moving_mesh"] is None:
         raise InputError("no moving anatomy: set -taoreg_moving_labels FILE (a label image) or "
-                         "-taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)")
+                         "-taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)", collective=True)
     path, key = opts["moving_mesh"], opts["region_key"]
     return on_root(comm, read_mesh, path, key)
 
@@ -99,12 +104,13 @@ def run_registration(comm, opts):
     mesh = load_mesh(comm, opts)
     files = opts["reference_surfaces"]
     if not files:
-        raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)")
+        raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
+                         collective=True)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if comm.rank == 0 and not opts["quiet"]:
         for note in mesh.notes:
             print(f"taoreg: {mesh.source}: {note}", flush=True)
-    run_register(comm, opts, mesh, reference)
+    return run_register(comm, opts, mesh, reference)
 
 
 def run_forward(comm, opts):

@@ -28,7 +28,8 @@ def region_values(labels, mapping, what, low=None, high=None, low_open=True, hig
         if bad_low or bad_high:
             lo = "" if low is None else f"{low} {'<' if low_open else '<='} "
             hi = "" if high is None else f" {'<' if high_open else '<='} {high}"
-            raise InputError(f"-taoreg_{what}: {v:g} for label {l} is out of range ({lo}value{hi})")
+            raise InputError(f"-taoreg_{what}: {v:g} for label {l} is out of range ({lo}value{hi})",
+                             collective=True)
     return out
 
 

@@ -28,6 +28,7 @@ class RegistrationProblem:
         self.adjoint_solves = 0
         self.evaluations = 0
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
+        self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
 
     # ---------------------------------------------------------------- evaluation
     def _solve_state(self, x):
@@ -120,6 +121,10 @@ class RegistrationProblem:
     def _remember(self, x, phi, E):
         self.evaluations += 1
         self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())
+        if self.best is None or phi < self.best[0]:
+            if self.best is not None:
+                self.best[1].destroy()
+            self.best = (phi, x.copy())
 
     def state_at(self, x):
         """(Phi, misfit sums, E) at x, from the last evaluation if it was there."""

@@ -24,7 +24,10 @@ def reason_name(reason):
 
 class Optimizer:
     def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
-                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=False):
+                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=False, on_phase_end=None,
+                 resume=None):
+        """on_phase_end(x, cycle, phase, cycle_start_objective): called after every phase (the
+        checkpoint); resume: (cycle, phase, cycle_start_objective) of a checkpoint to go on from."""
         self.problem = problem
         self.params = problem.params
         self.log = log
@@ -36,34 +39,67 @@ class Optimizer:
         self.joint_max_it = joint_max_it
         self.names = label_names or {}
         self.lag_pc = lag_pc
+        self.on_phase_end = on_phase_end or (lambda *args: None)
+        self.resume = resume
         self.history = []
         self.reasons = []
         self.t0 = time.perf_counter()
         self.stop_reason = None
+        self.converged = False
+        self.solver_failure = False
         self._phases = {}
 
     # ---------------------------------------------------------------- driving
     def run(self, x):
-        """Optimize x in place; returns the reason the optimization stopped."""
+        """Optimize x in place; returns the reason the optimization stopped.
+
+        A failed elasticity solve ends the optimization with the best parameters evaluated
+        so far in x, the reason in stop_reason and converged False, instead of losing the run.
+        """
+        try:
+            return self._run(x)
+        except SolverError as exc:
+            best = self.problem.best
+            if best is None:
+                raise
+            best[1].copy(x)
+            self.converged = False
+            self.solver_failure = True
+            self.stop_reason = (f"stopped early, keeping the best parameters so far (objective {best[0]:.6g}): "
+                                f"{exc}")
+            self.log(f"taoreg: {self.stop_reason}")
+            return self.stop_reason
+
+    def _run(self, x):
         p = self.params
         if not self.alternate:
             name = "joint" if p.n_E else "F"
             reason = self._phase(x, None, name, 0, self.joint_max_it, joint=True)
+            self.on_phase_end(x, 0, name, None)
+            self.converged = reason.startswith("CONVERGED")
             self.stop_reason = f"TAO: {reason}"
             return self.stop_reason
-        for cycle in range(1, self.max_cycles + 1):
-            start = self.problem.state_at(x)[0]
+        first, done, resumed_start = (1, None, None) if self.resume is None else self.resume
+        reason = "none"
+        for cycle in range(first, self.max_cycles + 1):
+            start = resumed_start if cycle == first and resumed_start is not None else self.problem.state_at(x)[0]
             for name, iset in (("F", p.is_F), ("E", p.is_E)):
+                if cycle == first and done is not None and ("F", "E").index(name) <= ("F", "E").index(done):
+                    continue  # done before the checkpoint
                 reason = self._phase(x, iset, name, cycle, self.phase_its)
+                self.on_phase_end(x, cycle, name, start)
                 if self._converged_rms():
+                    self.converged = True
                     self.stop_reason = f"RMS distance below -taoreg_rms_tol ({self.rms_tol} mm)"
                     return self.stop_reason
             end = self.problem.state_at(x)[0]
             if start - end <= self.cycle_rtol * start:
+                self.converged = not reason.startswith("DIVERGED_LS")
                 self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
                                     f" (relative), below -taoreg_alternate_rtol {self.cycle_rtol:g}; "
                                     f"last TAO phase: {reason}")
                 return self.stop_reason
+        self.converged = False
         self.stop_reason = f"reached -taoreg_alternate_cycles {self.max_cycles}; last TAO phase: {reason}"
         return self.stop_reason
 
@@ -93,6 +129,12 @@ class Optimizer:
             solver.lag(False)
         reason = reason_name(ph.tao.getConvergedReason())
         self.reasons.append((name, cycle, reason))
+        if reason.startswith("DIVERGED_LS"):
+            # TAO keeps the last accepted point: the phase ends there, the next one goes on
+            self.log(f"taoreg: the line search failed in the {name} phase (cycle {cycle}): the objective "
+                     f"could not be decreased along the quasi-Newton direction; the phase ends at the last "
+                     f"accepted point (try -tao_ls_type armijo, -tao_blmvm_recycle 0 or a larger "
+                     f"-taoreg_distance_spacing)")
         return reason
 
     def destroy(self):

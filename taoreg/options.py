@@ -11,7 +11,11 @@ from dataclasses import dataclass
 
 from petsc4py import PETSc
 
-from .errors import InputError
+from .errors import InputError as _InputError
+
+
+def InputError(message):  # noqa: N802 - every rank parses the same options: collective
+    return _InputError(message, collective=True)
 
 PREFIX = "taoreg_"
 
@@ -100,6 +104,8 @@ def _table():
         "0: none): prefers the least-energy deformation that explains the shapes")
     add(r, "init_smoothing", "int", 5, "smoothing iterations of the closest-point displacements of the "
         "initial guess along the surfaces (0: none)")
+    add(r, "restart", "path", None, "resume from this checkpoint.h5 (written after every phase in the "
+        "output folder) with the same inputs and options")
     add(r, "lag_pc", "bool", False, "keep the elasticity factor or preconditioner through an E phase "
         "(CG preconditioned by it) instead of rebuilding it at every new E")
     add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "

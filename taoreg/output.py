@@ -18,6 +18,9 @@ class Staging:
 
     def __init__(self, folder):
         self.folder = make_folder(folder)
+        for stale in os.listdir(self.folder):  # left by a run killed while writing
+            if stale.startswith(".taoreg-"):
+                shutil.rmtree(os.path.join(self.folder, stale), ignore_errors=True)
         self.tmp = tempfile.mkdtemp(prefix=".taoreg-", dir=self.folder)
 
     def path(self, name):

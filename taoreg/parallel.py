@@ -2,7 +2,7 @@
 import numpy as np
 from petsc4py import PETSc
 
-from .errors import TaoregError
+from .errors import TaoregError, everywhere
 
 
 def world():
@@ -23,7 +23,7 @@ def on_root(comm, fn, *args, **kwargs):
             error = exc
     error = comm.bcast(error, root=0)
     if error is not None:
-        raise error
+        raise everywhere(error)
     return result
 
 
@@ -37,7 +37,7 @@ def any_error(comm, error):
     errors = comm.allgather(error)
     for e in errors:
         if e is not None:
-            raise e
+            raise everywhere(e)
 
 
 def print0(comm, *args, **kwargs):

@@ -98,6 +98,7 @@ class Config:
     partition: str = "petsc"
     direct_max_tets: int = 300000
     lag_pc: bool = False
+    restart: str = None
     output: str = "out"
     label_names: dict = field(default_factory=dict)
     quiet: bool = False
@@ -110,12 +111,14 @@ class Config:
 
     def check(self):
         if self.distance_spacing <= 0 or self.distance_margin < 0:
-            raise InputError("-taoreg_distance_spacing must be > 0 and -taoreg_distance_margin >= 0")
+            raise InputError("-taoreg_distance_spacing must be > 0 and -taoreg_distance_margin >= 0",
+                             collective=True)
         if self.alternate_its < 1 or self.alternate_cycles < 1:
-            raise InputError("-taoreg_alternate_its and -taoreg_alternate_cycles must be at least 1")
+            raise InputError("-taoreg_alternate_its and -taoreg_alternate_cycles must be at least 1",
+                             collective=True)
         if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing) < 0:
             raise InputError("-taoreg_force_penalty, -taoreg_energy_penalty, -taoreg_force_scale and "
-                             "-taoreg_init_smoothing must be >= 0")
+                             "-taoreg_init_smoothing must be >= 0", collective=True)
 
 
 @dataclass
@@ -187,7 +190,7 @@ def build(comm, cfg, mesh, reference):
     for l, lo, e, hi in zip(labels, E_min, E0, E_max):
         if l in roles["estimate"] and not lo <= e <= hi:
             raise InputError(f"E0 {e:g} of label {l} is outside its bounds [-taoreg_E_min {lo:g}, "
-                             f"-taoreg_E_max {hi:g}]")
+                             f"-taoreg_E_max {hi:g}]", collective=True)
     misfit = SurfaceMisfit(lm, roles["organ_nodes"], maps)
     force_nodes = np.flatnonzero(roles["force_mask"])
     params = ParameterSpace(lm, labels, E0, roles["estimate"], E_min, E_max, force_nodes)
@@ -242,9 +245,31 @@ def register(comm, cfg, mesh, reference, log=None):
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()))
 
     t = time.perf_counter()
+    from . import checkpoint
+
+    if comm.rank == 0:
+        output.make_folder(cfg.output)
+    path = os.path.join(cfg.output, "checkpoint.h5")
+    n_tets = lm.n_elements
+
+    def save(xx, cycle, phase, start):
+        checkpoint.write(path, params, model, xx, cycle, phase, start, opt, problem, n_tets)
+
+    resume, state = None, None
+    if cfg.restart:
+        state = on_root(comm, checkpoint.read, cfg.restart)
+        force_file = lm.new2old[np.flatnonzero(roles["force_mask"])] if comm.rank == 0 else None
+        checkpoint.restore(state, params, model, x, lm.n_nodes, n_tets, force_file, cfg.restart)
+        state = comm.bcast(state, root=0)
+        resume = (int(state["cycle"]), str(state["phase"]), float(state["cycle_start_objective"]))
+        log(f"taoreg: resuming {cfg.restart} after the {resume[1]} phase of cycle {resume[0]}")
     opt = Optimizer(problem, log=log, alternate=cfg.alternate, phase_its=cfg.alternate_its,
                     max_cycles=cfg.alternate_cycles, cycle_rtol=cfg.alternate_rtol, rms_tol=cfg.rms_tol,
-                    label_names=names, lag_pc=cfg.lag_pc)
+                    label_names=names, lag_pc=cfg.lag_pc, on_phase_end=save, resume=resume)
+    if state is not None:
+        opt.history, opt.reasons = list(state["history"]), list(state["reasons"])
+        problem.forward_solves = int(state["forward_solves"])
+        problem.adjoint_solves = int(state["adjoint_solves"])
     stop = opt.run(x)
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
@@ -271,6 +296,7 @@ def register(comm, cfg, mesh, reference, log=None):
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
         force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=stop,
+        converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
         solver_iterations=model.solver.iterations, time_s=time.perf_counter() - t0, timing=s.timing,
         peak_rss_mb=comm.allreduce(_peak_rss_mb()))

@@ -6,11 +6,12 @@ solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_t
 -elast_pc_type; options/direct.opts selects a Cholesky factorization.  The
 preconditioner or factorization is rebuilt only when K changes, i.e. when E changes.
 """
+import os
 import time
 
 from petsc4py import PETSc
 
-from .errors import SolverError
+from .errors import SolverError, TaoregError
 
 DEFAULT_RTOL = 1e-10
 
@@ -53,12 +54,15 @@ class ElasticSolver:
         self.ksp = ksp
         self._lagging = None
         self.solves = 0
+        self.attempts = 0
         self.iterations = 0
         self.seconds = 0.0
         self.setup_seconds = 0.0
 
     def solve(self, b, x, what="forward"):
         """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options."""
+        self.attempts += 1
+        _injected_fault(self.attempts, self.ksp.getComm().getRank())
         t0 = time.perf_counter()
         self.ksp.solve(b, x)
         self.seconds += time.perf_counter() - t0
@@ -71,7 +75,8 @@ class ElasticSolver:
             raise SolverError(
                 f"the elasticity solve ({what}) diverged: {name} after {its} iterations; "
                 f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
-                f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)")
+                f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)",
+                collective=True)  # PETSc's converged reason is the same on every rank
         return its
 
     def lag(self, on):
@@ -98,6 +103,20 @@ class ElasticSolver:
     def destroy(self):
         self.ksp.destroy()
         self.nullspace.destroy()
+
+
+def _injected_fault(n, rank):
+    """Test hook (the reliability tests): TAOREG_FAULT=diverge:N makes the N-th solve of every
+    solver diverge; TAOREG_FAULT=rank:R:N makes rank R alone fail at its N-th solve."""
+    fault = os.environ.get("TAOREG_FAULT")
+    if not fault:
+        return
+    parts = fault.split(":")
+    if parts[0] == "diverge" and n == int(parts[1]):
+        raise SolverError(f"the elasticity solve diverged: DIVERGED_INJECTED at solve {n} (TAOREG_FAULT)",
+                          collective=True)
+    if parts[0] == "rank" and rank == int(parts[1]) and n == int(parts[2]):
+        raise TaoregError(f"injected failure at solve {n} on this rank only (TAOREG_FAULT)")
 
 
 def _reason_name(reason):

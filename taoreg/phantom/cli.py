@@ -53,7 +53,7 @@ def run_phantom(comm, opts):
     opts.check_used()
     if scale <= 0 or h <= 0 or len(spacing) != 3 or min(spacing) <= 0 or noise < 0 or n_landmarks < 0:
         raise InputError("-phantom_scale, -phantom_truth_mesh_size, -phantom_spacing (3 values) must be "
-                         "> 0, -phantom_noise and -phantom_landmarks >= 0")
+                         "> 0, -phantom_noise and -phantom_landmarks >= 0", collective=True)
     log = (lambda s: None) if quiet else (lambda s: print0(comm, s))
     make_phantom(comm, folder, seed=seed, scale=scale, spacing=spacing, h=h, E=E, poisson=nu,
                  pressure=pressure, n_landmarks=n_landmarks, noise=noise, log=log)
