@@ -184,6 +184,11 @@ def _geometry(image):
             * np.array(image.GetSpacing())[None, :], np.array(image.GetSize(), dtype=np.int64))
 
 
+def direction_matrix(image):
+    """The image's direction cosines as a 3 x 3 matrix (columns: the index axes in physical space)."""
+    return np.array(image.GetDirection(), dtype=np.float64).reshape(3, 3)
+
+
 def voxel_centres(image, start=0, stop=None, out=None):
     """Physical coordinates (k, 3) of the voxel centres of flat indices start..stop-1
     (x fastest, as SimpleITK stores them), so that callers can work in chunks.  `out` is an

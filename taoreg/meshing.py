@@ -17,6 +17,7 @@ from scipy.sparse import csgraph
 
 from .errors import InputError
 from .mesh import TET_FACES, make_mesh, signed_volumes
+from .images import direction_matrix
 from .quiet import captured_stderr, last_line
 
 # A tetrahedron whose smallest dihedral angle is below this is counted as a sliver: such
@@ -197,10 +198,6 @@ def label_array_xyz(image):
             raise InputError("label image: voxel values must be integer labels")
         arr = a.astype(np.int64)
     return np.ascontiguousarray(np.asarray(arr).transpose(2, 1, 0))
-
-
-def direction_matrix(image):
-    return np.array(image.GetDirection(), dtype=np.float64).reshape(3, 3)
 
 
 def physical_points(image, index):

@@ -16,6 +16,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .errors import InputError
+from .images import direction_matrix, warp
 
 __all__ = ["transform_points", "landmark_errors", "dense_error", "dice", "surface_distances",
            "warp_labels", "jacobian_determinant", "jacobian_stats"]
@@ -64,10 +65,6 @@ def _check_same_grid(a, b, what_a, what_b):
         raise InputError(f"{what_a} and {what_b} are not on the same grid: " + "; ".join(problems))
 
 
-def _direction(image):
-    return np.asarray(image.GetDirection(), dtype=float).reshape(3, 3)
-
-
 def _points(points, what):
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -80,7 +77,7 @@ def _points(points, what):
 
 def _continuous_index(image, points):
     """Continuous (i, j, k) indices of physical points: p = origin + R diag(spacing) index."""
-    R = _direction(image)
+    R = direction_matrix(image)
     return ((points - np.asarray(image.GetOrigin())) @ R) / np.asarray(image.GetSpacing())
 
 
@@ -202,8 +199,7 @@ def warp_labels(moving_labels, field):
     """
     _check_labels(moving_labels, "moving_labels")
     _check_field(field)
-    return sitk.Resample(moving_labels, field, _copy_transform(field), sitk.sitkNearestNeighbor,
-                         0, moving_labels.GetPixelID())
+    return warp(moving_labels, field, "nearest", default=0)
 
 
 # --- Jacobian -----------------------------------------------------------------------------
@@ -221,7 +217,7 @@ def jacobian_determinant(field):
     if min(field.GetSize()) < 2:
         raise InputError(f"the displacement field needs at least 2 voxels along each axis for a "
                          f"Jacobian, got size {field.GetSize()}")
-    R = _direction(field)
+    R = direction_matrix(field)
     sx, sy, sz = field.GetSpacing()
     d = sitk.GetArrayViewFromImage(field) @ R  # [z, y, x, component along grid axis]
     # J[..., i, j] = d(component i)/d(grid axis j); numpy's axes are (z, y, x) = (2, 1, 0)

@@ -1,9 +1,10 @@
 """Gradient benchmark: one objective+gradient evaluation in units of one forward solve, and the
 adjoint gradient against the seed's Jacobian-column gradient (one solve per parameter).
 
-python -m taoreg.bench gradient [-bench_gradient_h 4] [-bench_jacobian_max 1000]
-Jacobian gradients with more parameters than -bench_jacobian_max are extrapolated from the
-measured time per sensitivity solve (and marked so).
+python -m taoreg.bench gradient [-bench_gradient_h 3.5,2.1] [-bench_gradient_solvers default,gamg]
+    [-bench_jacobian_budget 120]
+A Jacobian gradient that would take longer than -bench_jacobian_budget seconds is
+extrapolated from the measured time of one solve (and marked so).
 """
 import sys
 import time
@@ -22,10 +23,16 @@ def _median_time(fn, repeat=3):
     return float(np.median(times))
 
 
-def case(h, counts, jacobian_max):
+def case(h, counts, jacobian_max, solver="default"):
     import petsc4py
 
     petsc4py.init(sys.argv[:1])
+    if solver == "gamg":
+        from petsc4py import PETSc
+
+        for k, v in (("elast_ksp_type", "cg"), ("elast_pc_type", "gamg"), ("prescribed_ksp_type", "cg"),
+                     ("prescribed_pc_type", "gamg")):
+            PETSc.Options().setValue(k, v)
     from .. import phantom as P
     from .. import surfaces
     from ..inverse import RegistrationProblem
@@ -63,7 +70,9 @@ def case(h, counts, jacobian_max):
         xa[p.n_E_local:] = np.random.default_rng(comm.rank).normal(size=len(xa) - p.n_E_local)
         problem.objective_gradient(x, g)
         t_adj = _median_time(lambda: problem.objective_gradient(x, g))
-        measured = p.size <= jacobian_max
+        # the Jacobian route costs one solve per parameter: measured while that stays within
+        # the budget (seconds), extrapolated beyond
+        measured = p.size * t_solve <= jacobian_max
         if measured:
             problem.gradient_method = "jacobian"
             t0 = time.perf_counter()
@@ -76,29 +85,50 @@ def case(h, counts, jacobian_max):
     if comm.rank == 0:
         import json
 
-        print(json.dumps(dict(n_tets=model.lm.n_elements, ranks=comm.size, solve_s=t_solve,
+        print(json.dumps(dict(n_tets=model.lm.n_elements, ranks=comm.size, solve_s=t_solve, solver=solver,
+                              ksp=model.solver.ksp.getType(), pc=model.solver.ksp.getPC().getType(),
                               n_force_nodes=len(all_nodes), rows=rows)), flush=True)
 
 
 def main(opts):
-    h = float(opts.getString("gradient_h", "4"))
+    hs = [float(h) for h in opts.getString("gradient_h", "4").split(",")]
     counts = [int(c) for c in opts.getString("gradient_params", "100,1000,10000").split(",")]
-    jmax = int(opts.getString("jacobian_max", "1000"))
-    res = run_case("taoreg.bench.gradient", ["case", h, ",".join(map(str, counts)), jmax])
-    t = res["solve_s"]
-    rows = []
-    for r in res["rows"]:
-        rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['adjoint_s'] / t:.2f}",
-                     f"{r['jacobian_s']:.1f}" + ("" if r["measured"] else " (extrapolated)"),
-                     f"{r['jacobian_s'] / r['adjoint_s']:,.0f}x"])
-    head = (f"### Gradient: adjoint against the seed's Jacobian columns ({res['n_tets']:,} tets, "
-            f"{res['ranks']} rank(s), {res['n_force_nodes']} force nodes available; one forward "
-            f"solve {t:.3f} s)")
-    return "\n".join([head, "", table(["parameters", "adjoint objective+gradient (s)",
-                                        "in forward solves", "Jacobian-column gradient (s)",
-                                        "Jacobian / adjoint"], rows)])
+    jmax = float(opts.getString("jacobian_budget", "120"))
+    solvers = opts.getString("gradient_solvers", "default").split(",")
+    out = []
+    scaling = []
+    for solver in solvers:
+        for h in hs:
+            print(f"gradient: h = {h:g} mm, {solver} solver ...", file=sys.stderr, flush=True)
+            res = run_case("taoreg.bench.gradient", ["case", h, ",".join(map(str, counts)), jmax, solver])
+            t = res["solve_s"]
+            rows = []
+            for r in res["rows"]:
+                rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['adjoint_s'] / t:.2f}",
+                             f"{r['jacobian_s']:.1f}" + ("" if r["measured"] else " (extrapolated)"),
+                             f"{r['jacobian_s'] / r['adjoint_s']:,.0f}x"])
+            scaling.append((solver, res["n_tets"], res["rows"][-1]["adjoint_s"], f"{res['ksp']}+{res['pc']}"))
+            out += [f"### Gradient: adjoint against the seed's Jacobian columns ({res['n_tets']:,} tets, "
+                    f"{res['ranks']} rank(s), {res['ksp']} + {res['pc']}, {res['n_force_nodes']} force nodes "
+                    f"available; one forward solve {t:.3f} s)", "",
+                    table(["parameters", "adjoint objective+gradient (s)", "in forward solves",
+                           "Jacobian-column gradient (s)", "Jacobian / adjoint"], rows), ""]
+    if len(hs) > 1:
+        import math
+
+        rows = []
+        for solver in solvers:
+            pts = [(n, s, kind) for sv, n, s, kind in scaling if sv == solver]
+            for (n0, s0, k0), (n1, s1, k1) in zip(pts, pts[1:]):
+                rows.append([solver, f"{n0:,} ({k0})", f"{n1:,} ({k1})", f"{s0:.3f}", f"{s1:.3f}",
+                             f"{math.log(s1 / s0) / math.log(n1 / n0):.2f}"])
+        out += ["### Time per optimizer iteration (one objective+gradient evaluation) against the mesh size", "",
+                table(["solver option", "N0 (tets)", "N1 (tets)", "time at N0 (s)", "time at N1 (s)",
+                       "exponent p in time ~ N^p"], rows)]
+    return "\n".join(out)
 
 
 if __name__ == "__main__":
     if len(sys.argv) >= 5 and sys.argv[1] == "case":
-        case(float(sys.argv[2]), [int(c) for c in sys.argv[3].split(",")], int(sys.argv[4]))
+        case(float(sys.argv[2]), [int(c) for c in sys.argv[3].split(",")], float(sys.argv[4]),
+             sys.argv[5] if len(sys.argv) > 5 else "default")
