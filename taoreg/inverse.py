@@ -91,6 +91,7 @@ class RegistrationProblem:
         for k, r in enumerate(p.est):
             fw.stiffness.region_apply(r, self.u, rhs)
             rhs.scale(-1.0)
+            J.set(0.0)  # another column's solution is no useful initial guess
             fw.solve(rhs, J, "sensitivity")
             dE[k] = J.dot(self.dphi)
         self.adjoint_solves += p.n_E  # counted as sensitivity solves
@@ -104,6 +105,7 @@ class RegistrationProblem:
                 rhs.set(0.0)
                 if lm.lo <= node < lm.hi:
                     rhs.getArray()[3 * (node - lm.lo) + i] = 1.0
+                J.set(0.0)
                 fw.solve(rhs, J, "sensitivity")
                 dF_all.append(J.dot(self.dphi))
         self.adjoint_solves += 3 * len(owned_nodes)

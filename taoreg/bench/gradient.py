@@ -55,7 +55,12 @@ def case(h, counts, jacobian_max, solver="default"):
     p0.force_vector(s.x0, f)
     model.set_E(p0.E(s.x0))
     model.solve(f, u)  # preconditioner or factorization set up
-    t_solve = _median_time(lambda: model.solve(f, u))
+
+    def cold_solve():  # from a zero initial guess: the warm start must not make it look free
+        u.set(0.0)
+        model.solve(f, u)
+
+    t_solve = _median_time(cold_solve)
     all_nodes = np.flatnonzero(s.roles["force_mask"])
     rows = []
     for n_params in counts:
@@ -69,12 +74,19 @@ def case(h, counts, jacobian_max, solver="default"):
         xa = x.getArray()
         xa[p.n_E_local:] = np.random.default_rng(comm.rank).normal(size=len(xa) - p.n_E_local)
         problem.objective_gradient(x, g)
-        t_adj = _median_time(lambda: problem.objective_gradient(x, g))
+
+        def cold_evaluation():  # forward and adjoint from zero, as cold_solve
+            problem.u.set(0.0)
+            problem.lam.set(0.0)
+            problem.objective_gradient(x, g)
+
+        t_adj = _median_time(cold_evaluation)
         # the Jacobian route costs one solve per parameter: measured while that stays within
         # the budget (seconds), extrapolated beyond
         measured = p.size * t_solve <= jacobian_max
         if measured:
             problem.gradient_method = "jacobian"
+            problem.u.set(0.0)
             t0 = time.perf_counter()
             problem.objective_gradient(x, g)
             t_jac = time.perf_counter() - t0
