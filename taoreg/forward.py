@@ -96,7 +96,7 @@ class ForwardModel:
     def solve(self, f, u, what="forward"):
         """K(E) u = f with the fixed dofs of f taken as zero."""
         self.zero_fixed(f)
-        return self.solver.solve(f, u, what)
+        return self.solver.solve(f, u, what, coefficients=self.E)
 
     def solve_prescribed(self, nodes, d, f, u, prefix="prescribed_"):
         """K u = f with u = d at the dofs of `nodes` (and 0 at fixed nodes).

@@ -75,7 +75,7 @@ class RegistrationProblem:
         if self.beta:
             # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
             self.lam.axpy(0.5 * self.beta, self.u)
-        dE = -self.forward.stiffness.region_products(self.lam, self.u)[p.est]
+        dE = -self.forward.stiffness.region_products(self.lam, self.u, p.est)
         dF = self.lam.getArray(readonly=True).reshape(-1, 3)[p.force_local]
         if self.beta:
             dF = dF + 0.5 * self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
@@ -114,7 +114,7 @@ class RegistrationProblem:
         if self.alpha:
             dF = dF + self.alpha * p.forces_owned(x)
         if self.beta:
-            dE = dE - 0.5 * self.beta * fw.stiffness.region_products(self.u, self.u)[p.est]
+            dE = dE - 0.5 * self.beta * fw.stiffness.region_products(self.u, self.u, p.est)
             dF = dF + self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
         p.gradient(g, dE, dF)
         rhs.destroy()

@@ -24,7 +24,7 @@ def reason_name(reason):
 
 class Optimizer:
     def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
-                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=False, on_phase_end=None,
+                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=True, lag_max_its=None, on_phase_end=None,
                  resume=None):
         """on_phase_end(x, cycle, phase, cycle_start_objective): called after every phase (the
         checkpoint); resume: (cycle, phase, cycle_start_objective) of a checkpoint to go on from."""
@@ -39,6 +39,7 @@ class Optimizer:
         self.joint_max_it = joint_max_it
         self.names = label_names or {}
         self.lag_pc = lag_pc
+        self.lag_max_its = lag_max_its
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
         self.history = []
@@ -118,9 +119,9 @@ class Optimizer:
         ph = self._phases[name]
         ph.cycle = cycle
         solver = self.problem.forward.solver
-        # E changes at every evaluation of an E phase: keep the factor or preconditioner of the
-        # phase's first E instead of rebuilding it each time (-taoreg_lag_pc)
-        solver.lag(self.lag_pc and name == "E")
+        # E changes at every evaluation of an E phase: keep the factor or preconditioner of an
+        # earlier E instead of rebuilding it each time (-taoreg_lag_pc, -taoreg_lag_max_its)
+        solver.lag(self.lag_pc and name == "E", self.lag_max_its)
         try:
             ph.solve(x)
         except SolverError as exc:

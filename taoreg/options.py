@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from petsc4py import PETSc
 
 from .errors import InputError as _InputError
+from .solver import LAG_MAX_ITS
 
 
 def InputError(message):  # noqa: N802 - every rank parses the same options: collective
@@ -106,8 +107,10 @@ def _table():
         "initial guess along the surfaces (0: none)")
     add(r, "restart", "path", None, "resume from this checkpoint.h5 (written after every phase in the "
         "output folder) with the same inputs and options")
-    add(r, "lag_pc", "bool", False, "keep the elasticity factor or preconditioner through an E phase "
-        "(CG preconditioned by it) instead of rebuilding it at every new E")
+    add(r, "lag_pc", "bool", True, "through an E phase, precondition CG with the factor of an earlier E "
+        "(0: refactor at every new E)")
+    add(r, "lag_max_its", "int", LAG_MAX_ITS, "refactor when the lagged factor would need more CG iterations than "
+        "this (bounded from the E ratios)")
     add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "
         "nodal force of the initial guess)")
 

@@ -15,6 +15,7 @@ from .misfit import SurfaceMisfit
 from .optimize import Optimizer
 from .parallel import bcast_on_root, on_root, print0
 from .parameters import ParameterSpace
+from .solver import LAG_MAX_ITS
 
 
 def label_roles(mesh_labels, organs, fixed_labels, tissue_label, estimate_labels, force_labels, names):
@@ -97,7 +98,8 @@ class Config:
     force_scale: float = 0.0
     partition: str = "petsc"
     direct_max_tets: int = 300000
-    lag_pc: bool = False
+    lag_pc: bool = True
+    lag_max_its: int = LAG_MAX_ITS
     restart: str = None
     output: str = "out"
     label_names: dict = field(default_factory=dict)
@@ -116,6 +118,8 @@ class Config:
         if self.alternate_its < 1 or self.alternate_cycles < 1:
             raise InputError("-taoreg_alternate_its and -taoreg_alternate_cycles must be at least 1",
                              collective=True)
+        if self.lag_max_its < 1:
+            raise InputError("-taoreg_lag_max_its must be at least 1", collective=True)
         if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing) < 0:
             raise InputError("-taoreg_force_penalty, -taoreg_energy_penalty, -taoreg_force_scale and "
                              "-taoreg_init_smoothing must be >= 0", collective=True)
@@ -265,7 +269,8 @@ def register(comm, cfg, mesh, reference, log=None):
         log(f"taoreg: resuming {cfg.restart} after the {resume[1]} phase of cycle {resume[0]}")
     opt = Optimizer(problem, log=log, alternate=cfg.alternate, phase_its=cfg.alternate_its,
                     max_cycles=cfg.alternate_cycles, cycle_rtol=cfg.alternate_rtol, rms_tol=cfg.rms_tol,
-                    label_names=names, lag_pc=cfg.lag_pc, on_phase_end=save, resume=resume)
+                    label_names=names, lag_pc=cfg.lag_pc,
+                    lag_max_its=cfg.lag_max_its, on_phase_end=save, resume=resume)
     if state is not None:
         opt.history, opt.reasons = list(state["history"]), list(state["reasons"])
         problem.forward_solves = int(state["forward_solves"])
@@ -298,9 +303,18 @@ def register(comm, cfg, mesh, reference, log=None):
         force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=stop,
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
-        solver_iterations=model.solver.iterations, time_s=time.perf_counter() - t0, timing=s.timing,
+        solver_iterations=model.solver.iterations, solver=_solver_summary(model.solver),
+        time_s=time.perf_counter() - t0, timing=s.timing,
         peak_rss_mb=comm.allreduce(_peak_rss_mb()))
     return Result(summary, U, F, E, E_cells, opt, s, x)
+
+
+def _solver_summary(solver):
+    """Where the solver's time went: preconditioner set-ups (factorizations) against solves."""
+    ksp = solver.ksp
+    return dict(ksp=ksp.getType(), pc=ksp.getPC().getType(), setups=solver.rebuilds,
+                setup_s=solver.setup_seconds, solves=solver.solves, solve_s=solver.seconds,
+                iterations=solver.iterations)
 
 
 def _peak_rss_mb():

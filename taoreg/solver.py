@@ -6,14 +6,21 @@ solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_t
 -elast_pc_type; options/direct.opts selects a Cholesky factorization.  The
 preconditioner or factorization is rebuilt only when K changes, i.e. when E changes.
 """
+import math
 import os
 import time
 
+import numpy as np
 from petsc4py import PETSc
 
 from .errors import SolverError, TaoregError
 
 DEFAULT_RTOL = 1e-10
+# A lagged factor is kept while CG needs at most this many iterations with it.  Each E is
+# solved twice (forward, adjoint), and on the 95k-tetrahedron phantom one refactorization
+# costs about 30 CG iterations with an old factor (1.3 s against 0.045 s): past ~15
+# iterations a new factor is cheaper.  -taoreg_lag_max_its changes it.
+LAG_MAX_ITS = 15
 
 
 class ElasticSolver:
@@ -53,19 +60,33 @@ class ElasticSolver:
             ksp.setInitialGuessNonzero(False)  # PETSc refuses a guess for a direct solve
         self.ksp = ksp
         self._lagging = None
+        self._built_for = None  # the coefficients (E) the current preconditioner was built for
+        self.lag_max_its = LAG_MAX_ITS
+        self.rebuilds = 0
         self.solves = 0
         self.attempts = 0
         self.iterations = 0
         self.seconds = 0.0
         self.setup_seconds = 0.0
 
-    def solve(self, b, x, what="forward"):
-        """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options."""
+    def solve(self, b, x, what="forward", coefficients=None):
+        """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options.
+
+        coefficients: the E of K = sum_r E_r K_r, which lets a lagged factorization decide
+        whether a new one is cheaper than the CG iterations the old one would need."""
         self.attempts += 1
         _injected_fault(self.attempts, self.ksp.getComm().getRank())
+        lagged = self._lagging is not None
+        if coefficients is not None:
+            coefficients = np.asarray(coefficients, dtype=np.float64)
+            if lagged:
+                self._rebuild_if_needed(coefficients)
+            elif not self._built_for_equals(coefficients):
+                self._set_up(coefficients)  # here, so that its time is counted apart from the solves
         t0 = time.perf_counter()
         self.ksp.solve(b, x)
-        self.seconds += time.perf_counter() - t0
+        elapsed = time.perf_counter() - t0
+        self.seconds += elapsed
         self.solves += 1
         its = self.ksp.getIterationNumber()
         self.iterations += its
@@ -79,12 +100,14 @@ class ElasticSolver:
                 collective=True)  # PETSc's converged reason is the same on every rank
         return its
 
-    def lag(self, on):
+    def lag(self, on, max_its=None):
         """Keep the current preconditioner or factorization while K changes (through an E
         phase, where each evaluation has a new E): the solves become CG preconditioned by it,
         which for a factor of a nearby K converges in a few iterations instead of a new
         factorization.  Off again, the next solve rebuilds it for the current K."""
         ksp = self.ksp
+        if max_its is not None:
+            self.lag_max_its = max_its
         if on and self._lagging is None:
             self._lagging = (ksp.getType(), ksp.getInitialGuessNonzero())
             if ksp.getType() == PETSc.KSP.Type.PREONLY:
@@ -100,9 +123,59 @@ class ElasticSolver:
             ksp.setType(kind)
             ksp.setInitialGuessNonzero(guess)
 
+    def _rebuild_if_needed(self, coefficients):
+        """Through a lagged phase: refactor when the factor of an earlier K would need more
+        than lag_max_its CG iterations for the current one (see rebuild_pays).  Only for a
+        factorization: an iterative preconditioner is kept."""
+        if self.ksp.getPC().getType() not in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU):
+            return
+        if self._built_for_equals(coefficients):
+            return
+        if rebuild_pays(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
+            pc = self.ksp.getPC()
+            pc.setReusePreconditioner(False)
+            self._set_up(coefficients)
+            pc.setReusePreconditioner(True)
+
+    def _built_for_equals(self, coefficients):
+        b = self._built_for
+        return b is not None and len(b) == len(coefficients) and np.array_equal(b, coefficients)
+
+    def _set_up(self, coefficients):
+        t0 = time.perf_counter()
+        self.ksp.setUp()  # the first time; later it returns at once and leaves the PC alone
+        self.ksp.getPC().setUp()  # which rebuilds when K changed (unless reuse is set)
+        self.setup_seconds += time.perf_counter() - t0
+        self._built_for = coefficients.copy()
+        self.rebuilds += 1
+
     def destroy(self):
         self.ksp.destroy()
         self.nullspace.destroy()
+
+
+def rebuild_pays(built_for, coefficients, rtol, max_its):
+    """Whether to refactor K(coefficients) rather than precondition CG with the factor of
+    K(built_for): when CG would need more than max_its iterations.
+
+    For K = sum_r E_r K_r with every K_r semi-definite, the eigenvalues of
+    K(E_old)^-1 K(E_new) lie between the smallest and the largest E_new,r / E_old,r (a
+    Rayleigh quotient is a weighted mean of them; the rows of fixed dofs keep ratio 1), which
+    bounds the iterations.  The rule depends on E only, never on timings, so that a run is
+    reproducible.  Without a factor yet, or coefficients of another length, it rebuilds."""
+    if built_for is None or len(built_for) != len(coefficients):
+        return True
+    ratio = np.append(np.asarray(coefficients) / np.asarray(built_for), 1.0)
+    return cg_iterations(ratio.max() / ratio.min(), rtol) > max_its
+
+
+def cg_iterations(kappa, rtol):
+    """CG iterations to reduce the error by rtol on an operator of condition number kappa
+    (the classical bound 2 ((sqrt(kappa) - 1) / (sqrt(kappa) + 1))^k <= rtol)."""
+    if kappa <= 1.0 + 1e-12:
+        return 1
+    q = (math.sqrt(kappa) - 1.0) / (math.sqrt(kappa) + 1.0)
+    return max(1, math.ceil(math.log(rtol / 2.0) / math.log(q)))
 
 
 def _injected_fault(n, rank):

@@ -118,6 +118,7 @@ class Stiffness:
             self.mat.setOption(getattr(PETSc.Mat.Option, opt), True)
         self.E = None
         self._col_scatter = None
+        self._product_rows = self._product_cols = None
 
     # ---------------------------------------------------------------- set-up helpers
     def _exchange(self, gl, rid, lam, mu):
@@ -208,15 +209,21 @@ class Stiffness:
         sc.scatter(vec, self._col_vec, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
         return self._col_vec.getArray(readonly=True).reshape(-1, 3)
 
-    def region_products(self, lam, u):
-        """[lam^T K_r u for every region r]: the derivatives of lam^T K(E) u (collective)."""
+    def region_products(self, lam, u, regions=None):
+        """[lam^T K_r u for r in regions (default all)]: the derivatives of lam^T K(E) u
+        (collective).  Only the estimated regions are asked for: the tissue, the largest, is not."""
+        regions = range(self.nreg) if regions is None else regions
+        self._columns()
+        if self._product_rows is None:
+            # the gathers of every block position's row and column, made once
+            self._product_rows = [self.block_row[pos] for pos in self.region_pos]
+            self._product_cols = [self._col_of_pos[pos] for pos in self.region_pos]
         uc = self.column_values(u)
         la = lam.getArray(readonly=True).reshape(-1, 3)
-        out = np.zeros(self.nreg)
-        for r in range(self.nreg):
-            pos = self.region_pos[r]
-            V = self.region_vals[r].reshape(-1, 3, 3)
-            out[r] = np.einsum("bi,bij,bj->", la[self.block_row[pos]], V, uc[self._col_of_pos[pos]])
+        out = np.zeros(len(regions))
+        for k, r in enumerate(regions):
+            Vu = np.einsum("bij,bj->bi", self.region_vals[r].reshape(-1, 3, 3), uc[self._product_cols[r]])
+            out[k] = np.einsum("bi,bi->", la[self._product_rows[r]], Vu)
         return self.lm.comm.allreduce(out)
 
     def region_apply(self, r, u, out):

@@ -1,7 +1,7 @@
 """Gradient benchmark: one objective+gradient evaluation in units of one forward solve, and the
 adjoint gradient against the seed's Jacobian-column gradient (one solve per parameter).
 
-python -m taoreg.bench gradient [-bench_gradient_h 3.5,2.1] [-bench_gradient_solvers default,gamg]
+python -m taoreg.bench gradient [-bench_gradient_h 3.5,2.1] [-bench_gradient_solvers default,direct,gamg]
     [-bench_jacobian_budget 120]
 A Jacobian gradient that would take longer than -bench_jacobian_budget seconds is
 extrapolated from the measured time of one solve (and marked so).
@@ -27,12 +27,15 @@ def case(h, counts, jacobian_max, solver="default"):
     import petsc4py
 
     petsc4py.init(sys.argv[:1])
-    if solver == "gamg":
+    chosen = {"gamg": dict(ksp_type="cg", pc_type="gamg"),
+              # a factorization also above the default's -taoreg_direct_max_tets
+              "direct": dict(ksp_type="preonly", pc_type="cholesky", pc_factor_mat_solver_type="cholmod")}
+    if solver in chosen:
         from petsc4py import PETSc
 
-        for k, v in (("elast_ksp_type", "cg"), ("elast_pc_type", "gamg"), ("prescribed_ksp_type", "cg"),
-                     ("prescribed_pc_type", "gamg")):
-            PETSc.Options().setValue(k, v)
+        for prefix in ("elast_", "prescribed_"):
+            for k, v in chosen[solver].items():
+                PETSc.Options().setValue(prefix + k, v)
     from .. import phantom as P
     from .. import surfaces
     from ..inverse import RegistrationProblem

@@ -1,8 +1,9 @@
 """Registration benchmark: the demo phantom registered end to end (meshing included) with
-several solver configurations, on 1 and 2 ranks, beside SimpleITK's B-spline and Demons on
-the same images; and the time per optimizer iteration against the mesh size.
+the default solver at several mesh sizes, and with the other solver configurations, on 1 and
+2 ranks, at the last size; beside SimpleITK's B-spline and Demons on the same images.
 
-python -m taoreg.bench registration [-bench_registration_mesh_size 2.8] [-bench_registration_cycles 10]
+python -m taoreg.bench registration [-bench_registration_mesh_sizes 4,2.8] [-bench_registration_cycles 10]
+    [-bench_registration_configs all|NAME;NAME]
 """
 import json
 import os
@@ -12,13 +13,14 @@ import time
 
 from . import table
 
+DEFAULT = "default: factor, lagged through E phases"
 CONFIGS = {
     # name: (ranks, extra options)
-    "direct (default)": (1, []),
-    "direct, lagged factor in E phases": (1, ["-taoreg_lag_pc"]),
-    "CG+GAMG, warm start": (1, ["-options_file", "options/gamg.opts"]),
-    "CG+GAMG, lagged in E phases": (1, ["-options_file", "options/gamg.opts", "-taoreg_lag_pc"]),
-    "direct (MUMPS), 2 ranks": (2, []),
+    DEFAULT: (1, []),
+    "factor, refactored at every E": (1, ["-taoreg_lag_pc", "0"]),
+    "CG+GAMG, kept through E phases": (1, ["-options_file", "options/gamg.opts"]),
+    "CG+GAMG, rebuilt at every E": (1, ["-options_file", "options/gamg.opts", "-taoreg_lag_pc", "0"]),
+    "default on 2 ranks (MUMPS)": (2, []),
 }
 
 
@@ -64,26 +66,28 @@ def landmark_error(out, folder):
 
 
 def main(opts):
-    mesh_size = float(opts.getString("registration_mesh_size", "2.8"))
+    sizes = [float(h) for h in opts.getString("registration_mesh_sizes", "4,2.8").split(",")]
     cycles = int(opts.getString("registration_cycles", "10"))
-    names = [n for n in CONFIGS if opts.getString("registration_configs", "all") in ("all",) or
-             n in opts.getString("registration_configs", "").split(";")]
+    chosen = opts.getString("registration_configs", "all")
+    names = [n for n in CONFIGS if chosen == "all" or n in chosen.split(";")]
     folder = "out/bench/phantom"
     ensure_phantom(folder)
+    runs = [(DEFAULT, h) for h in sizes[:-1]] + [(n, sizes[-1]) for n in names]
     rows, split = [], []
-    for name in names:
+    for name, mesh_size in runs:
         ranks, extra = CONFIGS[name]
-        print(f"registration: {name} ...", file=sys.stderr, flush=True)
+        print(f"registration: {name}, mesh size {mesh_size:g} ...", file=sys.stderr, flush=True)
         out = f"out/bench/registration/{len(rows)}"
         s = run_taoreg(folder, out, mesh_size, cycles, ranks, extra)
-        t = s["timing"]
+        t, sv = s["timing"], s["solver"]
         rms = max(s["surface_rms_mm"].values())
-        rows.append([name, s["ranks"], f"{s['mesh_quality']['tetrahedra']:,}", f"{s['wall_s']:.1f}",
-                     f"{s['time_s']:.1f}", s["iterations"], f"{s['forward_solves']}+{s['adjoint_solves']}",
-                     f"{rms:.3f}", f"{landmark_error(out, folder):.3f}",
+        rows.append([name, s["ranks"], f"{mesh_size:g}", f"{s['mesh_quality']['tetrahedra']:,}",
+                     f"{s['wall_s']:.1f}", s["iterations"], f"{s['forward_solves']}+{s['adjoint_solves']}",
+                     sv["setups"], sv["iterations"], f"{rms:.3f}", f"{landmark_error(out, folder):.3f}",
                      f"{s['peak_rss_mb']:.0f}"])
-        split.append([name, f"{t['input_and_meshing_s']:.1f}", f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}",
-                      f"{t['optimization_s']:.1f}", f"{t['output_s']:.1f}"])
+        split.append([name, f"{s['mesh_quality']['tetrahedra']:,}", f"{t['input_and_meshing_s']:.1f}",
+                      f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}", f"{t['optimization_s']:.1f}",
+                      f"{sv['setup_s']:.1f}", f"{sv['solve_s']:.1f}", f"{t['output_s']:.1f}"])
     base = []
     from .. import baselines
     from ..compare import evaluate, load_case
@@ -98,13 +102,14 @@ def main(opts):
         m = evaluate(field, case)
         base.append([method, f"{seconds:.1f}", f"{sum(m['landmark_errors_mm']) / len(m['landmark_errors_mm']):.3f}",
                      f"{m['dice_3']:.3f}"])
-    out = [f"### Registration of the demo phantom (meshing included; -taoreg_mesh_size {mesh_size:g}, "
+    out = [f"### Registration of the demo phantom (wall time of the whole command, meshing included; "
            f"{cycles} cycles)", "",
-           table(["configuration", "ranks", "tets", "wall (s)", "taoreg time_s", "iterations",
-                  "forward+adjoint solves", "worst organ RMS (mm)", "mean landmark error (mm)",
-                  "peak RSS, all ranks (MB)"], rows), "",
-           "Time split (s):", "",
-           table(["configuration", "images + meshing", "distance maps", "set-up", "optimization", "output"], split),
+           table(["configuration", "ranks", "-taoreg_mesh_size", "tets", "wall (s)", "iterations",
+                  "forward+adjoint solves", "factorizations / PC set-ups", "CG iterations",
+                  "worst organ RMS (mm)", "mean landmark error (mm)", "peak RSS, all ranks (MB)"], rows), "",
+           "Time split (s); the solver's set-ups and solves are part of the optimization:", "",
+           table(["configuration", "tets", "images + meshing", "distance maps", "set-up", "optimization",
+                  "of which set-ups", "of which solves", "output"], split),
            "", "The same images with the intensity-based baselines (same run):", "",
            table(["method", "time (s)", "mean landmark error (mm)", "Dice bladder"], base)]
     return "\n".join(out)
