@@ -293,9 +293,13 @@ class AppOptions:
                 raise InputError(f"unknown option -{self.prefix}{printable(name)}{hint}; -help lists the options")
 
     def check_used(self):
-        """Refuse options that were given but that this run never read (they would do nothing)."""
+        """Refuse options that were given but that this run never read (they would do nothing).
+
+        Collective: an option counts as read when any rank read it (rank 0 alone reads the
+        input options), so that every rank comes to the same verdict."""
+        read = set().union(*PETSc.COMM_WORLD.tompi4py().allgather(set(self.read)))
         for name in self.given_names():
-            if name in self.table and name not in self.read:
+            if name in self.table and name not in read:
                 where = ""
                 if self.mode_option in self.table:
                     mode = self.db.getString(self.prefix + self.mode_option, self.table[self.mode_option].default)

@@ -65,3 +65,19 @@ def test_help_table_has_every_option_with_default_and_help():
     for opt in OPTIONS.values():
         assert "-taoreg_" + opt.name in text
         assert opt.help and opt.help in text
+
+
+@pytest.mark.mpi
+def test_unread_options_are_judged_alike_on_every_rank(db):
+    """Rank 0 alone reads the input options: one read there counts on every rank (otherwise
+    the other ranks would stop with an error while rank 0 goes on, and the run would hang)."""
+    db.setValue("taoreg_pressure", "2:1")
+    db.setValue("taoreg_margin", "5")
+    o = AppOptions(db)
+    if PETSc.COMM_WORLD.getRank() == 0:
+        o["pressure"]
+    with pytest.raises(InputError, match="-taoreg_margin was given but is not used") as e:
+        o.check_used()  # collective: raises on every rank
+    assert e.value.collective
+    o["margin"]
+    o.check_used()

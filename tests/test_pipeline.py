@@ -86,6 +86,25 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     assert s2["objective"] == pytest.approx(s["objective"], rel=1e-6)
 
 
+def test_label_images_one_and_two_ranks(phantom, tmp_path):
+    """The whole chain from label images on 2 ranks (rank 0 alone reads the inputs) gives
+    what 1 rank gives, to solver tolerance."""
+    args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
+            "-taoreg_alternate_cycles", "2", "-taoreg_report", "0"]
+    r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
+    assert r1.returncode == 0, r1.stderr[-2000:]
+    r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
+    assert s2["ranks"] == 2
+    assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
+    for k in s1["E"]:
+        assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
+    a, _ = read_landmarks(str(tmp_path / "one" / "landmarks.csv"))
+    b, _ = read_landmarks(str(tmp_path / "two" / "landmarks.csv"))
+    assert np.abs(a - b).max() < 1e-3  # mm
+
+
 def test_bad_image_inputs(phantom, tmp_path):
     b = base(phantom, tmp_path / "x")
     r = run_taoreg(b + ["-taoreg_organs", "2,7"])

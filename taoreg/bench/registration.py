@@ -1,6 +1,6 @@
 """Registration benchmark: the demo phantom registered end to end (meshing included) with
 the default solver at several mesh sizes, and with the other solver configurations, on 1 and
-2 ranks, at the last size; beside SimpleITK's B-spline and Demons on the same images.
+2 ranks, at the first size; beside SimpleITK's B-spline and Demons on the same images.
 
 python -m taoreg.bench registration [-bench_registration_mesh_sizes 4,2.8] [-bench_registration_cycles 10]
     [-bench_registration_configs all|NAME;NAME]
@@ -24,6 +24,9 @@ CONFIGS = {
 }
 
 
+TIMEOUT_S = 1800  # one configuration that fails or hangs is reported, the others still run
+
+
 def ensure_phantom(folder):
     if not os.path.exists(os.path.join(folder, "truth.json")):
         r = subprocess.run([sys.executable, "-m", "taoreg.phantom", "-options_file", "options/phantom.opts",
@@ -45,22 +48,28 @@ def run_taoreg(folder, out, mesh_size, cycles, ranks, extra):
         cmd = ["mpirun", "--oversubscribe", "-n", str(ranks), *cmd]
         env["OMP_NUM_THREADS"] = "1"  # one core per rank
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return dict(failed=f"no result within {TIMEOUT_S} s")
     wall = time.perf_counter() - t0
     if r.returncode:
-        raise RuntimeError(f"{' '.join(cmd)}\n{r.stderr[-3000:]}")
+        lines = r.stderr.strip().splitlines() or [f"exit status {r.returncode}"]
+        return dict(failed=lines[-1][:200])
     with open(os.path.join(out, "summary.json")) as fh:
         s = json.load(fh)
     s["wall_s"] = wall
     return s
 
 
-def landmark_error(out, folder):
+def landmark_error(moved, folder):
+    """Mean distance (mm) of the landmarks in the file `moved` (a run's landmarks.csv, or the
+    moving landmarks themselves for the identity) to their true positions."""
     import numpy as np
 
     from ..images import read_landmarks
 
-    a, _ = read_landmarks(os.path.join(out, "landmarks.csv"))
+    a, _ = read_landmarks(moved)
     b, _ = read_landmarks(os.path.join(folder, "landmarks_reference.csv"))
     return float(np.linalg.norm(a - b, axis=1).mean())
 
@@ -72,18 +81,23 @@ def main(opts):
     names = [n for n in CONFIGS if chosen == "all" or n in chosen.split(";")]
     folder = "out/bench/phantom"
     ensure_phantom(folder)
-    runs = [(DEFAULT, h) for h in sizes[:-1]] + [(n, sizes[-1]) for n in names]
+    # the default at every size; the other configurations at the first (the demo's) size
+    runs = [(DEFAULT, h) for h in sizes] + [(n, sizes[0]) for n in names if n != DEFAULT]
     rows, split = [], []
     for name, mesh_size in runs:
         ranks, extra = CONFIGS[name]
         print(f"registration: {name}, mesh size {mesh_size:g} ...", file=sys.stderr, flush=True)
         out = f"out/bench/registration/{len(rows)}"
         s = run_taoreg(folder, out, mesh_size, cycles, ranks, extra)
+        if "failed" in s:
+            rows.append([name, ranks, f"{mesh_size:g}", f"failed: {s['failed']}"] + [""] * 8)
+            continue
         t, sv = s["timing"], s["solver"]
         rms = max(s["surface_rms_mm"].values())
+        moved = landmark_error(os.path.join(out, "landmarks.csv"), folder)
         rows.append([name, s["ranks"], f"{mesh_size:g}", f"{s['mesh_quality']['tetrahedra']:,}",
                      f"{s['wall_s']:.1f}", s["iterations"], f"{s['forward_solves']}+{s['adjoint_solves']}",
-                     sv["setups"], sv["iterations"], f"{rms:.3f}", f"{landmark_error(out, folder):.3f}",
+                     sv["setups"], sv["iterations"], f"{rms:.3f}", f"{moved:.3f}",
                      f"{s['peak_rss_mb']:.0f}"])
         split.append([name, f"{s['mesh_quality']['tetrahedra']:,}", f"{t['input_and_meshing_s']:.1f}",
                       f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}", f"{t['optimization_s']:.1f}",
@@ -110,6 +124,8 @@ def main(opts):
            "Time split (s); the solver's set-ups and solves are part of the optimization:", "",
            table(["configuration", "tets", "images + meshing", "distance maps", "set-up", "optimization",
                   "of which set-ups", "of which solves", "output"], split),
-           "", "The same images with the intensity-based baselines (same run):", "",
+           "", "The same images with the intensity-based baselines (same run; their time is the "
+           "registration alone, without reading the images). The identity's mean landmark error is "
+           f"{landmark_error(os.path.join(folder, 'landmarks_moving.csv'), folder):.3f} mm.", "",
            table(["method", "time (s)", "mean landmark error (mm)", "Dice bladder"], base)]
     return "\n".join(out)
