@@ -3,8 +3,10 @@
 Default CG + GAMG with the six rigid-body modes as near-null space, to a tight relative
 tolerance (gradients are checked against finite differences, which needs accurate
 solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_type,
--elast_pc_type; options/direct.opts selects a Cholesky factorization.  The
-preconditioner or factorization is rebuilt only when K changes, i.e. when E changes.
+-elast_pc_type; options/direct.opts selects a Cholesky factorization (the forward
+model's default up to -taoreg_direct_max_tets).  The preconditioner or factorization is
+rebuilt only when K changes, i.e. when E changes, and through a lagged phase (lag) only when
+the old one would need more than lag_max_its CG iterations.
 """
 import math
 import os
@@ -18,8 +20,9 @@ from .errors import SolverError, TaoregError
 DEFAULT_RTOL = 1e-10
 # A lagged factor is kept while CG needs at most this many iterations with it.  Each E is
 # solved twice (forward, adjoint), and on the 95k-tetrahedron phantom one refactorization
-# costs about 30 CG iterations with an old factor (1.3 s against 0.045 s): past ~15
-# iterations a new factor is cheaper.  -taoreg_lag_max_its changes it.
+# costs about 30 CG iterations with an old factor (1.4 s against 0.05 s): past ~15
+# iterations a new factor is cheaper.  Limits of 8, 15 and 30 gave 92, 80 and 104 s of
+# optimization there.  -taoreg_lag_max_its changes it.
 LAG_MAX_ITS = 15
 
 
@@ -73,7 +76,7 @@ class ElasticSolver:
         """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options.
 
         coefficients: the E of K = sum_r E_r K_r, which lets a lagged factorization decide
-        whether a new one is cheaper than the CG iterations the old one would need."""
+        whether it still serves (refactor_needed)."""
         self.attempts += 1
         _injected_fault(self.attempts, self.ksp.getComm().getRank())
         lagged = self._lagging is not None
@@ -125,13 +128,13 @@ class ElasticSolver:
 
     def _rebuild_if_needed(self, coefficients):
         """Through a lagged phase: refactor when the factor of an earlier K would need more
-        than lag_max_its CG iterations for the current one (see rebuild_pays).  Only for a
+        than lag_max_its CG iterations for the current one (see refactor_needed).  Only for a
         factorization: an iterative preconditioner is kept."""
         if self.ksp.getPC().getType() not in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU):
             return
         if self._built_for_equals(coefficients):
             return
-        if rebuild_pays(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
+        if refactor_needed(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
             pc = self.ksp.getPC()
             pc.setReusePreconditioner(False)
             self._set_up(coefficients)
@@ -154,7 +157,7 @@ class ElasticSolver:
         self.nullspace.destroy()
 
 
-def rebuild_pays(built_for, coefficients, rtol, max_its):
+def refactor_needed(built_for, coefficients, rtol, max_its):
     """Whether to refactor K(coefficients) rather than precondition CG with the factor of
     K(built_for): when CG would need more than max_its iterations.
 

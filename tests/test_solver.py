@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from meshes import cube_with_organ, model, on_rank0
-from taoreg.solver import cg_iterations, rebuild_pays
+from taoreg.solver import cg_iterations, refactor_needed
 
 pytestmark = pytest.mark.mpi
 
@@ -16,17 +16,17 @@ def test_cg_iterations_bound():
     assert ks == sorted(ks) and ks[0] < ks[-1]
 
 
-def test_rebuild_pays():
+def test_refactor_needed():
     # no factor yet, or a K of another shape: rebuild
-    assert rebuild_pays(None, [1.0, 2.0], 1e-10, 15)
-    assert rebuild_pays([1.0, 2.0], [1.0, 2.0, 3.0], 1e-10, 15)
+    assert refactor_needed(None, [1.0, 2.0], 1e-10, 15)
+    assert refactor_needed([1.0, 2.0], [1.0, 2.0, 3.0], 1e-10, 15)
     # a 1% change needs 5 iterations: keep the factor
-    assert not rebuild_pays([1.0, 2.0], [1.0, 2.02], 1e-10, 15)
+    assert not refactor_needed([1.0, 2.0], [1.0, 2.02], 1e-10, 15)
     # a 10x change needs 37: rebuild
-    assert rebuild_pays([1.0, 2.0], [1.0, 20.0], 1e-10, 15)
-    assert not rebuild_pays([1.0, 2.0], [1.0, 20.0], 1e-10, 40)
+    assert refactor_needed([1.0, 2.0], [1.0, 20.0], 1e-10, 15)
+    assert not refactor_needed([1.0, 2.0], [1.0, 20.0], 1e-10, 40)
     # all E scaled alike still changes K against the fixed rows (ratio 1)
-    assert rebuild_pays([1.0, 2.0], [10.0, 20.0], 1e-10, 15)
+    assert refactor_needed([1.0, 2.0], [10.0, 20.0], 1e-10, 15)
 
 
 def _model_and_rhs(comm):
