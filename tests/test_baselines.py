@@ -9,11 +9,10 @@ import pytest
 import SimpleITK as sitk
 from scipy.spatial.transform import Rotation
 
+from grids import grid, image, voxel_points
 from taoreg import baselines, metrics
 from taoreg.errors import InputError
 
-SIZE = (48, 48, 24)
-SPACING = (1.0, 1.0, 2.0)
 ROTATED = Rotation.from_euler("zyx", [25.0, 10.0, -15.0], degrees=True).as_matrix()
 CENTER, RADII = np.array([-3.0, 2.0, 0.0]), np.array([12.0, 9.0, 10.0])  # the ellipsoid
 BOX_CENTER, BOX_HALF = np.array([12.0, -11.0, 6.0]), np.array([5.0, 5.0, 7.0])
@@ -21,28 +20,6 @@ BOX_CENTER, BOX_HALF = np.array([12.0, -11.0, 6.0]), np.array([5.0, 5.0, 7.0])
 BUMP = 3.0 * np.array([1.0, -0.6, 0.4]) / np.linalg.norm([1.0, -0.6, 0.4])
 BUMP_SD = 12.0
 BACKGROUND = 50.0
-
-
-def grid(direction=np.eye(3)):
-    img = sitk.Image(SIZE, sitk.sitkFloat32)
-    img.SetSpacing(SPACING)
-    R = np.asarray(direction, dtype=float)
-    img.SetOrigin(tuple(-R @ ((np.array(SIZE) - 1) / 2 * np.array(SPACING))))
-    img.SetDirection(tuple(R.ravel()))
-    return img
-
-
-def voxel_points(img):
-    R = np.asarray(img.GetDirection()).reshape(3, 3)
-    k, j, i = np.meshgrid(*[np.arange(n) for n in img.GetSize()[::-1]], indexing="ij")
-    idx = np.stack([i, j, k], -1).astype(float)
-    return np.asarray(img.GetOrigin()) + (idx * img.GetSpacing()) @ R.T
-
-
-def image(array, like, vector=False):
-    out = sitk.GetImageFromArray(array, isVector=vector)
-    out.CopyInformation(like)
-    return out
 
 
 def anatomy(x):

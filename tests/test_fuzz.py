@@ -207,6 +207,11 @@ def mesh_names(path):
     return [name, name[:-5] + ".h5"] if name.endswith(".xdmf") else [name]
 
 
+def forward_run(path):
+    """A forward run on the mesh at path: its arguments, the names its error may give, the mode."""
+    return forward(path), mesh_names(path), "forward"
+
+
 def mesh_from_arrays(folder, name, edit):
     """The valid box's arrays, changed by edit(points, tets, regions) -> (points, tets, regions)."""
     b = box()
@@ -217,14 +222,14 @@ def mesh_from_arrays(folder, name, edit):
 @case("mesh", 11)
 def vtu_truncated(ws, d, rng):
     path = mesh_case(d, ".vtu", lambda b: truncate(b, rng, 1))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 12)
 def msh_truncated(ws, d, rng):
     # inside the $Elements section: nodes complete, elements cut short
     path = mesh_case(d, ".msh", lambda b: truncate(b, rng, b.index(b"$Elements") + 12, len(b) - 14))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 13)
@@ -233,31 +238,31 @@ def xdmf_h5_truncated(ws, d, rng):
     h5 = path[:-5] + ".h5"
     data = open(h5, "rb").read()
     open(h5, "wb").write(truncate(data, rng, 512))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 14)
 def vtu_flipped(ws, d, rng):
     path = mesh_case(d, ".vtu", lambda b: flip(b, rng, 4))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 15, 108)
 def msh_flipped(ws, d, rng):
     path = mesh_case(d, ".msh", lambda b: flip(b, rng, 6))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 16)
 def msh_zeros(ws, d, rng):
     path = mesh_case(d, ".msh", lambda b: bytes(len(b)))
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 17, must_fail=True)
 def vtu_empty(ws, d, rng):
     path = mesh_case(d, ".vtu", lambda b: b"")
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 18, must_fail=True)
@@ -266,7 +271,7 @@ def vtu_nan_coordinates(ws, d, rng):
         p[rng.integers(len(p)), rng.integers(3)] = np.nan
         return p, t, r
     path = mesh_from_arrays(d, "nan.vtu", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 19, must_fail=True)
@@ -275,7 +280,7 @@ def msh_inf_coordinates(ws, d, rng):
         p[rng.integers(len(p)), rng.integers(3)] = -np.inf
         return p, t, r
     path = mesh_from_arrays(d, "inf.msh", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 20, must_fail=True)
@@ -285,7 +290,7 @@ def xdmf_degenerate_tet(ws, d, rng):
         t[i, 3] = t[i, 2]  # a repeated node: zero volume
         return p, t, r
     path = mesh_from_arrays(d, "flat.xdmf", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 21, must_fail=True)
@@ -294,7 +299,7 @@ def msh_node_out_of_range(ws, d, rng):
         t[rng.integers(len(t)), rng.integers(4)] = 999  # there are 64 nodes
         return p, t, r
     path = mesh_from_arrays(d, "range.msh", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 22, must_fail=True)
@@ -304,7 +309,7 @@ def vtu_negative_node_index(ws, d, rng):
         t[rng.integers(len(t)), rng.integers(4)] = -1
         return p, t, r
     path = mesh_from_arrays(d, "negative.vtu", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 23, must_fail=True)
@@ -315,7 +320,7 @@ def vtu_fractional_regions(ws, d, rng):
         r[rng.integers(len(r))] = 1.5
         return p, t, r
     path = mesh_from_arrays(d, "float.vtu", edit)
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 @case("mesh", 24, must_fail=True)
@@ -323,7 +328,7 @@ def xdmf_missing_h5(ws, d, rng):
     # the heavy-data file of an .xdmf left behind when the mesh was copied
     path = valid_mesh(d, "alone.xdmf")
     os.remove(path[:-5] + ".h5")
-    return forward(path), mesh_names(path), "forward"
+    return forward_run(path)
 
 
 # Label images.  A segmentation exported by another program may be truncated, have a header

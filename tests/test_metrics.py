@@ -10,39 +10,14 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from grids import SIZE, SPACING, grid, image, voxel_points
 from taoreg import metrics
 from taoreg.errors import InputError
 
-SIZE = (48, 48, 24)
-SPACING = (1.0, 1.0, 2.0)
 ROTATED = Rotation.from_euler("zyx", [30.0, -20.0, 10.0], degrees=True).as_matrix()
 # the affine map y -> y + A y + B (A its displacement gradient)
 A = np.array([[0.10, 0.05, -0.02], [0.03, -0.08, 0.04], [0.02, 0.01, 0.15]])
 B = np.array([1.5, -2.0, 0.5])
-
-
-def grid(direction=np.eye(3)):
-    """A float image of SIZE voxels, centred at the origin, with the given direction."""
-    img = sitk.Image(SIZE, sitk.sitkFloat32)
-    img.SetSpacing(SPACING)
-    R = np.asarray(direction, dtype=float)
-    img.SetOrigin(tuple(-R @ ((np.array(SIZE) - 1) / 2 * np.array(SPACING))))
-    img.SetDirection(tuple(R.ravel()))
-    return img
-
-
-def voxel_points(img):
-    """Physical coordinates of every voxel: (nz, ny, nx, 3), GetArrayFromImage's order."""
-    R = np.asarray(img.GetDirection()).reshape(3, 3)
-    k, j, i = np.meshgrid(*[np.arange(n) for n in img.GetSize()[::-1]], indexing="ij")
-    idx = np.stack([i, j, k], -1).astype(float)
-    return np.asarray(img.GetOrigin()) + (idx * img.GetSpacing()) @ R.T
-
-
-def image(array, like, vector=False):
-    out = sitk.GetImageFromArray(array, isVector=vector)
-    out.CopyInformation(like)
-    return out
 
 
 def affine_field(ref, a=A, b=B):

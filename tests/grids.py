@@ -1,0 +1,30 @@
+"""Small SimpleITK grids built in code for the tests (as meshes.py builds meshes)."""
+import numpy as np
+import SimpleITK as sitk
+
+from taoreg.images import voxel_centres
+
+SIZE = (48, 48, 24)
+SPACING = (1.0, 1.0, 2.0)
+
+
+def grid(direction=np.eye(3), size=SIZE, spacing=SPACING):
+    """A float image of `size` voxels, centred at the origin, with the given direction."""
+    img = sitk.Image(size, sitk.sitkFloat32)
+    img.SetSpacing(spacing)
+    R = np.asarray(direction, dtype=float)
+    img.SetOrigin(tuple(-R @ ((np.array(size) - 1) / 2 * np.array(spacing))))
+    img.SetDirection(tuple(R.ravel()))
+    return img
+
+
+def voxel_points(img):
+    """Physical coordinates of every voxel: (nz, ny, nx, 3), GetArrayFromImage's order."""
+    return voxel_centres(img).reshape(*img.GetSize()[::-1], 3)
+
+
+def image(array, like, vector=False):
+    """An image of `array` ([z, y, x] or [z, y, x, 3]) on the grid of `like`."""
+    out = sitk.GetImageFromArray(array, isVector=vector)
+    out.CopyInformation(like)
+    return out
