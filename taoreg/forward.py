@@ -10,13 +10,8 @@ from petsc4py import PETSc
 from .distribute import distribute
 from .errors import InputError
 from .options import lookup
-from .solver import ElasticSolver
+from .solver import DIRECT_MAX_TETS, ElasticSolver
 from .stiffness import Stiffness
-
-
-# Above this many tetrahedra a Cholesky factor takes more memory and time than CG + GAMG
-# (taoreg.bench forward: at 1M tetrahedra CHOLMOD needs 11 GB and 65 s, GAMG 1.8 GB).
-DIRECT_MAX_TETS = 300000
 
 
 def region_values(labels, mapping, what, low=None, high=None, low_open=True, high_open=True):

@@ -20,6 +20,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .errors import InputError
+from .output import public_mode
 from .quiet import captured_stderr
 from .locate import TetLocator
 
@@ -339,6 +340,7 @@ def _atomic(path, ext, write):
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
         os.replace(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None

@@ -10,9 +10,8 @@ elements next to the surface.  So the vectors are first smoothed over the organ 
 (-taoreg_init_smoothing iterations of averaging with the surface neighbours; 0 keeps them).
 """
 import numpy as np
-import scipy.sparse as sp
 
-from .surfaces import organ_faces
+from .surfaces import organ_faces, vertex_adjacency
 
 
 def closest_point_field(mesh, organ_nodes, maps, smoothing):
@@ -27,10 +26,7 @@ def closest_point_field(mesh, organ_nodes, maps, smoothing):
     D[on] /= count[on, None]
     if smoothing > 0:
         faces = np.concatenate([organ_faces(mesh, label) for label in organ_nodes])
-        i = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
-        j = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
-        A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
-        A.data[:] = 1.0  # each surface edge once
+        A = vertex_adjacency(n, faces)
         degree = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
         for _ in range(smoothing):
             D[on] = 0.5 * D[on] + 0.5 * (A @ D)[on] / degree[on, None]

@@ -124,9 +124,7 @@ class RegistrationProblem:
         self.evaluations += 1
         self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())
         if self.best is None or phi < self.best[0]:
-            if self.best is not None:
-                self.best[1].destroy()
-            self.best = (phi, x.copy())
+            self.best = (phi, self.last[0])  # last's copy of x: nothing writes into it
 
     def state_at(self, x):
         """(Phi, misfit sums, E) at x, from the last evaluation if it was there."""

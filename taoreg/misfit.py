@@ -62,15 +62,3 @@ class SurfaceMisfit:
     def total_rms(self, sums=None):
         s = self.last if sums is None else sums
         return float(np.sqrt(s[:, 0].sum() / max(s[:, 1].sum(), 1e-300)))
-
-    def closest_point_vectors(self):
-        """Per owned surface node: the vector to the closest point of its reference surface(s),
-        averaged over the organs a node belongs to.  Returns (owned-node indices, vectors)."""
-        parts = [(o.local, o.dmap.closest_point_vectors(o.X)) for o in self.organs if len(o.local)]
-        if not parts:
-            return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-        idx = np.concatenate([p[0] for p in parts])
-        vec = np.concatenate([p[1] for p in parts])
-        nodes, inv = np.unique(idx, return_inverse=True)
-        total = np.stack([np.bincount(inv, vec[:, k], minlength=len(nodes)) for k in range(3)], axis=1)
-        return nodes, total / np.bincount(inv, minlength=len(nodes))[:, None]

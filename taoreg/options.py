@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from petsc4py import PETSc
 
 from .errors import InputError as _InputError
-from .solver import LAG_MAX_ITS
+from .solver import DIRECT_MAX_TETS, LAG_MAX_ITS
 
 
 def InputError(message):  # noqa: N802 - every rank parses the same options: collective
@@ -53,7 +53,7 @@ def _table():
     add(m, "partition", "choice", "petsc", "how nodes are split over ranks: PETSc MatPartitioning "
         "(-part_mat_partitioning_type) or recursive coordinate bisection", ("petsc", "rcb"))
 
-    add(m, "direct_max_tets", "int", 300000, "meshes up to this size are solved by a Cholesky factorization "
+    add(m, "direct_max_tets", "int", DIRECT_MAX_TETS, "meshes up to this size are solved by a Cholesky factorization "
         "by default, larger ones by CG + GAMG (-elast_ksp_type/-elast_pc_type override both)")
 
     p = "physics"

@@ -27,11 +27,8 @@ class Staging:
         return os.path.join(self.tmp, name)
 
     def commit(self):
-        mode = 0o666 & ~_umask()  # temporary files are private; results are not
         for name in sorted(os.listdir(self.tmp)):
-            src = os.path.join(self.tmp, name)
-            os.chmod(src, mode)
-            os.replace(src, os.path.join(self.folder, name))
+            os.replace(os.path.join(self.tmp, name), os.path.join(self.folder, name))
         os.rmdir(self.tmp)
 
     def abort(self):
@@ -48,10 +45,11 @@ class Staging:
         return False
 
 
-def _umask():
+def public_mode():
+    """The mode a new file gets under the process's umask (0o644 under the usual 022)."""
     mask = os.umask(0)
     os.umask(mask)
-    return mask
+    return 0o666 & ~mask
 
 
 def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,

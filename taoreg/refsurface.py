@@ -12,7 +12,7 @@ from scipy import sparse
 
 from .errors import InputError
 from .meshing import _bounding_box, _check_labels, label_array_xyz, physical_points
-from .surfaces import Surface, make_surface
+from .surfaces import Surface, make_surface, vertex_adjacency
 
 # Taubin's lambda/mu: the pass-band frequency 1/lambda + 1/mu = 0.1 keeps the organ's shape
 # (wavelengths of ~10 edges and longer) and damps the voxel terraces.
@@ -68,15 +68,6 @@ def enclosed_volume(vertices, triangles):
     """Signed volume enclosed by a closed triangle surface (divergence theorem); > 0 if outward."""
     x = vertices[triangles]
     return float(np.einsum("ij,ij->i", x[:, 0], np.cross(x[:, 1], x[:, 2])).sum() / 6.0)
-
-
-def vertex_adjacency(n, triangles):
-    """Sparse (n, n) 0/1 matrix of the surface's edges."""
-    e = triangles[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
-    a = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                          shape=(n, n)).tocsr()
-    a.data[:] = 1.0  # each edge is in two triangles: count it once
-    return a
 
 
 def taubin_smooth(vertices, triangles, iterations, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU):

@@ -15,7 +15,7 @@ from .misfit import SurfaceMisfit
 from .optimize import Optimizer
 from .parallel import bcast_on_root, on_root, print0
 from .parameters import ParameterSpace
-from .solver import LAG_MAX_ITS
+from .solver import DIRECT_MAX_TETS, LAG_MAX_ITS
 
 
 def label_roles(mesh_labels, organs, fixed_labels, tissue_label, estimate_labels, force_labels, names):
@@ -97,7 +97,7 @@ class Config:
     init_smoothing: int = 5
     force_scale: float = 0.0
     partition: str = "petsc"
-    direct_max_tets: int = 300000
+    direct_max_tets: int = DIRECT_MAX_TETS
     lag_pc: bool = True
     lag_max_its: int = LAG_MAX_ITS
     restart: str = None

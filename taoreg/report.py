@@ -4,11 +4,10 @@ import numpy as np
 import SimpleITK as sitk
 
 
-def _slices(image, index):
-    """Axial (constant z) and sagittal (constant x) slices of a sitk image as 2-D arrays."""
-    a = sitk.GetArrayFromImage(image)  # [z, y, x]
+def _slices(array, index):
+    """Axial (constant z) and sagittal (constant x) slices of an image array [z, y, x]."""
     i, _, k = index
-    return a[k], a[:, :, i]
+    return array[k], array[:, :, i]
 
 
 def _extent(image, plane):
@@ -28,7 +27,7 @@ def write_report(path, moving_image, warped_image, reference_labels, moving_labe
     import matplotlib.pyplot as plt
 
     names = names or {}
-    ref = sitk.GetArrayFromImage(reference_labels)
+    ref = sitk.GetArrayViewFromImage(reference_labels)
     zz, yy, xx = np.nonzero(ref == prostate)
     if len(xx) == 0:
         zz, yy, xx = (np.array([s // 2]) for s in ref.shape)
@@ -37,13 +36,15 @@ def write_report(path, moving_image, warped_image, reference_labels, moving_labe
     grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 1.1])
     panels = [("before", moving_image, moving_labels), ("after", warped_image, warped_labels)]
     for col, (label, img, labels) in enumerate(panels):
+        # views, not copies: only two slices of each volume are drawn
+        img_a, labels_a = sitk.GetArrayViewFromImage(img), sitk.GetArrayViewFromImage(labels)
         for row, plane in enumerate(("axial", "sagittal")):
             ax = fig.add_subplot(grid[row, col])
             pick = 0 if plane == "axial" else 1
-            ax.imshow(_slices(img, centre)[pick], cmap="gray", vmin=-200, vmax=250, extent=_extent(img, plane),
+            ax.imshow(_slices(img_a, centre)[pick], cmap="gray", vmin=-200, vmax=250, extent=_extent(img, plane),
                       origin="upper" if plane == "axial" else "lower", aspect="equal")
-            ref_s = _slices(reference_labels, centre)[pick]
-            mov_s = _slices(labels, centre)[pick]
+            ref_s = _slices(ref, centre)[pick]
+            mov_s = _slices(labels_a, centre)[pick]
             ext = _extent(img, plane)
             origin = "upper" if plane == "axial" else "lower"
             for organ in organs:

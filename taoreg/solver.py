@@ -24,6 +24,10 @@ DEFAULT_RTOL = 1e-10
 # iterations a new factor is cheaper.  Limits of 8, 15 and 30 gave 92, 80 and 104 s of
 # optimization there.  -taoreg_lag_max_its changes it.
 LAG_MAX_ITS = 15
+# Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: at 526k
+# tetrahedra CHOLMOD needs 4.8 GB against 1.0 GB (taoreg.bench forward), though a factor is
+# still faster per registration there.
+DIRECT_MAX_TETS = 300000
 
 
 class ElasticSolver:

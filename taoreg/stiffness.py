@@ -118,7 +118,6 @@ class Stiffness:
             self.mat.setOption(getattr(PETSc.Mat.Option, opt), True)
         self.E = None
         self._col_scatter = None
-        self._product_rows = self._product_cols = None
 
     # ---------------------------------------------------------------- set-up helpers
     def _exchange(self, gl, rid, lam, mu):
@@ -200,7 +199,10 @@ class Stiffness:
             self._col_scatter = PETSc.Scatter().create(template, iset, self._col_vec, None)
             template.destroy()
             iset.destroy()
-            self._col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
+            col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
+            # per region, the row and the column of each stored block, made once
+            self._product_rows = [self.block_row[pos] for pos in self.region_pos]
+            self._product_cols = [col_of_pos[pos] for pos in self.region_pos]
         return self._col_scatter
 
     def column_values(self, vec):
@@ -213,11 +215,6 @@ class Stiffness:
         """[lam^T K_r u for r in regions (default all)]: the derivatives of lam^T K(E) u
         (collective).  Only the estimated regions are asked for: the tissue, the largest, is not."""
         regions = range(self.nreg) if regions is None else regions
-        self._columns()
-        if self._product_rows is None:
-            # the gathers of every block position's row and column, made once
-            self._product_rows = [self.block_row[pos] for pos in self.region_pos]
-            self._product_cols = [self._col_of_pos[pos] for pos in self.region_pos]
         uc = self.column_values(u)
         la = lam.getArray(readonly=True).reshape(-1, 3)
         out = np.zeros(len(regions))
@@ -229,10 +226,9 @@ class Stiffness:
     def region_apply(self, r, u, out):
         """out = K_r u (collective)."""
         uc = self.column_values(u)
-        pos = self.region_pos[r]
         V = self.region_vals[r].reshape(-1, 3, 3)
-        y = np.einsum("bij,bj->bi", V, uc[self._col_of_pos[pos]])
-        rows = self.block_row[pos]
+        y = np.einsum("bij,bj->bi", V, uc[self._product_cols[r]])
+        rows = self._product_rows[r]
         o = out.getArray().reshape(-1, 3)
         for i in range(3):
             o[:, i] = np.bincount(rows, y[:, i], minlength=len(o))

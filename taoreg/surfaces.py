@@ -8,6 +8,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from .errors import InputError
 from .mesh import boundary_faces, face_area_normals
@@ -22,6 +23,15 @@ class Surface:
     @property
     def area(self):
         return float(np.linalg.norm(face_area_normals(self.vertices, self.triangles), axis=1).sum())
+
+
+def vertex_adjacency(n, triangles):
+    """Sparse (n, n) 0/1 matrix of the surface's edges."""
+    e = triangles[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
+    a = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                          shape=(n, n)).tocsr()
+    a.data[:] = 1.0  # each edge is in two triangles: count it once
+    return a
 
 
 def organ_faces(mesh, label):

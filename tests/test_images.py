@@ -382,3 +382,18 @@ def test_read_landmarks_missing_or_binary(tmp_path):
     (tmp_path / "bin.csv").write_bytes(bytes([0xFF, 0xFE, 0x00, 0x81]) * 10)
     with pytest.raises(InputError, match="bin.csv is not a text CSV file"):
         read_landmarks(str(tmp_path / "bin.csv"))
+
+
+def test_written_files_are_not_private(tmp_path):
+    """Results go through a private temporary file; once in place they have the mode any new
+    file gets under the umask, so that colleagues and PACS exporters can read them."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        write_landmarks(str(tmp_path / "p.csv"), np.zeros((2, 3)))
+        write_image(sitk.Image(4, 4, 4, sitk.sitkUInt8), str(tmp_path / "i.nii.gz"))
+    finally:
+        os.umask(old)
+    for name in ("p.csv", "i.nii.gz"):
+        assert os.stat(tmp_path / name).st_mode & 0o777 == 0o644, name
