@@ -25,6 +25,13 @@ from .quiet import captured_stderr, last_line
 # slivers it finds (in the tests the smallest dihedral angle left is above 6 degrees).
 SLIVER_DEGREES = 5.0
 
+# CGAL's exuder works until every tetrahedron's smallest dihedral angle is above this
+# bound (degrees).  Without a bound (0) it goes on improving every vertex's star as long
+# as it can: on the 95k-tetrahedron phantom that took 9.5 s of 10.3 s of meshing, against
+# 0.9 s with the bound 30, for the same smallest angle (5.07 degrees), no slivers and a
+# mean radius ratio of 0.790 both ways.
+EXUDE_BOUND = 30.0
+
 # Components of the mesh (connected through shared faces) with fewer tetrahedra than this
 # fraction of the largest are debris of the meshing (e.g. a voxel island the mesher only
 # partly resolved): they would float free and make K singular, so they are dropped.
@@ -33,7 +40,7 @@ TINY_COMPONENT = 0.01
 
 def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=5.0,
                      facet_distance_mm=None, seed=0, min_facet_angle=25.0,
-                     max_radius_edge_ratio=3.0, extra_labels=()):
+                     max_radius_edge_ratio=3.0, extra_labels=(), exude_bound=EXUDE_BOUND):
     """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
 
     label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
@@ -50,7 +57,9 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     voxel-index bounds (x, y, z) of the meshed region of interest.
     min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape criteria.
     extra_labels: labels kept as regions of their own where they occur inside the ROI (bone),
-    without enlarging the ROI and without being required.
+    without enlarging the ROI and without being required.  exude_bound: the smallest
+    dihedral angle (degrees) CGAL's sliver exuder aims at; 0 lets it improve for as long as
+    it can (slower, see EXUDE_BOUND).
     """
     import SimpleITK as sitk
 
@@ -67,6 +76,9 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
                                 "facet_distance_mm")
     min_facet_angle = _number(min_facet_angle, "min_facet_angle")
     max_radius_edge_ratio = _number(max_radius_edge_ratio, "max_radius_edge_ratio")
+    exude_bound = _number(exude_bound, "exude_bound", positive=False)
+    if exude_bound > 90:
+        raise InputError("mesh_from_labels: exude_bound must be between 0 and 90 degrees")
     if min_facet_angle > 30 or max_radius_edge_ratio < 2:
         # CGAL's refinement is only guaranteed to terminate within these bounds.
         raise InputError("mesh_from_labels: min_facet_angle must be at most 30 degrees and "
@@ -103,7 +115,7 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     unit = float(spacing.max())
     written = np.array([float(f"{s:f}") for s in spacing / unit])
     raw = _run_cgal(codes, tuple(written), size_mm / unit, facet_distance_mm / unit,
-                    min_facet_angle, max_radius_edge_ratio, seed)
+                    min_facet_angle, max_radius_edge_ratio, exude_bound, seed)
 
     tets, refs = _tetra(raw)
     cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
@@ -255,23 +267,34 @@ def _bounding_box(mask):
 
 # --- CGAL -----------------------------------------------------------------------------------
 
-def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, seed):
+def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
+    import os
+    import tempfile
+
     import pygalmesh
 
     # No perturbation: CGAL's perturber gives a different mesh on each call in the same
     # process even with a fixed seed (it walks sets ordered by memory address); the exuder
     # alone is repeatable and still leaves no tetrahedron below SLIVER_DEGREES in the tests.
     # lloyd and odt are off: they are slow and the exuded mesh is good enough for P1 elasticity.
+    # The image goes through an INR file, as in pygalmesh.generate_from_array, which does not
+    # pass the exuder's bound on.
+    fh, inr = tempfile.mkstemp(suffix=".inr")
+    os.close(fh)
     with captured_stderr() as log:
         try:
-            return pygalmesh.generate_from_array(
-                codes, voxel_size=voxel_size, max_cell_circumradius=float(size),
+            pygalmesh.save_inr(codes, voxel_size, inr)
+            return pygalmesh.generate_from_inr(
+                inr, max_cell_circumradius=float(size),
                 max_radius_surface_delaunay_ball=float(size), max_facet_distance=float(facet_distance),
                 min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
-                lloyd=False, odt=False, perturb=False, exude=True, verbose=False, seed=int(seed))
+                lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
+                verbose=False, seed=int(seed))
         except Exception as exc:  # CGAL's errors arrive as RuntimeError or from meshio's reader
             detail = str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
             raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
+        finally:
+            os.remove(inr)
 
 
 def _tetra(raw):

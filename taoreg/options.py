@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from petsc4py import PETSc
 
 from .errors import InputError as _InputError
+from .meshing import EXUDE_BOUND
 from .solver import DIRECT_MAX_TETS, LAG_MAX_ITS
 
 
@@ -73,6 +74,8 @@ def _table():
     add(i, "mesh_size", "real", 4.0, "largest tetrahedron (circumradius, mm) of the mesh made from the labels")
     add(i, "mesh_facet_distance", "real", 0.0, "largest distance of a mesh face from the label surface "
         "(mm; 0: half the smallest voxel spacing)")
+    add(i, "mesh_exude_bound", "real", EXUDE_BOUND, "smallest dihedral angle (degrees) CGAL's sliver exuder "
+        "aims at (0: improve for as long as it can, slower)")
     add(i, "report", "bool", True, "write report.png (slices before and after, convergence)")
 
     r = "registration"

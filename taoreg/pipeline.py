@@ -31,6 +31,8 @@ def load_inputs(cfg, opts):
     margin, size, facet = opts["margin"], opts["mesh_size"], opts["mesh_facet_distance"]
     if margin < 0 or size <= 0 or facet < 0:
         raise InputError("-taoreg_margin and -taoreg_mesh_facet_distance must be >= 0, -taoreg_mesh_size > 0")
+    if not 0 <= opts["mesh_exude_bound"] <= 90:
+        raise InputError("-taoreg_mesh_exude_bound must be between 0 and 90 (degrees)")
     if paths["reference_labels"] is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels")
     ml_img, ml = images.read_labels(paths["moving_labels"], "moving labels")
@@ -61,7 +63,8 @@ def load_inputs(cfg, opts):
         from .meshing import mesh_from_labels
 
         mesh = mesh_from_labels(ml_img, organs, tissue, margin_mm=margin, size_mm=size,
-                                facet_distance_mm=facet or None, extra_labels=fixed)
+                                facet_distance_mm=facet or None, extra_labels=fixed,
+                                exude_bound=opts["mesh_exude_bound"])
     from .meshing import quality
 
     if surface_files:

@@ -533,6 +533,12 @@ def opts_negative_size(ws, d, rng):
     return args, ["-taoreg_mesh_size"], mode
 
 
+@case("options", 70, must_fail=True)
+def opts_exude_bound_out_of_range(ws, d, rng):
+    args, _, mode = options_case(ws, d, register_text(ws) + "-taoreg_mesh_exude_bound 120\n", "register")
+    return args, ["-taoreg_mesh_exude_bound"], mode
+
+
 @case("options", 58, must_fail=True)
 def opts_huge_int(ws, d, rng):
     # more than a C int (and an int64) holds: must not overflow inside PETSc/TAO

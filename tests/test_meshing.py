@@ -7,6 +7,7 @@ The organs are defined in voxel indices with physical sizes, and the tests map p
 SimpleITK's own transforms, so a wrong origin, spacing or direction in taoreg shows.
 """
 import os
+import tempfile
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from scipy.spatial import cKDTree
 from taoreg.distance import closest_points_on_triangles
 from taoreg.errors import InputError
 from taoreg.mesh import TET_FACES, boundary_faces, face_area_normals, signed_volumes
-from taoreg.meshing import mesh_from_labels, quality
+from taoreg.meshing import EXUDE_BOUND, mesh_from_labels, quality
 from taoreg.refsurface import enclosed_volume, surfaces_from_labels
 from taoreg.surfaces import boundary_surface, count_open_edges, organ_faces
 
@@ -284,17 +285,38 @@ def test_cgal_failures(labels, monkeypatch, capfd):
     import pygalmesh
 
     img = to_image(labels, np.eye(3))
+    before = set(os.listdir(tempfile.gettempdir()))
 
     def fails(*args, **kwargs):
         os.write(2, b"CGAL error: precondition violated\n")
         raise RuntimeError("")
 
-    monkeypatch.setattr(pygalmesh, "generate_from_array", fails)
+    monkeypatch.setattr(pygalmesh, "generate_from_inr", fails)
     with pytest.raises(InputError, match="CGAL could not mesh it .CGAL error: precondition violated"):
         mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
     os.write(2, b"fd 2 is back\n")  # restored after the error
     assert capfd.readouterr().err == "fd 2 is back\n"
-    monkeypatch.setattr(pygalmesh, "generate_from_array",
+    monkeypatch.setattr(pygalmesh, "generate_from_inr",
                         lambda *a, **k: meshio.Mesh(np.zeros((3, 3)), [("triangle", np.array([[0, 1, 2]]))]))
     with pytest.raises(InputError, match="CGAL returned no tetrahedra"):
         mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    assert not [f for f in os.listdir(tempfile.gettempdir()) if f.endswith(".inr") and f not in before]
+
+
+def test_exude_bound_reaches_cgal(labels, monkeypatch):
+    import pygalmesh
+
+    img = to_image(labels, np.eye(3))
+    seen = []
+    real = pygalmesh.generate_from_inr
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["exude_sliver_bound"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pygalmesh, "generate_from_inr", spy)
+    mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    mesh_from_labels(img, ORGANS, TISSUE, exude_bound=12.0, **OPTS)
+    assert seen == [EXUDE_BOUND, 12.0]
+    with pytest.raises(InputError, match="exude_bound"):
+        mesh_from_labels(img, ORGANS, TISSUE, exude_bound=120.0, **OPTS)
