@@ -94,3 +94,29 @@ def test_unchanged_E_keeps_the_matrix_state(comm, inclusion_mesh):
     assert m.set_E([1.0, 3.0])
     assert m.K.stateGet() != state
     m.destroy()
+
+
+def test_updates_for_changed_regions_match_a_fresh_assembly(comm, inclusion_mesh):
+    # a new E adds (E_new - E_old) K_r for the changed regions only: after many updates,
+    # some changing one region, some both, K equals a matrix assembled at once
+    fixed = lambda mesh: mesh.points[:, 2] < 1e-9  # noqa: E731
+    m = model(comm, inclusion_mesh, fixed=fixed)
+    rng = np.random.default_rng(0)  # the same sequence on every rank
+    E = np.array([3.0, 12.0])
+    m.set_E(E)
+    for k in range(60):
+        E = E.copy()
+        E[k % 2 if k % 3 else slice(None)] *= rng.uniform(0.5, 2.0)
+        assert m.set_E(E)
+    fresh = model(comm, inclusion_mesh, fixed=fixed)  # its node numbering may differ on 2 ranks
+    fresh.set_E(E)
+    x = rng.normal(size=(len(inclusion_mesh.points), 3)) if comm.rank == 0 else None
+    out = []
+    for mm in (m, fresh):  # what PETSc multiplies with is what was written, compared in file order
+        y = mm.vec()
+        mm.K.mult(mm.scatter_nodal(x), y)
+        out.append(mm.gather_nodal(y))
+    if comm.rank == 0:
+        assert np.abs(out[0] - out[1]).max() < 1e-13 * np.abs(out[1]).max()
+    m.destroy()
+    fresh.destroy()
