@@ -17,7 +17,6 @@ from scipy.sparse import csgraph
 
 from .errors import InputError
 from .mesh import TET_FACES, make_mesh, signed_volumes
-from .images import direction_matrix
 from .quiet import captured_stderr, last_line
 
 # A tetrahedron whose smallest dihedral angle is below this is counted as a sliver: such
@@ -62,6 +61,8 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     it can (slower, see EXUDE_BOUND).
     """
     import SimpleITK as sitk
+
+    from .images import direction_matrix  # here: SimpleITK costs every process ~95 MB
 
     if not isinstance(label_image, sitk.Image):
         raise InputError(f"mesh_from_labels: label_image must be a SimpleITK image, not {type(label_image).__name__}")
@@ -214,6 +215,8 @@ def label_array_xyz(image):
 
 def physical_points(image, index):
     """ITK's physical coordinates (mm) of continuous voxel indices (n, 3) in (x, y, z) order."""
+    from .images import direction_matrix
+
     origin = np.array(image.GetOrigin(), dtype=np.float64)
     spacing = np.array(image.GetSpacing(), dtype=np.float64)
     return origin + (index * spacing) @ direction_matrix(image).T

@@ -105,3 +105,17 @@ def test_help_lists_taoreg_options_then_petsc(taoreg_cli):
     assert out.index("-taoreg_moving_mesh") < out.index("-elast_ksp_type")
     assert "-taoreg_E0" in out and "default 10" in out
     assert "-part_mat_partitioning_type" in out
+
+
+def test_simulation_modules_do_not_load_simpleitk():
+    # SimpleITK's libraries cost every process ~95 MB of resident memory (the forward
+    # benchmark's GAMG rows): only the image modules may load it, when they are used
+    import subprocess
+    import sys
+
+    code = ("import sys, petsc4py; petsc4py.init([]); "
+            "import taoreg.forward, taoreg.options, taoreg.register, taoreg.driver, taoreg.meshing; "
+            "print('SimpleITK' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
