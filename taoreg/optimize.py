@@ -5,7 +5,9 @@ n on E with the forces fixed, repeated until a cycle improves Phi by less than a
 tolerance.  Each phase is a fresh TAO solve restricted to an index set of x (the force
 entries or the E entries), so that the quasi-Newton memory of one phase does not pollute
 the other.  Any -tao_* option applies to every phase; in alternating mode the length of a
-phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).
+phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).  A phase also
+ends when its projected gradient has fallen below PHASE_GTTOL times its value at the
+phase's start (TAO's -tao_gttol).
 """
 import time
 
@@ -13,6 +15,13 @@ import numpy as np
 from petsc4py import PETSc
 
 from .errors import SolverError
+
+# An alternating phase ends when its projected gradient has dropped by this factor (TAO's
+# gttol).  The E phases (a few moduli) get there in 2-4 of their iterations, after which Phi
+# moved by less than 0.01 mm^2 on the phantoms while each evaluation still costs two lagged
+# solves: on the demo the registration went from 26.2 to 21.2 s with the landmark error
+# unchanged (0.112 -> 0.114 mm).  The force phases never reached it in those runs.
+PHASE_GTTOL = 1e-3
 
 
 def reason_name(reason):
@@ -228,6 +237,8 @@ class _Phase:
         tao.setVariableBounds((self.lb, self.ub))
         tao.setMonitor(monitor)
         tao.setMaximumIterations(max_it)
+        if not joint:
+            tao.setTolerances(gttol=PHASE_GTTOL)  # before setFromOptions: -tao_gttol overrides it
         db = PETSc.Options()
         if not db.hasName("tao_blmvm_recycle"):
             db.setValue("tao_blmvm_recycle", "1")

@@ -106,6 +106,32 @@ def test_history_alternates_and_E_stays_in_bounds(case, tmp_path, taoreg_cli):
     assert [p["phase"] for p in s["phases"]] == ["F", "E"] * 3
 
 
+def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_cli):
+    # the alternating phases stop once their projected gradient fell 1000-fold (optimize.PHASE_GTTOL)
+    from taoreg.optimize import PHASE_GTTOL
+
+    args = case + ["-taoreg_alternate_cycles", "2", "-taoreg_alternate_its", "10", "-taoreg_rms_tol", "0",
+                   "-taoreg_alternate_rtol", "0"] + DIRECT1
+    reasons = {}
+    for name, extra in (("default", []), ("off", ["-tao_gttol", "0"])):
+        out = tmp_path / name
+        r = taoreg_cli(args + extra + ["-taoreg_output", str(out)])
+        assert r.returncode == 0, r.stderr
+        s = summary(out)
+        reasons[name] = [p["reason"] for p in s["phases"]]
+        with h5py.File(out / "result.h5") as h5:
+            key = list(zip([p.decode() for p in h5["history/phase"][:]], h5["history/cycle"][:]))
+            gnorm = h5["history/gradient_norm"][:]
+        for p in s["phases"]:
+            g = gnorm[[k == (p["phase"], p["cycle"]) for k in key]]
+            if p["reason"] == "CONVERGED_GTTOL":
+                assert g[-1] <= PHASE_GTTOL * g[0] < g[-2]
+            elif name == "default" and p["reason"] == "DIVERGED_MAXITS":
+                assert g[-1] > PHASE_GTTOL * g[0]  # it would have ended earlier otherwise
+    assert "CONVERGED_GTTOL" in reasons["default"]
+    assert "CONVERGED_GTTOL" not in reasons["off"]
+
+
 @pytest.mark.slow
 def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
     """Forces only on the bladder and rectum walls; the prostate, 3x stiffer than the tissue,
