@@ -11,6 +11,9 @@ Coordinates: CGAL meshes the image in its own frame, voxel (i, j, k) at (i vx, j
 (voxel centres, tested); this module maps them to ITK's physical frame (LPS, mm),
 physical = origin + direction @ (spacing * index).
 """
+import os
+import tempfile
+
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
@@ -271,9 +274,6 @@ def _bounding_box(mask):
 # --- CGAL -----------------------------------------------------------------------------------
 
 def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
-    import os
-    import tempfile
-
     import pygalmesh
 
     # No perturbation: CGAL's perturber gives a different mesh on each call in the same

@@ -92,8 +92,7 @@ class ElasticSolver:
                 self._set_up(coefficients)  # here, so that its time is counted apart from the solves
         t0 = time.perf_counter()
         self.ksp.solve(b, x)
-        elapsed = time.perf_counter() - t0
-        self.seconds += elapsed
+        self.seconds += time.perf_counter() - t0
         self.solves += 1
         its = self.ksp.getIterationNumber()
         self.iterations += its

@@ -200,15 +200,15 @@ class Stiffness:
         E = np.asarray(E, dtype=np.float64).copy()
         if self.E is not None and np.array_equal(E, self.E):
             return False  # unchanged: keep the matrix state, so the preconditioner is reused
-        if self.E is None:
+        first = self.E is None
+        old = np.zeros_like(E) if first else self.E
+        if first:
             self.values[:] = 0.0
-            for r in range(self.nreg):
-                if len(self.region_pos[r]):
-                    self.values[self.scalar_positions(self.region_pos[r])] += E[r] * self.region_vals[r]
-        else:
-            for r in np.flatnonzero(E != self.E):
-                if len(self.region_pos[r]):
-                    self.values[self._changing_positions(r)] += (E[r] - self.E[r]) * self.region_vals[r]
+        for r in np.flatnonzero(E != old):
+            if len(self.region_pos[r]):
+                # the first assembly touches every region once: its positions are not kept
+                pos = self.scalar_positions(self.region_pos[r]) if first else self._changing_positions(r)
+                self.values[pos] += (E[r] - old[r]) * self.region_vals[r]
         if not self._shared:
             self.mat.setValuesCSR(self.indptr, self.indices, self.values, PETSc.InsertMode.INSERT_VALUES)
         self.mat.assemble()  # which also tells the preconditioner that K changed
