@@ -26,6 +26,7 @@ class RegistrationProblem:
         self.lam, self.dphi = forward.vec(), forward.vec()
         self.forward_solves = 0
         self.adjoint_solves = 0
+        self.sensitivity_solves = 0
         self.evaluations = 0
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
         self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
@@ -119,6 +120,35 @@ class RegistrationProblem:
         p.gradient(g, dE, dF)
         rhs.destroy()
         J.destroy()
+
+    def gauss_newton_E(self, x):
+        """The Gauss-Newton approximation of d2Phi/dx_E2 at x ((n_E, n_E), on every rank).
+
+        J^T G J, with the misfit's Gauss-Newton matrix G and the sensitivities
+        J_r = du/dx_r = -E0_r K^-1 K_r u (n_E solves, which through an E phase reuse the
+        factor of the current K), plus the energy penalty's exact part beta J^T K J.  It leaves
+        out the terms of phi's curvature and of u's second derivative in E, which vanish as
+        the surfaces meet."""
+        p, fw = self.params, self.forward
+        self.state_at(x)  # self.u is the state of the last evaluation
+        J = [fw.vec() for _ in p.est]
+        rhs = fw.vec()
+        try:
+            for k, r in enumerate(p.est):
+                fw.stiffness.region_apply(r, self.u, rhs)
+                rhs.scale(-p.E0[r])
+                fw.solve(rhs, J[k], "sensitivity")
+                self.sensitivity_solves += 1
+            H = self.misfit.gauss_newton(self.u, J)
+            if self.beta:
+                for a in range(len(J)):
+                    fw.K.mult(J[a], rhs)
+                    for b in range(len(J)):
+                        H[a, b] += self.beta * J[b].dot(rhs)
+        finally:
+            for v in J + [rhs]:
+                v.destroy()
+        return H
 
     def _remember(self, x, phi, E):
         self.evaluations += 1

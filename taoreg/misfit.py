@@ -53,6 +53,21 @@ class SurfaceMisfit:
         self.last = sums
         return 0.5 * float(sums[:, 0].sum())
 
+    def gauss_newton(self, u, directions):
+        """G[a, b] = sum_v w_v (grad phi . a_v)(grad phi . b_v) for the displacement Vecs
+        `directions` at u: the Gauss-Newton part of Phi's second derivative, the part that
+        does not need phi's curvature (collective; the same matrix on every rank)."""
+        ua = u.getArray(readonly=True).reshape(-1, 3)
+        dirs = [d.getArray(readonly=True).reshape(-1, 3) for d in directions]
+        G = np.zeros((len(dirs), len(dirs)))
+        for o in self.organs:
+            if len(o.local) == 0:
+                continue
+            _, dphi = o.dmap(o.X + ua[o.local])
+            P = np.stack([np.einsum("vi,vi->v", dphi, d[o.local]) for d in dirs], axis=1)
+            G += P.T @ (o.w[:, None] * P)
+        return self.comm.allreduce(G)
+
     def rms(self, sums=None):
         """RMS surface distance (mm) per organ label, from the last evaluation."""
         s = self.last if sums is None else sums

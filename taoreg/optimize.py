@@ -8,6 +8,13 @@ the other.  Any -tao_* option applies to every phase; in alternating mode the le
 phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).  A phase also
 ends when its projected gradient has fallen below PHASE_GTTOL times its value at the
 phase's start (TAO's -tao_gttol).
+
+An E phase starts BLMVM from the Gauss-Newton Hessian of Phi in E (its initial Hessian H0,
+recomputed at every E phase; -taoreg_E_gauss_newton).  Without it, the first step of an E
+phase comes from the quasi-Newton memory of the previous E phase, learnt under other forces,
+or from a scaled gradient: on the 95k-tetrahedron phantom such steps sent E to its bounds
+(E = 340 kPa for a 3.7 kPa prostate), each costing a refactorization before the line search
+came back, 11 of the 23 refactorizations of the run.
 """
 import time
 
@@ -34,7 +41,7 @@ def reason_name(reason):
 class Optimizer:
     def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
                  rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=True, lag_max_its=None, on_phase_end=None,
-                 resume=None):
+                 resume=None, gauss_newton_E=True):
         """on_phase_end(x, cycle, phase, cycle_start_objective): called after every phase (the
         checkpoint); resume: (cycle, phase, cycle_start_objective) of a checkpoint to go on from."""
         self.problem = problem
@@ -51,6 +58,7 @@ class Optimizer:
         self.lag_max_its = lag_max_its
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
+        self.gauss_newton_E = gauss_newton_E
         self.history = []
         self.reasons = []
         self.t0 = time.perf_counter()
@@ -233,6 +241,10 @@ class _Phase:
 
         tao = PETSc.TAO().create(comm=comm)
         tao.setType(PETSc.TAO.Type.BLMVM)
+        self.H0 = None
+        if name == "E" and opt.gauss_newton_E:  # set before the first solve: TAO's set-up reads it
+            self.H0 = _SmallMatrix(self.xp)
+            tao.setLMVMH0(self.H0.mat)
         tao.setObjectiveGradient(objgrad, self.xp.duplicate())
         tao.setVariableBounds((self.lb, self.ub))
         tao.setMonitor(monitor)
@@ -264,6 +276,8 @@ class _Phase:
 
     def solve(self, x):
         self.x = x
+        if self.H0 is not None:
+            self.H0.set(self.opt.problem.gauss_newton_E(x))
         if self.scatter is None:
             x.copy(self.xp)
         else:
@@ -273,7 +287,44 @@ class _Phase:
 
     def destroy(self):
         self.tao.destroy()
+        if self.H0 is not None:
+            self.H0.mat.destroy()
         for v in (self.G, self.xp, self.lb, self.ub):
             v.destroy()
         if self.scatter is not None:
             self.scatter.destroy()
+
+
+class _SmallMatrix:
+    """A small dense SPD matrix (the E block) as a PETSc Mat with a solve, held whole on every
+    rank and applied to the entries of a Vec that rank owns (all on rank 0 for the E entries).
+    BLMVM uses it as its initial Hessian H0: MatSolve applies H0^-1 to the gradient."""
+
+    def __init__(self, like):
+        n, N = like.getLocalSize(), like.getSize()
+        self.H = np.eye(N)
+        self.mat = PETSc.Mat().createPython([(n, N), (n, N)], self, comm=like.getComm())
+        self.mat.setUp()
+
+    def set(self, H):
+        """H: (N, N), the same on every rank.  Regularized by 1e-10 of its trace, so that a
+        modulus that does not change Phi (an organ without surface) leaves it invertible."""
+        H = 0.5 * (H + H.T)
+        tr = np.trace(H)
+        if not np.isfinite(tr) or tr <= 0.0:
+            H = np.eye(len(H))
+        else:
+            H = H + 1e-10 * tr * np.eye(len(H))
+        self.H = H
+        self.mat.assemble()  # a new state: PETSc must not keep anything computed from the old H
+
+    def _apply(self, x, y, f):
+        a = x.getArray(readonly=True)
+        if len(a):
+            y.getArray()[:] = f(a)
+
+    def mult(self, mat, x, y):
+        self._apply(x, y, lambda a: self.H @ a)
+
+    def solve(self, mat, b, x):
+        self._apply(b, x, lambda a: np.linalg.solve(self.H, a))

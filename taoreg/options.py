@@ -110,6 +110,8 @@ def _table():
         "initial guess along the surfaces (0: none)")
     add(r, "restart", "path", None, "resume from this checkpoint.h5 (written after every phase in the "
         "output folder) with the same inputs and options")
+    add(r, "E_gauss_newton", "bool", True, "start each E phase's BLMVM from the Gauss-Newton Hessian "
+        "of Phi in E (one sensitivity solve per estimated E; 0: BLMVM's own scaling)")
     add(r, "lag_pc", "bool", True, "through an E phase, precondition CG with the factor of an earlier E "
         "(0: refactor at every new E)")
     add(r, "lag_max_its", "int", LAG_MAX_ITS, "refactor when the lagged factor would need more CG iterations than "

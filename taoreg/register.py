@@ -98,6 +98,7 @@ class Config:
     force_scale: float = 0.0
     partition: str = "petsc"
     direct_max_tets: int = DIRECT_MAX_TETS
+    E_gauss_newton: bool = True
     lag_pc: bool = True
     lag_max_its: int = LAG_MAX_ITS
     restart: str = None
@@ -270,7 +271,8 @@ def register(comm, cfg, mesh, reference, log=None):
     opt = Optimizer(problem, log=log, alternate=cfg.alternate, phase_its=cfg.alternate_its,
                     max_cycles=cfg.alternate_cycles, cycle_rtol=cfg.alternate_rtol, rms_tol=cfg.rms_tol,
                     label_names=names, lag_pc=cfg.lag_pc,
-                    lag_max_its=cfg.lag_max_its, on_phase_end=save, resume=resume)
+                    lag_max_its=cfg.lag_max_its, on_phase_end=save, resume=resume,
+                    gauss_newton_E=cfg.E_gauss_newton)
     if state is not None:
         opt.history, opt.reasons = list(state["history"]), list(state["reasons"])
         problem.forward_solves = int(state["forward_solves"])
@@ -300,6 +302,7 @@ def register(comm, cfg, mesh, reference, log=None):
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()},
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
+        sensitivity_solves=problem.sensitivity_solves,
         force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=stop,
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],

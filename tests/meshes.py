@@ -56,3 +56,16 @@ def cube_with_organ(n=6, size=12.0):
     lo, hi = size / 3, 2 * size / 3
     return box_mesh((n, n, n), (size,) * 3,
                     regions=lambda c: np.where(np.all((c > lo) & (c < hi), axis=1), 2, 1))
+
+
+def cube_with_two_organs(n=8, size=12.0):
+    """A cube of tissue (label 1) with two touching box organs (labels 2 and 3) side by side
+    along x in its middle: two moduli to estimate."""
+    lo, mid, hi = size / 4, size / 2, 3 * size / 4
+
+    def regions(c):
+        band = np.all((c[:, 1:] > size / 3) & (c[:, 1:] < 2 * size / 3), axis=1)
+        return np.where(band & (c[:, 0] > lo) & (c[:, 0] < mid), 2,
+                        np.where(band & (c[:, 0] > mid) & (c[:, 0] < hi), 3, 1))
+
+    return box_mesh((n, n, n), (size,) * 3, regions=regions)
