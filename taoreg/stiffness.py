@@ -23,6 +23,7 @@ from . import element
 
 CHUNK = 20000  # elements per batch of the assembly (block bookkeeping)
 KERNEL_CHUNK = 1000  # elements per batch of the element kernel (its temporaries stay in cache)
+UPDATE_BATCH = 1 << 16  # stored blocks per batch of an update of K for a new E
 
 
 def element_blocks(X, lam, mu):
@@ -205,10 +206,14 @@ class Stiffness:
         if first:
             self.values[:] = 0.0
         for r in np.flatnonzero(E != old):
-            if len(self.region_pos[r]):
+            dE, vals = E[r] - old[r], self.region_vals[r]
+            # in batches: the temporaries of a whole region (the tissue's are the size of K)
+            # would stay resident, as loading PETSc loads SuperLU_DIST, whose library
+            # constructor turns off glibc's mmap and heap trimming for the whole process
+            for b in _batches(len(vals)):
                 # the first assembly touches every region once: its positions are not kept
-                pos = self.scalar_positions(self.region_pos[r]) if first else self._changing_positions(r)
-                self.values[pos] += (E[r] - old[r]) * self.region_vals[r]
+                pos = self.scalar_positions(self.region_pos[r][b]) if first else self._changing_positions(r)[b]
+                self.values[pos] += dE * vals[b]
         if not self._shared:
             self.mat.setValuesCSR(self.indptr, self.indices, self.values, PETSc.InsertMode.INSERT_VALUES)
         self.mat.assemble()  # which also tells the preconditioner that K changed
@@ -267,6 +272,12 @@ class Stiffness:
             self._col_scatter.destroy()
             self._col_vec.destroy()
         self.mat.destroy()
+
+
+def _batches(n):
+    size = UPDATE_BATCH
+    for s in range(0, n, size):
+        yield slice(s, s + size)
 
 
 def _chunks(idx, size=CHUNK):

@@ -4,7 +4,7 @@ import pytest
 from petsc4py import PETSc
 
 from meshes import box_mesh, model, on_rank0
-from taoreg import gmshmesh
+from taoreg import gmshmesh, stiffness
 
 pytestmark = pytest.mark.mpi
 
@@ -96,10 +96,14 @@ def test_unchanged_E_keeps_the_matrix_state(comm, inclusion_mesh):
     m.destroy()
 
 
-def test_updates_for_changed_regions_match_a_fresh_assembly(comm, inclusion_mesh):
+@pytest.mark.parametrize("batch", [None, 7])
+def test_updates_for_changed_regions_match_a_fresh_assembly(comm, inclusion_mesh, monkeypatch, batch):
     # a new E adds (E_new - E_old) K_r for the changed regions only: after many updates,
-    # some changing one region, some both, K equals a matrix assembled at once
+    # some changing one region, some both, K equals a matrix assembled at once (with the
+    # updates in batches of 7 blocks, the tiny mesh's regions take many batches too)
     fixed = lambda mesh: mesh.points[:, 2] < 1e-9  # noqa: E731
+    if batch:
+        monkeypatch.setattr(stiffness, "UPDATE_BATCH", batch)
     m = model(comm, inclusion_mesh, fixed=fixed)
     rng = np.random.default_rng(0)  # the same sequence on every rank
     E = np.array([3.0, 12.0])
@@ -108,6 +112,7 @@ def test_updates_for_changed_regions_match_a_fresh_assembly(comm, inclusion_mesh
         E = E.copy()
         E[k % 2 if k % 3 else slice(None)] *= rng.uniform(0.5, 2.0)
         assert m.set_E(E)
+    monkeypatch.undo()
     fresh = model(comm, inclusion_mesh, fixed=fixed)  # its node numbering may differ on 2 ranks
     fresh.set_E(E)
     x = rng.normal(size=(len(inclusion_mesh.points), 3)) if comm.rank == 0 else None
