@@ -25,7 +25,7 @@ DEFAULT_RTOL = 1e-10
 # optimization there.  -taoreg_lag_max_its changes it.
 LAG_MAX_ITS = 15
 # Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: at 526k
-# tetrahedra CHOLMOD needs 4.8 GB against 1.0 GB (taoreg.bench forward), though a factor is
+# tetrahedra CHOLMOD needs 4.7 GB against 0.7 GB (taoreg.bench forward), though a factor is
 # still faster per registration there.
 DIRECT_MAX_TETS = 300000
 
@@ -57,6 +57,8 @@ class ElasticSolver:
         else:
             ksp.setType(PETSc.KSP.Type.CG)
             ksp.getPC().setType(PETSc.PC.Type.GAMG)
+            if K.getComm().getSize() > 1:
+                _memory_lean_galerkin_products()
         ksp.setTolerances(rtol=DEFAULT_RTOL, atol=1e-50, max_it=5000)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         self.warm_start = warm_start
@@ -158,6 +160,20 @@ class ElasticSolver:
     def destroy(self):
         self.ksp.destroy()
         self.nullspace.destroy()
+
+
+def _memory_lean_galerkin_products():
+    """GAMG's coarse operators P^T A P on more than one rank by PETSc's "allatonce" product
+    (-matptap_via, a global option: the products are new matrices without a prefix), unless
+    the user chose one.  The default "scalable" product keeps intermediate matrices for
+    the next set-up; at 526k tetrahedra on 2 ranks they were 200 MB per rank, which kept
+    the peak at 2.6 GB per million tetrahedra (1.95 with allatonce).  The price is a
+    slower set-up: there the first solve took 24 s instead of 9 s, a set-up for a new E
+    about 12 s instead of 2 s (taoreg.bench forward).  GAMG is the default only on meshes too big for a factor,
+    where memory is what matters; a user with memory to spare gives -matptap_via scalable."""
+    db = PETSc.Options()
+    if not db.hasName("matptap_via"):
+        db.setValue("matptap_via", "allatonce")
 
 
 def refactor_needed(built_for, coefficients, rtol, max_its):

@@ -86,3 +86,46 @@ def test_lagged_factor_is_rebuilt_past_the_iteration_limit(comm):
     s.lag(False)
     m.set_E([10.0, 302.0])  # out of the lagged phase every new E is factorized
     assert m.solve(f, u) == 1 and s.rebuilds == rebuilds + 2
+
+
+def test_gamg_on_several_ranks_takes_the_lean_galerkin_product_and_solves(comm):
+    from petsc4py import PETSc
+
+    from taoreg.solver import ElasticSolver
+
+    db = PETSc.Options()
+    given = db.hasName("matptap_via")
+    m, f = _model_and_rhs(comm)
+    m.set_E(np.array([10.0, 30.0]))
+    u = m.vec()
+    m.solve(f, u)  # the factor's solution
+    gamg = ElasticSolver(m.K, m.lm.owned_coords, prefix="gamgtest_", direct=False)
+    try:
+        if not given:
+            assert db.hasName("matptap_via") == (comm.size > 1)
+            assert comm.size == 1 or db.getString("matptap_via") == "allatonce"
+        v = m.vec()
+        its = gamg.solve(f, v)
+        assert its > 1 and gamg.ksp.getPC().getType() == "gamg"
+        v.axpy(-1.0, u)
+        assert v.norm() <= 1e-7 * u.norm()
+    finally:
+        gamg.destroy()
+        if not given and db.hasName("matptap_via"):
+            db.delValue("matptap_via")
+
+
+def test_a_chosen_galerkin_product_is_kept(comm):
+    from petsc4py import PETSc
+
+    from taoreg.solver import ElasticSolver
+
+    db = PETSc.Options()
+    db.setValue("matptap_via", "scalable")
+    try:
+        m, _ = _model_and_rhs(comm)
+        m.set_E(np.array([10.0, 30.0]))
+        ElasticSolver(m.K, m.lm.owned_coords, prefix="gamgtest2_", direct=False).destroy()
+        assert db.getString("matptap_via") == "scalable"
+    finally:
+        db.delValue("matptap_via")
