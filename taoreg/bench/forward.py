@@ -54,15 +54,20 @@ def case(n_tets, solvers):
     t0 = time.perf_counter()
     model.set_E([10.0, 30.0])
     t_first_assembly = time.perf_counter() - t0
-    comm.Barrier()
-    t0 = time.perf_counter()
-    model.set_E([12.0, 30.0])
-    t_reassembly = comm.allreduce(time.perf_counter() - t0, op=_max())
+    # the first change of a region's E also keeps its positions in K for the next ones
+    # (stiffness.py): the first and a following new E are timed apart
+    t_reassembly = []
+    for E in ([12.0, 30.0], [14.0, 30.0]):
+        comm.Barrier()
+        t0 = time.perf_counter()
+        model.set_E(E)
+        t_reassembly.append(comm.allreduce(time.perf_counter() - t0, op=_max()))
     f = model.scatter_nodal(F)
     u = model.vec()
     model.zero_fixed(f)
     result = dict(n_tets=lm.n_elements, n_dofs=3 * lm.n_nodes, ranks=comm.size, setup_s=t_setup,
-                  kernel_s=t_kernel, first_assembly_s=t_first_assembly, reassembly_s=t_reassembly,
+                  kernel_s=t_kernel, first_assembly_s=t_first_assembly, reassembly_first_s=t_reassembly[0],
+                  reassembly_s=t_reassembly[1],
                   solvers={})
     db = PETSc.Options()
     for name in solvers:
@@ -118,13 +123,13 @@ def main(opts):
         rows.append([
             f"{res['n_tets']:,}", f"{res['n_dofs']:,}", res["ranks"],
             f"{res['n_tets'] / res['kernel_s']:.3g}",  # all ranks together
-            f"{res['setup_s']:.2f}", f"{res['reassembly_s']:.3f}",
+            f"{res['setup_s']:.2f}", f"{res['reassembly_first_s']:.3f}", f"{res['reassembly_s']:.3f}",
             f"{res['reassembly_s'] / g['repeat_s'] * 100:.1f}%" if g else "-",
             f"{g['peak_mb']:.0f}" if g else "-",
             f"{g['peak_mb'] / res['n_tets'] * 1e6 / 1024:.2f}" if g else "-"])
     out = ["### Forward model: set-up, element kernel, re-assembly for a new E", "",
-           table(["tets", "dofs", "ranks", "kernel (tets/s)", "set-up (s)", "re-assembly (s)",
-                  "re-assembly / GAMG solve", "peak RSS with GAMG, all ranks (MB)",
+           table(["tets", "dofs", "ranks", "kernel (tets/s)", "set-up (s)", "first new E (s)",
+                  "re-assembly, next new E (s)", "next new E / GAMG solve", "peak RSS with GAMG, all ranks (MB)",
                   "GB per M tets (GAMG)"], rows), ""]
     rows = []
     for res in results:
