@@ -84,6 +84,12 @@ def case(h, counts, jacobian_max, solver="default"):
             problem.objective_gradient(x, g)
 
         t_adj = _median_time(cold_evaluation)
+
+        def cold_forward():  # the forward solve of the same evaluation alone: the unit of its cost
+            problem.u.set(0.0)
+            problem.objective(x)
+
+        t_fwd = _median_time(cold_forward)
         # the Jacobian route costs one solve per parameter: measured while that stays within
         # the budget (seconds), extrapolated beyond
         measured = p.size * t_solve <= jacobian_max
@@ -95,7 +101,7 @@ def case(h, counts, jacobian_max, solver="default"):
             t_jac = time.perf_counter() - t0
         else:
             t_jac = t_solve * (p.size + 1)  # one sensitivity solve per parameter, plus the forward
-        rows.append(dict(params=p.size, adjoint_s=t_adj, jacobian_s=t_jac, measured=measured))
+        rows.append(dict(params=p.size, adjoint_s=t_adj, forward_s=t_fwd, jacobian_s=t_jac, measured=measured))
         p.destroy()
     if comm.rank == 0:
         import json
@@ -119,14 +125,16 @@ def main(opts):
             t = res["solve_s"]
             rows = []
             for r in res["rows"]:
-                rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['adjoint_s'] / t:.2f}",
+                rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['forward_s']:.3f}",
+                             f"{r['adjoint_s'] / r['forward_s']:.2f}", f"{r['adjoint_s'] / t:.2f}",
                              f"{r['jacobian_s']:.1f}" + ("" if r["measured"] else " (extrapolated)"),
                              f"{r['jacobian_s'] / r['adjoint_s']:,.0f}x"])
             scaling.append((solver, res["n_tets"], res["rows"][-1]["adjoint_s"], f"{res['ksp']}+{res['pc']}"))
             out += [f"### Gradient: adjoint against the seed's Jacobian columns ({res['n_tets']:,} tets, "
                     f"{res['ranks']} rank(s), {res['ksp']} + {res['pc']}, {res['n_force_nodes']} force nodes "
                     f"available; one forward solve {t:.3f} s)", "",
-                    table(["parameters", "adjoint objective+gradient (s)", "in forward solves",
+                    table(["parameters", "adjoint objective+gradient (s)", "its forward solve alone (s)",
+                           "in forward solves", "in solves with the initial forces",
                            "Jacobian-column gradient (s)", "Jacobian / adjoint"], rows), ""]
     if len(hs) > 1:
         import math
