@@ -220,13 +220,18 @@ class DistanceMap:
         iy = i[:, 1, None] + np.arange(4)
         iz = i[:, 2, None] + np.arange(4)
         block = c[ix[:, :, None, None], iy[:, None, :, None], iz[:, None, None, :]]  # (m, 4, 4, 4)
-        phi = np.einsum("mabc,ma,mb,mc->m", block, w[:, 0], w[:, 1], w[:, 2])
+        # contracted one axis at a time (z, then y, then x), sharing the partial sums between
+        # the value and the three derivatives
+        bz = np.einsum("mabc,mc->mab", block, w[:, 2])
+        byz = np.einsum("mab,mb->ma", bz, w[:, 1])
+        phi = np.einsum("ma,ma->m", byz, w[:, 0])
         if not gradient:
             out = phi
         else:
-            g = np.stack([np.einsum("mabc,ma,mb,mc->m", block, dw[:, 0], w[:, 1], w[:, 2]),
-                          np.einsum("mabc,ma,mb,mc->m", block, w[:, 0], dw[:, 1], w[:, 2]),
-                          np.einsum("mabc,ma,mb,mc->m", block, w[:, 0], w[:, 1], dw[:, 2])], axis=1)
+            dz = np.einsum("mab,mb->ma", np.einsum("mabc,mc->mab", block, dw[:, 2]), w[:, 1])
+            dy = np.einsum("mab,mb->ma", bz, dw[:, 1])
+            g = np.stack([np.einsum("ma,ma->m", byz, dw[:, 0]), np.einsum("ma,ma->m", dy, w[:, 0]),
+                          np.einsum("ma,ma->m", dz, w[:, 0])], axis=1)
             g /= self.spacing
         outside = np.any(p != pc, axis=1)
         if outside.any():
