@@ -90,10 +90,7 @@ class RegistrationProblem:
         rhs, J = fw.vec(), fw.vec()
         dE = np.zeros(p.n_E)
         for k, r in enumerate(p.est):
-            fw.stiffness.region_apply(r, self.u, rhs)
-            rhs.scale(-1.0)
-            J.set(0.0)  # another column's solution is no useful initial guess
-            fw.solve(rhs, J, "sensitivity")
+            self._sensitivity_E(r, 1.0, rhs, J)
             dE[k] = J.dot(self.dphi)
         self.adjoint_solves += p.n_E  # counted as sensitivity solves
         # force parameters: J_j = K^-1 e_j, in the global order of the force dofs
@@ -121,6 +118,13 @@ class RegistrationProblem:
         rhs.destroy()
         J.destroy()
 
+    def _sensitivity_E(self, r, scale, rhs, out):
+        """out = du/dE_r * scale = -scale K^-1 K_r u at the current state (one solve; rhs: work Vec)."""
+        self.forward.stiffness.region_apply(r, self.u, rhs)
+        rhs.scale(-scale)
+        out.set(0.0)  # another column's solution is no useful initial guess
+        self.forward.solve(rhs, out, "sensitivity")
+
     def gauss_newton_E(self, x):
         """The Gauss-Newton approximation of d2Phi/dx_E2 at x ((n_E, n_E), on every rank).
 
@@ -135,9 +139,7 @@ class RegistrationProblem:
         rhs = fw.vec()
         try:
             for k, r in enumerate(p.est):
-                fw.stiffness.region_apply(r, self.u, rhs)
-                rhs.scale(-p.E0[r])
-                fw.solve(rhs, J[k], "sensitivity")
+                self._sensitivity_E(r, p.E0[r], rhs, J[k])
                 self.sensitivity_solves += 1
             H = self.misfit.gauss_newton(self.u, J)
             if self.beta:

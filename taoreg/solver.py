@@ -169,8 +169,9 @@ def _memory_lean_galerkin_products():
     the next set-up; at 526k tetrahedra on 2 ranks they were 200 MB per rank, which kept
     the peak at 2.6 GB per million tetrahedra (1.95 with allatonce).  The price is a
     slower set-up: there the first solve took 24 s instead of 9 s, a set-up for a new E
-    about 12 s instead of 2 s (taoreg.bench forward).  GAMG is the default only on meshes too big for a factor,
-    where memory is what matters; a user with memory to spare gives -matptap_via scalable."""
+    about 12 s instead of 2 s (taoreg.bench forward).  GAMG is the default only on meshes
+    too big for a factor, where memory is what matters; a user with memory to spare gives
+    -matptap_via scalable."""
     db = PETSc.Options()
     if not db.hasName("matptap_via"):
         db.setValue("matptap_via", "allatonce")

@@ -210,7 +210,7 @@ class Stiffness:
             # in batches: the temporaries of a whole region (the tissue's are the size of K)
             # would stay resident, as loading PETSc loads SuperLU_DIST, whose library
             # constructor turns off glibc's mmap and heap trimming for the whole process
-            for b in _batches(len(vals)):
+            for b in _slices(len(vals), UPDATE_BATCH):
                 # the first assembly touches every region once: its positions are not kept
                 pos = self.scalar_positions(self.region_pos[r][b]) if first else self._changing_positions(r)[b]
                 self.values[pos] += dE * vals[b]
@@ -274,15 +274,14 @@ class Stiffness:
         self.mat.destroy()
 
 
-def _batches(n):
-    size = UPDATE_BATCH
+def _slices(n, size):
     for s in range(0, n, size):
         yield slice(s, s + size)
 
 
 def _chunks(idx, size=CHUNK):
-    for s in range(0, len(idx), size):
-        yield idx[s:s + size]
+    for s in _slices(len(idx), size):
+        yield idx[s]
 
 
 def _ranges(starts, lengths):
