@@ -14,13 +14,19 @@ import numpy as np
 from . import run_case, table
 
 
-def _median_time(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+def _interleaved_medians(fns, budget=3.0, least=3, most=15):
+    """Median times of the callables fns, timed in alternation round by round (so that the
+    machine's drifts, tens of percent here, fall on all of them alike), with as many rounds
+    as fit in about `budget` seconds, between `least` and `most`."""
+    times = [[] for _ in fns]
+    rounds = 0
+    while rounds < least or (rounds < most and sum(map(sum, times)) * (rounds + 1) / rounds <= budget):
+        for fn, ts in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        rounds += 1
+    return [float(np.median(ts)) for ts in times]
 
 
 def case(h, counts, jacobian_max, solver="default"):
@@ -63,7 +69,7 @@ def case(h, counts, jacobian_max, solver="default"):
         u.set(0.0)
         model.solve(f, u)
 
-    t_solve = _median_time(cold_solve)
+    t_solve, = _interleaved_medians([cold_solve])
     all_nodes = np.flatnonzero(s.roles["force_mask"])
     rows = []
     for n_params in counts:
@@ -83,13 +89,11 @@ def case(h, counts, jacobian_max, solver="default"):
             problem.lam.set(0.0)
             problem.objective_gradient(x, g)
 
-        t_adj = _median_time(cold_evaluation)
-
         def cold_forward():  # the forward solve of the same evaluation alone: the unit of its cost
             problem.u.set(0.0)
             problem.objective(x)
 
-        t_fwd = _median_time(cold_forward)
+        t_adj, t_fwd = _interleaved_medians([cold_evaluation, cold_forward])
         # the Jacobian route costs one solve per parameter: measured while that stays within
         # the budget (seconds), extrapolated beyond
         measured = p.size * t_solve <= jacobian_max
