@@ -232,11 +232,29 @@ class Stiffness:
             self._col_scatter = PETSc.Scatter().create(template, iset, self._col_vec, None)
             template.destroy()
             iset.destroy()
-            col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
-            # per region, the row and the column of each stored block, made once
-            self._product_rows = [self.block_row[pos] for pos in self.region_pos]
-            self._product_cols = [col_of_pos[pos] for pos in self.region_pos]
+            self._col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
+            self._n_cols = len(nodes)
+            self._region_mats = {}
         return self._col_scatter
+
+    def _region_matrix(self, r):
+        """K_r's owned rows against the scattered columns, as a scipy BSR matrix made on first
+        use.  Its blocks are region_vals[r] itself, not a copy: a region's stored positions
+        are in the block-CSR order of the pattern (rows ascending, columns sorted), so they
+        are already BSR data.  scipy's block products are compiled loops, where gathering
+        the columns per block in numpy took 2.4 ms of an evaluation at 107k tetrahedra."""
+        from scipy.sparse import bsr_matrix
+
+        self._columns()
+        A = self._region_mats.get(r)
+        if A is None:
+            pos = self.region_pos[r]
+            indptr = np.zeros(self.lm.n_owned + 1, dtype=np.int64)
+            np.cumsum(np.bincount(self.block_row[pos], minlength=self.lm.n_owned), out=indptr[1:])
+            A = bsr_matrix((self.region_vals[r].reshape(-1, 3, 3), self._col_of_pos[pos], indptr),
+                           shape=(3 * self.lm.n_owned, 3 * self._n_cols), copy=False)
+            self._region_mats[r] = A
+        return A
 
     def column_values(self, vec):
         """(k, 3) values of a distributed dof Vec at every node this rank's rows couple to."""
@@ -248,23 +266,15 @@ class Stiffness:
         """[lam^T K_r u for r in regions (default all)]: the derivatives of lam^T K(E) u
         (collective).  Only the estimated regions are asked for: the tissue, the largest, is not."""
         regions = range(self.nreg) if regions is None else regions
-        uc = self.column_values(u)
-        la = lam.getArray(readonly=True).reshape(-1, 3)
-        out = np.zeros(len(regions))
-        for k, r in enumerate(regions):
-            Vu = np.einsum("bij,bj->bi", self.region_vals[r].reshape(-1, 3, 3), uc[self._product_cols[r]])
-            out[k] = np.einsum("bi,bi->", la[self._product_rows[r]], Vu)
+        uc = self.column_values(u).reshape(-1)
+        la = lam.getArray(readonly=True)
+        out = np.array([la @ (self._region_matrix(r) @ uc) for r in regions])
         return self.lm.comm.allreduce(out)
 
     def region_apply(self, r, u, out):
         """out = K_r u (collective)."""
-        uc = self.column_values(u)
-        V = self.region_vals[r].reshape(-1, 3, 3)
-        y = np.einsum("bij,bj->bi", V, uc[self._product_cols[r]])
-        rows = self._product_rows[r]
-        o = out.getArray().reshape(-1, 3)
-        for i in range(3):
-            o[:, i] = np.bincount(rows, y[:, i], minlength=len(o))
+        uc = self.column_values(u).reshape(-1)
+        out.getArray()[:] = self._region_matrix(r) @ uc
         return out
 
     def destroy(self):

@@ -72,6 +72,26 @@ def test_K_linear_in_E_and_dK_dE_matches_finite_difference(comm, inclusion_mesh)
     m.destroy()
 
 
+def test_region_matrices_are_the_stored_blocks_and_sum_to_K(comm, inclusion_mesh):
+    """The products with dK/dE_r run on BSR views of the stored values (no copy), which
+    summed with the moduli give K(E) u."""
+    m = model(comm, inclusion_mesh, fixed=lambda mesh: mesh.points[:, 2] < 1e-9)
+    E = np.array([3.0, 12.0])
+    m.set_E(E)
+    st = m.stiffness
+    u = m.vec()
+    u.setArray(np.random.default_rng(comm.rank).normal(size=u.getLocalSize()))
+    Ku, y = m.vec(), m.vec()
+    m.K.mult(u, Ku)
+    total = np.zeros(u.getLocalSize())
+    for r in range(2):
+        st.region_apply(r, u, y)
+        total += E[r] * y.getArray()
+        assert np.shares_memory(st._region_matrix(r).data, st.region_vals[r])
+    assert np.abs(total - Ku.getArray()).max() <= 1e-12 * Ku.norm(PETSc.NormType.INFINITY)
+    m.destroy()
+
+
 def test_every_element_assembled_once_and_nodes_contiguous(comm):
     mesh = on_rank0(comm, box_mesh, (5, 4, 3), (5.0, 4.0, 3.0))
     m = model(comm, mesh)
