@@ -205,6 +205,18 @@ class DistanceMap:
     def upper(self):
         return self.origin + (np.array(self.shape) - 1) * self.spacing
 
+    def _flat_coefficients(self):
+        """The padded coefficients as a flat array, the flat offsets of a 4x4x4 block and the
+        strides of the three axes in elements (made once)."""
+        if getattr(self, "_flat", None) is None:
+            c = np.ascontiguousarray(self.coefficients)
+            strides = np.array(c.strides, dtype=np.int64) // c.itemsize
+            a = np.arange(4)
+            offsets = (a[:, None, None] * strides[0] + a[None, :, None] * strides[1]
+                       + a[None, None, :] * strides[2]).ravel()
+            self._flat = (c.reshape(-1), offsets, strides)
+        return self._flat
+
     def __call__(self, points, gradient=True):
         """phi (m,) and, if asked, grad phi (m, 3) at points (m, 3) in mm."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
@@ -214,24 +226,24 @@ class DistanceMap:
         i = np.clip(np.floor(t).astype(np.int64), 0, n - 2)
         f = t - i
         w, dw = _bspline_weights(f)  # (m, 3, 4)
-        c = self.coefficients
-        # coefficient of sample i + a - 1 sits at padded index i + a
-        ix = i[:, 0, None] + np.arange(4)
-        iy = i[:, 1, None] + np.arange(4)
-        iz = i[:, 2, None] + np.arange(4)
-        block = c[ix[:, :, None, None], iy[:, None, :, None], iz[:, None, None, :]]  # (m, 4, 4, 4)
-        # contracted one axis at a time (z, then y, then x), sharing the partial sums between
-        # the value and the three derivatives
-        bz = np.einsum("mabc,mc->mab", block, w[:, 2])
-        byz = np.einsum("mab,mb->ma", bz, w[:, 1])
-        phi = np.einsum("ma,ma->m", byz, w[:, 0])
+        m = len(p)
+        # the 4x4x4 coefficients around each point (that of sample i + a - 1 sits at padded
+        # index i + a), gathered from the flat array by offsets: half the time of a 3-D
+        # fancy index
+        flat, offsets, strides = self._flat_coefficients()
+        block = np.take(flat, (i @ strides)[:, None] + offsets).reshape(m, 16, 4)
+        # contracted one axis at a time (z, then y, then x) by batched matrix products,
+        # sharing the partial sums between the value and the three derivatives
         if not gradient:
-            out = phi
+            byz = np.matmul(np.matmul(block, w[:, 2, :, None]).reshape(m, 4, 4), w[:, 1, :, None])
+            phi = np.matmul(w[:, 0, None, :], byz)[:, 0, 0]
         else:
-            dz = np.einsum("mab,mb->ma", np.einsum("mabc,mc->mab", block, dw[:, 2]), w[:, 1])
-            dy = np.einsum("mab,mb->ma", bz, dw[:, 1])
-            g = np.stack([np.einsum("ma,ma->m", byz, dw[:, 0]), np.einsum("ma,ma->m", dy, w[:, 0]),
-                          np.einsum("ma,ma->m", dz, w[:, 0])], axis=1)
+            bz = np.matmul(block, np.stack([w[:, 2], dw[:, 2]], -1)).reshape(m, 4, 4, 2)
+            vy = np.matmul(bz[..., 0], np.stack([w[:, 1], dw[:, 1]], -1))  # (m, 4, 2): with w_y, dw_y
+            dz = np.matmul(bz[..., 1], w[:, 1, :, None])  # (m, 4, 1)
+            xw = np.matmul(w[:, 0, None, :], np.concatenate([vy, dz], -1))[:, 0]  # phi, d/dy, d/dz
+            phi = xw[:, 0]
+            g = np.stack([np.matmul(dw[:, 0, None, :], vy[..., :1])[:, 0, 0], xw[:, 1], xw[:, 2]], axis=1)
             g /= self.spacing
         outside = np.any(p != pc, axis=1)
         if outside.any():

@@ -54,6 +54,28 @@ def test_gradient_consistent_with_values(ball):
     assert np.abs(fd - g).max() < 1e-6
 
 
+def test_interpolant_is_scipys_cubic_spline():
+    """Inside the grid the map is the cubic B-spline interpolant of its samples, as scipy's
+    map_coordinates computes it (mirror boundary), on an anisotropic grid off the origin."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(9, 7, 6))
+    origin, spacing = np.array([-3.0, 2.0, 5.0]), np.array([1.0, 0.5, 2.0])
+    dm = DistanceMap(origin, spacing, values)
+    p = origin + rng.uniform(0, 1, size=(500, 3)) * (np.array(values.shape) - 1) * spacing
+    t = ((p - origin) / spacing).T
+    expected = ndimage.map_coordinates(values, t, order=3, mode="mirror")
+    phi, g = dm(p)
+    assert np.abs(phi - expected).max() < 1e-12
+    assert np.abs(dm(p, gradient=False) - expected).max() < 1e-12
+    e = 1e-5  # central differences of scipy's interpolant, per axis in mm
+    fd = np.stack([(ndimage.map_coordinates(values, t + e * d[:, None], order=3, mode="mirror")
+                    - ndimage.map_coordinates(values, t - e * d[:, None], order=3, mode="mirror")) / (2 * e * h)
+                   for d, h in zip(np.eye(3), spacing)], axis=1)
+    assert np.abs(fd - g).max() < 1e-7
+
+
 def test_extrapolation_outside_grid_is_continuous_and_finite(ball):
     _, _, dm = ball
     edge = dm.upper - 1e-9
