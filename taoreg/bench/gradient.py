@@ -14,7 +14,7 @@ import numpy as np
 from . import run_case, table
 
 
-def _interleaved_medians(fns, budget=3.0, least=3, most=15):
+def _interleaved_medians(fns, budget=10.0, least=3, most=15):
     """Median times of the callables fns, timed in alternation round by round (so that the
     machine's drifts, tens of percent here, fall on all of them alike), with as many rounds
     as fit in about `budget` seconds, between `least` and `most`."""
