@@ -93,7 +93,8 @@ def case(h, counts, jacobian_max, solver="default"):
             problem.u.set(0.0)
             problem.objective(x)
 
-        t_adj, t_fwd = _interleaved_medians([cold_evaluation, cold_forward])
+        # with the bare solve of the initial forces in the same rounds, the unit of the earlier tables
+        t_adj, t_fwd, t_bare = _interleaved_medians([cold_evaluation, cold_forward, cold_solve])
         # the Jacobian route costs one solve per parameter: measured while that stays within
         # the budget (seconds), extrapolated beyond
         measured = p.size * t_solve <= jacobian_max
@@ -105,7 +106,8 @@ def case(h, counts, jacobian_max, solver="default"):
             t_jac = time.perf_counter() - t0
         else:
             t_jac = t_solve * (p.size + 1)  # one sensitivity solve per parameter, plus the forward
-        rows.append(dict(params=p.size, adjoint_s=t_adj, forward_s=t_fwd, jacobian_s=t_jac, measured=measured))
+        rows.append(dict(params=p.size, adjoint_s=t_adj, forward_s=t_fwd, bare_solve_s=t_bare, jacobian_s=t_jac,
+                         measured=measured))
         p.destroy()
     if comm.rank == 0:
         import json
@@ -130,7 +132,7 @@ def main(opts):
             rows = []
             for r in res["rows"]:
                 rows.append([f"{r['params']:,}", f"{r['adjoint_s']:.3f}", f"{r['forward_s']:.3f}",
-                             f"{r['adjoint_s'] / r['forward_s']:.2f}", f"{r['adjoint_s'] / t:.2f}",
+                             f"{r['adjoint_s'] / r['forward_s']:.2f}", f"{r['adjoint_s'] / r['bare_solve_s']:.2f}",
                              f"{r['jacobian_s']:.1f}" + ("" if r["measured"] else " (extrapolated)"),
                              f"{r['jacobian_s'] / r['adjoint_s']:,.0f}x"])
             scaling.append((solver, res["n_tets"], res["rows"][-1]["adjoint_s"], f"{res['ksp']}+{res['pc']}"))
