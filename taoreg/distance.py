@@ -196,6 +196,13 @@ class DistanceMap:
         if self.coefficients is None:
             c = ndimage.spline_filter(self.values, order=3, mode="mirror")
             self.coefficients = np.pad(c, 1, mode="reflect")  # scipy's 'mirror' extension
+        # the coefficients flat, with the strides of the three axes and the flat offsets of a
+        # 4x4x4 block: gathering by offsets takes half the time of a 3-D fancy index
+        c = self.coefficients = np.ascontiguousarray(self.coefficients)
+        self._strides = np.array(c.strides, dtype=np.int64) // c.itemsize
+        a = np.arange(4)
+        self._offsets = (a[:, None, None] * self._strides[0] + a[None, :, None] * self._strides[1]
+                         + a[None, None, :] * self._strides[2]).ravel()
 
     @property
     def shape(self):
@@ -204,18 +211,6 @@ class DistanceMap:
     @property
     def upper(self):
         return self.origin + (np.array(self.shape) - 1) * self.spacing
-
-    def _flat_coefficients(self):
-        """The padded coefficients as a flat array, the flat offsets of a 4x4x4 block and the
-        strides of the three axes in elements (made once)."""
-        if getattr(self, "_flat", None) is None:
-            c = np.ascontiguousarray(self.coefficients)
-            strides = np.array(c.strides, dtype=np.int64) // c.itemsize
-            a = np.arange(4)
-            offsets = (a[:, None, None] * strides[0] + a[None, :, None] * strides[1]
-                       + a[None, None, :] * strides[2]).ravel()
-            self._flat = (c.reshape(-1), offsets, strides)
-        return self._flat
 
     def __call__(self, points, gradient=True):
         """phi (m,) and, if asked, grad phi (m, 3) at points (m, 3) in mm."""
@@ -228,10 +223,9 @@ class DistanceMap:
         w, dw = _bspline_weights(f)  # (m, 3, 4)
         m = len(p)
         # the 4x4x4 coefficients around each point (that of sample i + a - 1 sits at padded
-        # index i + a), gathered from the flat array by offsets: half the time of a 3-D
-        # fancy index
-        flat, offsets, strides = self._flat_coefficients()
-        block = np.take(flat, (i @ strides)[:, None] + offsets).reshape(m, 16, 4)
+        # index i + a)
+        flat = self.coefficients.reshape(-1)
+        block = np.take(flat, (i @ self._strides)[:, None] + self._offsets).reshape(m, 16, 4)
         # contracted one axis at a time (z, then y, then x) by batched matrix products,
         # sharing the partial sums between the value and the three derivatives
         if not gradient:

@@ -18,6 +18,7 @@ linear in E, and u = 0 at fixed dofs whenever the right-hand side is 0 there.
 """
 import numpy as np
 from petsc4py import PETSc
+from scipy.sparse import bsr_matrix
 
 from . import element
 
@@ -131,6 +132,7 @@ class Stiffness:
         self.E = None
         self._spos = {}  # scalar positions of the regions whose E has changed (kept for the next change)
         self._col_scatter = None
+        self._region_mats = {}  # r -> BSR view of K_r (products with dK/dE_r), made on first use
 
     # ---------------------------------------------------------------- set-up helpers
     def _exchange(self, gl, rid, lam, mu):
@@ -233,8 +235,6 @@ class Stiffness:
             template.destroy()
             iset.destroy()
             self._col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
-            self._n_cols = len(nodes)
-            self._region_mats = {}
         return self._col_scatter
 
     def _region_matrix(self, r):
@@ -243,16 +243,14 @@ class Stiffness:
         are in the block-CSR order of the pattern (rows ascending, columns sorted), so they
         are already BSR data.  scipy's block products are compiled loops, where gathering
         the columns per block in numpy took 2.4 ms of an evaluation at 107k tetrahedra."""
-        from scipy.sparse import bsr_matrix
-
-        self._columns()
         A = self._region_mats.get(r)
         if A is None:
+            self._columns()
             pos = self.region_pos[r]
             indptr = np.zeros(self.lm.n_owned + 1, dtype=np.int64)
             np.cumsum(np.bincount(self.block_row[pos], minlength=self.lm.n_owned), out=indptr[1:])
             A = bsr_matrix((self.region_vals[r].reshape(-1, 3, 3), self._col_of_pos[pos], indptr),
-                           shape=(3 * self.lm.n_owned, 3 * self._n_cols), copy=False)
+                           shape=(3 * self.lm.n_owned, self._col_vec.getSize()), copy=False)
             self._region_mats[r] = A
         return A
 
