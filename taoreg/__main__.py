@@ -3,10 +3,10 @@ import sys
 
 
 def _main():
-    from .cli import init_petsc
+    from .app.startup import init_petsc
 
     want_help = init_petsc(sys.argv)
-    from .driver import main
+    from .app.run import main
 
     return main(want_help=want_help)
 

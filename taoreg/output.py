@@ -7,6 +7,8 @@ import tempfile
 
 import numpy as np
 
+from .errors import InputError
+
 
 def make_folder(path):
     os.makedirs(path, exist_ok=True)
@@ -50,6 +52,26 @@ def public_mode():
     mask = os.umask(0)
     os.umask(mask)
     return 0o666 & ~mask
+
+
+def write_atomically(path, ext, write):
+    """Call write(temporary path) in the folder of `path`, then rename into place; the
+    temporary name ends with the real extension `ext` (writers pick formats by it)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"cannot write {path}: folder {folder} does not exist")
+    stem = os.path.basename(path)[:len(os.path.basename(path)) - len(ext)]
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=".tmp" + ext, dir=folder)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,

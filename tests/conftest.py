@@ -1,7 +1,5 @@
 """Test set-up shared by the serial run and the `mpirun -n 2` run of the tests marked mpi."""
 import gc
-import os
-import subprocess
 import sys
 
 import petsc4py
@@ -11,8 +9,7 @@ petsc4py.init([sys.argv[0]])
 import pytest  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "tests"))
+from tests.helpers.cli import run_taoreg  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -43,16 +40,6 @@ def petsc_options():
 @pytest.fixture
 def comm():
     return PETSc.COMM_WORLD.tompi4py()
-
-
-def run_taoreg(args, ranks=1, cwd=None, timeout=600):
-    """Run the command line as a user would; returns the CompletedProcess."""
-    cmd = [sys.executable, "-m", "taoreg", *args]
-    if ranks > 1:
-        cmd = ["mpirun", "--oversubscribe", "-n", str(ranks), *cmd]
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.fixture

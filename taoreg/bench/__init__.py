@@ -37,15 +37,15 @@ def machine():
 def box_mesh_cached(n_tets, log=print):
     """An unstructured gmsh mesh of a 100 mm cube with a 30 mm spherical inclusion of about
     n_tets tetrahedra, cached as .npz (meshing 1M tetrahedra takes half a minute)."""
-    from ..mesh import make_mesh
+    from ..mesh.tetmesh import make_mesh
 
     h = (4.47e6 / n_tets) ** (1.0 / 3.0)  # h = 1 mm gives 4.47M tetrahedra
     path = os.path.join(CACHE, f"box_{n_tets}.npz")
     if not os.path.exists(path):
-        from .. import gmshmesh
+        from ..mesh import cad
 
         log(f"meshing about {n_tets} tetrahedra (h = {h:.2f} mm) ...")
-        m = gmshmesh.box_with_inclusion(100.0, 30.0, h)
+        m = cad.box_with_inclusion(100.0, 30.0, h)
         os.makedirs(CACHE, exist_ok=True)
         np.savez(path + ".tmp.npz", points=m.points, tets=m.tets, regions=m.regions)
         os.replace(path + ".tmp.npz", path)

@@ -23,11 +23,11 @@ def case(n_tets, solvers):
     petsc4py.init(sys.argv[:1])
     from petsc4py import PETSc
 
-    from ..element import lame
-    from ..forward import ForwardModel
+    from ..fem.element import lame
+    from ..fem.forward import ForwardModel
+    from ..fem.solver import ElasticSolver
+    from ..fem.stiffness import CHUNK, element_blocks
     from ..parallel import world
-    from ..solver import ElasticSolver
-    from ..stiffness import CHUNK, element_blocks
 
     comm = world()
     mesh = box_mesh_cached(n_tets) if comm.rank == 0 else None

@@ -43,11 +43,11 @@ def case(h, counts, jacobian_max, solver="default"):
             for k, v in chosen[solver].items():
                 PETSc.Options().setValue(prefix + k, v)
     from .. import phantom as P
-    from .. import surfaces
-    from ..inverse import RegistrationProblem
+    from ..inverse import surfaces
+    from ..inverse.parameters import ParameterSpace
+    from ..inverse.problem import RegistrationProblem
+    from ..inverse.register import Config, build
     from ..parallel import world
-    from ..parameters import ParameterSpace
-    from ..register import Config, build
 
     comm = world()
     mesh = P.pelvis_mesh(h) if comm.rank == 0 else None

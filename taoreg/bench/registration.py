@@ -67,7 +67,7 @@ def landmark_error(moved, folder):
     moving landmarks themselves for the identity) to their true positions."""
     import numpy as np
 
-    from ..images import read_landmarks
+    from ..imaging.landmarks import read_landmarks
 
     a, _ = read_landmarks(moved)
     b, _ = read_landmarks(os.path.join(folder, "landmarks_reference.csv"))
@@ -103,8 +103,8 @@ def main(opts):
                       f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}", f"{t['optimization_s']:.1f}",
                       f"{sv['setup_s']:.1f}", f"{sv['solve_s']:.1f}", f"{t['output_s']:.1f}"])
     base = []
-    from .. import baselines
     from ..compare import evaluate, load_case
+    from ..imaging import baselines
 
     case = load_case(folder)
     for method, fn in (("SimpleITK B-spline", lambda: baselines.bspline(case["reference_image"], case["moving_image"])),

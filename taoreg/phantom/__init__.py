@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import gmshmesh
+from ..mesh import cad
 
 TISSUE, PROSTATE, BLADDER, RECTUM, BONE = 1, 2, 3, 4, 5
 NAMES = {TISSUE: "tissue", PROSTATE: "prostate", BLADDER: "bladder", RECTUM: "rectum", BONE: "bone"}
@@ -99,13 +99,13 @@ def build(g, geometry):
 def pelvis_mesh(h, geometry=None, path=None):
     """The phantom meshed with element size h (mm); optionally saved as gmsh .msh."""
     geometry = geometry or Geometry()
-    with gmshmesh.session("pelvis") as g:
+    with cad.session("pelvis") as g:
         build(g, geometry)
-        gmshmesh.mesh_volumes(g, h)
+        cad.mesh_volumes(g, h)
         if path:
             g.option.setNumber("Mesh.MshFileVersion", 4.1)
             g.write(path)
-        return gmshmesh.tetmesh(g, source=path or f"pelvis phantom h={h:g}")
+        return cad.tetmesh(g, source=path or f"pelvis phantom h={h:g}")
 
 
 def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=True, poisson=0.45,
@@ -116,13 +116,14 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
     face the regions `against` (default: the tissue); no force acts on the surface nodes of
     the `passive` organs (default: the prostate), also where they touch a loaded organ.
     """
-    from .. import boundary
-    from ..forward import ForwardModel, region_values
+    from ..fem import boundary
+    from ..fem.forward import ForwardModel
+    from ..labels import region_values
     from ..parallel import on_root
 
     fixed = on_root(comm, boundary.fixed_nodes, mesh, fixed_labels, fix_outer_boundary)
     def loads():
-        from ..surfaces import organ_surface_nodes
+        from ..inverse.surfaces import organ_surface_nodes
 
         F = boundary.pressure_forces(mesh, pressures, against)
         for label in passive:
@@ -140,6 +141,6 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
 
 
 def deformed(mesh, U):
-    from ..mesh import TetMesh
+    from ..mesh.tetmesh import TetMesh
 
     return TetMesh(mesh.points + U, mesh.tets, mesh.regions, mesh.node_ids, source=f"{mesh.source} deformed")

@@ -9,17 +9,17 @@ import sys
 
 
 def main():
-    from ..cli import init_petsc
+    from ..app.startup import init_petsc
 
     want_help = init_petsc(sys.argv, program="phantom")
-    from ..driver import run_app
+    from ..app.run import run_app
 
     return run_app(run_phantom, table=_table(), prefix="phantom_", want_help=want_help,
                    intro=["taoreg.phantom options (the truth simulation's solver: -elast_*):"])
 
 
 def _table():
-    from ..options import Option  # imports PETSc: only after init_petsc()
+    from ..app.options import Option  # imports PETSc: only after init_petsc()
 
     S = []
 
@@ -69,7 +69,9 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
     import numpy as np
 
     from .. import output
-    from ..images import transport_points, write_image, write_landmarks
+    from ..imaging.fields import transport_points
+    from ..imaging.io import write_image
+    from ..imaging.landmarks import write_landmarks
     from . import BONE, NAMES, Geometry, pelvis_mesh, simulate
     from .synth import grid, place_landmarks, render
 

@@ -53,8 +53,8 @@ def render(template, mesh, U, landmarks, seed, noise, deformed):
     deformed=False: the moving images (the undeformed mesh); True: the reference images and
     the true ITK displacement field (reference point y -> moving point y + D(y)).
     """
-    from ..images import voxel_centres
-    from ..locate import TetLocator
+    from ..imaging.grid import voxel_centres
+    from ..mesh.locate import TetLocator
 
     positions = mesh.points + U if deformed else mesh.points
     loc = TetLocator(positions, mesh.tets)
@@ -94,12 +94,12 @@ def place_landmarks(mesh, count, rng, clearance=4.0):
     """Calcification centres inside the prostate, at least `clearance` mm from its surface."""
     from scipy.spatial import cKDTree
 
-    from ..surfaces import boundary_surface
+    from ..inverse.surfaces import boundary_surface
 
     surf = boundary_surface(mesh, PROSTATE)
     tree = cKDTree(surf.vertices)
     lo, hi = surf.vertices.min(axis=0), surf.vertices.max(axis=0)
-    from ..locate import TetLocator
+    from ..mesh.locate import TetLocator
 
     loc = TetLocator(mesh.points, mesh.tets)
     chosen = []

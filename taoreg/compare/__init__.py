@@ -1,0 +1,266 @@
+"""python -m taoreg.compare -options_file options/compare.opts
+
+The seed's Table 1 on phantoms with known truth: landmark errors inside the prostate (and
+dense errors, Dice, surface distances, folding, run time) for the identity ("rigid": the
+bones are aligned), SimpleITK Demons on images whose prostate is replaced by its mean
+intensity (as the seed did), SimpleITK B-spline free-form deformation, and taoreg.  Every
+method is judged only through its displacement field in ITK's convention.
+"""
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+PROSTATE = 2
+ORGANS = (2, 3, 4)
+NAMES = {1: "tissue", 2: "prostate", 3: "bladder", 4: "rectum", 5: "bone"}
+METHODS = ("identity", "demons", "bspline", "taoreg")
+
+
+def _table():
+    from ..app.options import Option  # imports PETSc: only after init_petsc()
+
+    S = []
+
+    def add(name, kind, default, help, choices=(), default_text=None):
+        S.append(Option(name, kind, default, help, "compare", tuple(choices), default_text))
+
+    add("output", "path", "out/compare", "folder for the cases, the fields, compare.csv, the table and the plot")
+    add("seeds", "labels", (1, 2, 3), "phantom seeds: one case (patient) each")
+    add("scale", "real", 1.0, "scale of the phantom anatomy")
+    add("spacing", "reals", (1.0, 1.0, 2.0), "voxel spacing of the phantom images (mm)")
+    add("truth_mesh_size", "real", 3.0, "element size of the truth simulation (mm)")
+    add("landmarks", "int", 4, "landmarks (calcifications) in each prostate")
+    add("methods", "string", ",".join(METHODS), "methods to run, among " + ", ".join(METHODS))
+    add("taoreg_options", "path", "options/compare_taoreg.opts", "options file of the taoreg runs")
+    add("reuse", "bool", True, "reuse cases and fields already in the output folder")
+    add("quiet", "bool", False, "print only the table")
+    return {o.name: o for o in S}
+
+
+# ---------------------------------------------------------------- metrics of one field
+def evaluate(field, case):
+    """Every metric of one method's field on one case (a dict of loaded images and points)."""
+    from ..imaging import metrics
+
+    out = {}
+    errors = metrics.landmark_errors(field, case["landmarks_reference"], case["landmarks_moving"])
+    out["landmark_errors_mm"] = [float(e) for e in errors]
+    dense = metrics.dense_error(field, case["true_field"], case["prostate_mask"])
+    out["dense_prostate_mean_mm"], out["dense_prostate_max_mm"] = dense["mean"], dense["max"]
+    warped = metrics.warp_labels(case["moving_labels"], field)
+    for organ in ORGANS:
+        sd = metrics.surface_distances(warped, case["reference_labels"], organ)
+        out[f"dice_{organ}"] = metrics.dice(warped, case["reference_labels"], organ)
+        out[f"surface_mean_mm_{organ}"], out[f"surface_p95_mm_{organ}"] = sd["mean"], sd["p95"]
+    jac = metrics.jacobian_stats(field)
+    out["min_jacobian"], out["folded_fraction"] = jac["min_det"], jac["folded_fraction"]
+    return out
+
+
+def load_case(folder):
+    import SimpleITK as sitk
+
+    from ..imaging.io import read_image, read_labels
+    from ..imaging.landmarks import read_landmarks
+
+    ref_labels, _ = read_labels(os.path.join(folder, "reference_labels.nii.gz"), "reference labels")
+    mov_labels, _ = read_labels(os.path.join(folder, "moving_labels.nii.gz"), "moving labels")
+    case = dict(folder=folder, reference_labels=ref_labels, moving_labels=mov_labels,
+                reference_image=read_image(os.path.join(folder, "reference_image.nii.gz"), "reference image"),
+                moving_image=read_image(os.path.join(folder, "moving_image.nii.gz"), "moving image"),
+                true_field=sitk.Cast(read_image(os.path.join(folder, "true_displacement.nii.gz"),
+                                                "true displacement"), sitk.sitkVectorFloat64),
+                prostate_mask=sitk.Cast(ref_labels == PROSTATE, sitk.sitkUInt8))
+    case["landmarks_moving"], _ = read_landmarks(os.path.join(folder, "landmarks_moving.csv"))
+    case["landmarks_reference"], _ = read_landmarks(os.path.join(folder, "landmarks_reference.csv"))
+    return case
+
+
+# ---------------------------------------------------------------- methods
+def run_method(method, case, taoreg_options, log):
+    """(field, seconds) of one method on one case."""
+    from ..imaging import baselines
+
+    if method == "identity":
+        return baselines.identity(case["reference_image"])
+    if method == "demons":
+        return baselines.demons(case["reference_image"], case["moving_image"], case["moving_labels"],
+                                replace_label=PROSTATE, reference_labels=case["reference_labels"])
+    if method == "bspline":
+        return baselines.bspline(case["reference_image"], case["moving_image"])
+    if method == "taoreg":
+        return run_taoreg(case["folder"], taoreg_options, log)
+    raise ValueError(method)
+
+
+def run_taoreg(folder, options_file, log):
+    """taoreg as a user runs it: the command line on the case's label images."""
+    import SimpleITK as sitk
+
+    out = os.path.join(folder, "taoreg")
+    f = lambda name: os.path.join(folder, name)  # noqa: E731
+    cmd = [sys.executable, "-m", "taoreg", "-taoreg_moving_labels", f("moving_labels.nii.gz"),
+           "-taoreg_reference_labels", f("reference_labels.nii.gz"), "-taoreg_moving_image",
+           f("moving_image.nii.gz"), "-taoreg_landmarks", f("landmarks_moving.csv"), "-taoreg_fixed_labels", "5",
+           "-taoreg_label_names", ",".join(f"{k}:{v}" for k, v in NAMES.items()), "-taoreg_output", out,
+           "-taoreg_quiet"]
+    if options_file:
+        cmd += ["-options_file", options_file]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if r.returncode != 0:
+        from ..errors import TaoregError
+
+        last = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit status {r.returncode}"
+        raise TaoregError(f"taoreg failed on {folder}: {last}")
+    field = sitk.Cast(sitk.ReadImage(os.path.join(out, "displacement.nii.gz")), sitk.sitkVectorFloat64)
+    return field, seconds
+
+
+# ---------------------------------------------------------------- driver
+def run_compare(comm, opts):
+    import SimpleITK as sitk
+
+    from ..errors import InputError
+    from ..imaging.io import write_image
+    from ..phantom.cli import make_phantom
+
+    folder, seeds, scale = opts["output"], opts["seeds"], opts["scale"]
+    spacing, h, n_marks = opts["spacing"], opts["truth_mesh_size"], opts["landmarks"]
+    methods = [m.strip() for m in opts["methods"].split(",") if m.strip()]
+    taoreg_options, reuse, quiet = opts["taoreg_options"], opts["reuse"], opts["quiet"]
+    opts.check_used()
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise InputError(f"-compare_methods: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})",
+                         collective=True)
+    if taoreg_options and not os.path.isfile(taoreg_options):
+        raise InputError(f"-compare_taoreg_options: {taoreg_options} does not exist", collective=True)
+    if comm.size > 1:
+        raise InputError("taoreg.compare runs serially (taoreg itself can run on more ranks)", collective=True)
+    log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
+    rows = []
+    for seed in seeds:
+        case_dir = os.path.join(folder, f"case{seed}")
+        if not (reuse and os.path.exists(os.path.join(case_dir, "truth.json"))):
+            make_phantom(comm, case_dir, seed=seed, scale=scale, spacing=spacing, h=h, n_landmarks=n_marks, log=log)
+        case = load_case(case_dir)
+        for method in methods:
+            field_path = os.path.join(case_dir, f"field_{method}.nii.gz")
+            time_path = os.path.join(case_dir, f"field_{method}.json")
+            if reuse and os.path.exists(field_path) and os.path.exists(time_path):
+                field = sitk.Cast(sitk.ReadImage(field_path), sitk.sitkVectorFloat64)
+                with open(time_path) as fh:
+                    seconds = json.load(fh)["seconds"]
+            else:
+                log(f"compare: case {seed}: {method} ...")
+                field, seconds = run_method(method, case, taoreg_options, log)
+                write_image(field, field_path)
+                with open(time_path, "w") as fh:
+                    json.dump({"seconds": seconds}, fh)
+            m = evaluate(field, case)
+            m.update(case=seed, method=method, seconds=seconds)
+            rows.append(m)
+            log(f"compare: case {seed}: {method:8s} landmarks {np.mean(m['landmark_errors_mm']):.3f} mm, "
+                f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
+                f"folded {m['folded_fraction']:.4f}, {seconds:.1f} s")
+    table = write_outputs(folder, rows, methods, seeds)
+    print(table, flush=True)
+
+
+def seed_table(rows, methods, seeds):
+    """The seed's Table 1 layout: rows are cases and landmarks with averages, columns methods (mm)."""
+    by = {(r["case"], r["method"]): r for r in rows}
+    header = "| case | landmark | " + " | ".join(methods) + " |"
+    lines = [header, "|" + "---|" * (len(methods) + 2)]
+    allerr = {m: [] for m in methods}
+    for seed in seeds:
+        n = len(by[(seed, methods[0])]["landmark_errors_mm"])
+        for k in range(n):
+            cells = [f"{by[(seed, m)]['landmark_errors_mm'][k]:.2f}" for m in methods]
+            lines.append(f"| {seed if k == 0 else ''} | {k + 1} | " + " | ".join(cells) + " |")
+        cells = [f"**{np.mean(by[(seed, m)]['landmark_errors_mm']):.2f}**" for m in methods]
+        lines.append("| | average | " + " | ".join(cells) + " |")
+        for m in methods:
+            allerr[m] += by[(seed, m)]["landmark_errors_mm"]
+    lines.append("| all | average | " + " | ".join(f"**{np.mean(allerr[m]):.2f}**" for m in methods) + " |")
+    lines.append("| all | max | " + " | ".join(f"{np.max(allerr[m]):.2f}" for m in methods) + " |")
+    return "\n".join(lines)
+
+
+def summary_table(rows, methods):
+    """Averages over the cases of the other metrics, one row per method."""
+    keys = [("dense_prostate_mean_mm", "dense error in prostate, mean (mm)", "{:.2f}"),
+            ("dense_prostate_max_mm", "dense error in prostate, max (mm)", "{:.2f}"),
+            ("dice_2", "Dice prostate", "{:.3f}"), ("dice_3", "Dice bladder", "{:.3f}"),
+            ("dice_4", "Dice rectum", "{:.3f}"),
+            ("surface_mean_mm_3", "bladder surface distance, mean (mm)", "{:.2f}"),
+            ("min_jacobian", "min Jacobian determinant", "{:.3f}"),
+            ("folded_fraction", "folded fraction of voxels", "{:.5f}"), ("seconds", "run time (s)", "{:.1f}")]
+    lines = ["| method | " + " | ".join(k[1] for k in keys) + " |", "|" + "---|" * (len(keys) + 1)]
+    for m in methods:
+        sel = [r for r in rows if r["method"] == m]
+        lines.append(f"| {m} | " + " | ".join(fmt.format(np.mean([r[k] for r in sel]) if k != "min_jacobian"
+                                                            else np.min([r[k] for r in sel])) for k, _, fmt in keys)
+                     + " |")
+    return "\n".join(lines)
+
+
+def write_outputs(folder, rows, methods, seeds):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(folder, exist_ok=True)
+    flat = []
+    for r in rows:
+        for k, e in enumerate(r["landmark_errors_mm"]):
+            flat.append(dict(case=r["case"], method=r["method"], landmark=k + 1, landmark_error_mm=e,
+                             **{k2: v for k2, v in r.items() if k2 not in ("landmark_errors_mm", "case", "method")}))
+    tmp = os.path.join(folder, ".compare.csv.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(flat[0]))
+        w.writeheader()
+        w.writerows(flat)
+    os.replace(tmp, os.path.join(folder, "compare.csv"))
+    text = ("### Landmark error inside the prostate (mm), the seed's Table 1 layout\n\n" + seed_table(rows, methods, seeds)
+            + "\n\n### Other metrics (averages over the cases; min Jacobian: the smallest)\n\n"
+            + summary_table(rows, methods) + "\n")
+    tmp = os.path.join(folder, ".compare.md.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, os.path.join(folder, "compare.md"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    errs = [[e for r in rows if r["method"] == m for e in r["landmark_errors_mm"]] for m in methods]
+    axes[0].boxplot(errs, labels=methods)
+    axes[0].set_ylabel("landmark error in the prostate (mm)")
+    dense = [[r["dense_prostate_mean_mm"] for r in rows if r["method"] == m] for m in methods]
+    axes[1].boxplot(dense, labels=methods)
+    axes[1].set_ylabel("mean dense error in the prostate (mm)")
+    fig.suptitle(f"{len(seeds)} phantom cases")
+    fig.tight_layout()
+    fig.savefig(os.path.join(folder, ".compare.png.tmp.png"), dpi=90)
+    plt.close(fig)
+    os.replace(os.path.join(folder, ".compare.png.tmp.png"), os.path.join(folder, "compare.png"))
+    return text
+
+
+def main():
+    from ..app.startup import init_petsc
+
+    want_help = init_petsc(sys.argv, program="compare")
+    from ..app.run import run_app
+
+    return run_app(run_compare, table=_table(), prefix="compare_", want_help=want_help,
+                   intro=["taoreg.compare options (the taoreg runs read -compare_taoreg_options):"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Boundary conditions on a TetMesh: fixed nodes and nodal forces (rank 0, nodes in file order).
+
+Units: mm, kPa, and so forces in mN (1 kPa x 1 mm^2 = 1 mN).
+"""
+import csv
+
+import numpy as np
+
+from ..errors import InputError
+from ..mesh.tetmesh import boundary_faces, face_area_normals
+
+
+def region_nodes(mesh, labels):
+    """Bool per node: the node belongs to an element of one of the regions."""
+    mask = np.zeros(len(mesh.points), dtype=bool)
+    sel = np.isin(mesh.regions, list(labels))
+    mask[mesh.tets[sel].ravel()] = True
+    return mask
+
+
+def outer_boundary_nodes(mesh):
+    faces, _, outer = boundary_faces(mesh.tets, mesh.regions)
+    mask = np.zeros(len(mesh.points), dtype=bool)
+    mask[faces[outer < 0].ravel()] = True
+    return mask
+
+
+def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
+    """Bool per node: zero displacement.  Refuses a model that nothing holds in place."""
+    missing = sorted(set(fixed_labels) - set(mesh.labels.tolist()))
+    if missing:
+        raise InputError(f"-taoreg_fixed_labels: label(s) {', '.join(map(str, missing))} "
+                         f"not in the mesh {mesh.source} (labels: {', '.join(map(str, mesh.labels))})")
+    fixed = region_nodes(mesh, fixed_labels)
+    if fix_outer_boundary:
+        fixed |= outer_boundary_nodes(mesh)
+    if not fixed.any():
+        raise InputError("no fixed node: the model could float away as a rigid body (its stiffness "
+                         "matrix is singular); set -taoreg_fixed_labels (bone) or "
+                         "-taoreg_fix_outer_boundary")
+    # Three non-collinear fixed nodes suppress all six rigid-body modes.
+    p = mesh.points[fixed]
+    if len(p) < 3 or np.linalg.matrix_rank(p - p.mean(axis=0), tol=1e-9 * np.ptp(mesh.points)) < 2:
+        raise InputError("the fixed nodes are too few or all on one line: the model can still rotate "
+                         "(singular stiffness matrix); fix more of the mesh")
+    return fixed
+
+
+def pressure_forces(mesh, pressures, against=None):
+    """Nodal forces (n, 3) of a pressure (kPa) on the boundary of each given region, pointing out of it.
+
+    Each boundary face carries p * area along its outer normal, a third on each of its nodes.
+    against: if given, only the faces between the region and these regions (-1: the outside).
+    """
+    forces = np.zeros_like(mesh.points)
+    if not pressures:
+        return forces
+    faces, inner, outer = boundary_faces(mesh.tets, mesh.regions)
+    if against is not None:
+        keep = np.isin(outer, list(against))
+        faces, inner = faces[keep], inner[keep]
+    an = face_area_normals(mesh.points, faces)
+    for label, p in pressures.items():
+        if label is None:
+            raise InputError("-taoreg_pressure needs LABEL:VALUE pairs (a default value makes no sense)")
+        sel = inner == label
+        if not sel.any():
+            raise InputError(f"-taoreg_pressure: region {label} is not in the mesh {mesh.source}")
+        for k in range(3):
+            np.add.at(forces, faces[sel, k], p * an[sel] / 3.0)
+    return forces
+
+
+def read_nodal_forces(path, mesh):
+    """Nodal forces from a CSV file with header node,fx,fy,fz (node index as in the mesh file, mN)."""
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise InputError(f"cannot read nodal forces {path}: {exc.strerror}") from None
+    if not rows or [h.strip().lower() for h in rows[0]] != ["node", "fx", "fy", "fz"]:
+        raise InputError(f"{path}: the first line must be the header node,fx,fy,fz")
+    forces = np.zeros_like(mesh.points)
+    index_of = {int(n): i for i, n in enumerate(mesh.node_ids)}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        try:
+            node, f = int(row[0]), np.array([float(x) for x in row[1:4]])
+        except (ValueError, IndexError):
+            raise InputError(f"{path}, line {line}: expected an integer node and three numbers") from None
+        if len(row) != 4 or not np.all(np.isfinite(f)):
+            raise InputError(f"{path}, line {line}: expected node,fx,fy,fz with finite values")
+        if node not in index_of:
+            raise InputError(f"{path}, line {line}: node {node} is not a node of a tetrahedron in {mesh.source}")
+        forces[index_of[node]] += f
+    return forces

@@ -1,0 +1,222 @@
+"""The elasticity solver: one KSP for forward and adjoint solves (K is symmetric).
+
+Default CG + GAMG with the six rigid-body modes as near-null space, to a tight relative
+tolerance (gradients are checked against finite differences, which needs accurate
+solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_type,
+-elast_pc_type; options/direct.opts selects a Cholesky factorization (the forward
+model's default up to -taoreg_direct_max_tets).  The preconditioner or factorization is
+rebuilt only when K changes, i.e. when E changes, and through a lagged phase (lag) only when
+the old one would need more than lag_max_its CG iterations.
+"""
+import math
+import os
+import time
+
+import numpy as np
+from petsc4py import PETSc
+
+from ..errors import SolverError, TaoregError
+
+DEFAULT_RTOL = 1e-10
+# A lagged factor is kept while CG needs at most this many iterations with it.  Each E is
+# solved twice (forward, adjoint), and on the 95k-tetrahedron phantom one refactorization
+# costs about 30 CG iterations with an old factor (1.4 s against 0.05 s): past ~15
+# iterations a new factor is cheaper.  Limits of 8, 15 and 30 gave 92, 80 and 104 s of
+# optimization there.  -taoreg_lag_max_its changes it.
+LAG_MAX_ITS = 15
+# Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: at 526k
+# tetrahedra CHOLMOD needs 4.7 GB against 0.7 GB (taoreg.bench forward), though a factor is
+# still faster per registration there.
+DIRECT_MAX_TETS = 300000
+
+
+class ElasticSolver:
+    def __init__(self, K, owned_coords, prefix="elast_", direct=False, warm_start=True):
+        """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes;
+        direct: default to a Cholesky factorization rather than CG + GAMG; warm_start: an
+        iterative solve starts from the solution vector's current values (the previous
+        solution, in a registration), not from zero."""
+        self.prefix = prefix
+        coords = K.createVecRight()
+        coords.setBlockSize(3)
+        coords.getArray()[:] = owned_coords.ravel()
+        self.nullspace = PETSc.NullSpace().createRigidBody(coords)
+        coords.destroy()
+        K.setNearNullSpace(self.nullspace)
+
+        ksp = PETSc.KSP().create(comm=K.getComm())
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(K)
+        if direct:
+            ksp.setType(PETSc.KSP.Type.PREONLY)
+            pc = ksp.getPC()
+            pc.setType(PETSc.PC.Type.CHOLESKY)
+            serial = K.getComm().getSize() == 1
+            pc.setFactorSolverType("cholmod" if serial and PETSc.Sys.hasExternalPackage("suitesparse")
+                                   else "mumps")
+        else:
+            ksp.setType(PETSc.KSP.Type.CG)
+            ksp.getPC().setType(PETSc.PC.Type.GAMG)
+            if K.getComm().getSize() > 1:
+                _memory_lean_galerkin_products()
+        ksp.setTolerances(rtol=DEFAULT_RTOL, atol=1e-50, max_it=5000)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        self.warm_start = warm_start
+        if warm_start and not direct:
+            ksp.setInitialGuessNonzero(True)
+        ksp.setFromOptions()
+        if ksp.getType() == PETSc.KSP.Type.PREONLY:
+            ksp.setInitialGuessNonzero(False)  # PETSc refuses a guess for a direct solve
+        self.ksp = ksp
+        self._lagging = None
+        self._built_for = None  # the coefficients (E) the current preconditioner was built for
+        self.lag_max_its = LAG_MAX_ITS
+        self.rebuilds = 0
+        self.solves = 0
+        self.attempts = 0
+        self.iterations = 0
+        self.seconds = 0.0
+        self.setup_seconds = 0.0
+
+    def solve(self, b, x, what="forward", coefficients=None):
+        """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options.
+
+        coefficients: the E of K = sum_r E_r K_r, which lets a lagged factorization decide
+        whether it still serves (refactor_needed)."""
+        self.attempts += 1
+        _injected_fault(self.attempts, self.ksp.getComm().getRank())
+        lagged = self._lagging is not None
+        if coefficients is not None:
+            coefficients = np.asarray(coefficients, dtype=np.float64)
+            if lagged:
+                self._rebuild_if_needed(coefficients)
+            elif not self._built_for_equals(coefficients):
+                self._set_up(coefficients)  # here, so that its time is counted apart from the solves
+        t0 = time.perf_counter()
+        self.ksp.solve(b, x)
+        self.seconds += time.perf_counter() - t0
+        self.solves += 1
+        its = self.ksp.getIterationNumber()
+        self.iterations += its
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            name = _reason_name(reason)
+            raise SolverError(
+                f"the elasticity solve ({what}) diverged: {name} after {its} iterations; "
+                f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
+                f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)",
+                collective=True)  # PETSc's converged reason is the same on every rank
+        return its
+
+    def lag(self, on, max_its=None):
+        """Keep the current preconditioner or factorization while K changes (through an E
+        phase, where each evaluation has a new E): the solves become CG preconditioned by it,
+        which for a factor of a nearby K converges in a few iterations instead of a new
+        factorization.  Off again, the next solve rebuilds it for the current K."""
+        ksp = self.ksp
+        if max_its is not None:
+            self.lag_max_its = max_its
+        if on and self._lagging is None:
+            self._lagging = (ksp.getType(), ksp.getInitialGuessNonzero())
+            if ksp.getType() == PETSc.KSP.Type.PREONLY:
+                ksp.setType(PETSc.KSP.Type.CG)
+                ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+            ksp.setInitialGuessNonzero(self.warm_start)
+            ksp.getPC().setReusePreconditioner(True)
+        elif not on and self._lagging is not None:
+            kind, guess = self._lagging
+            self._lagging = None
+            ksp.getPC().setReusePreconditioner(False)
+            ksp.setInitialGuessNonzero(False)
+            ksp.setType(kind)
+            ksp.setInitialGuessNonzero(guess)
+
+    def _rebuild_if_needed(self, coefficients):
+        """Through a lagged phase: refactor when the factor of an earlier K would need more
+        than lag_max_its CG iterations for the current one (see refactor_needed).  Only for a
+        factorization: an iterative preconditioner is kept."""
+        if self.ksp.getPC().getType() not in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU):
+            return
+        if self._built_for_equals(coefficients):
+            return
+        if refactor_needed(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
+            pc = self.ksp.getPC()
+            pc.setReusePreconditioner(False)
+            self._set_up(coefficients)
+            pc.setReusePreconditioner(True)
+
+    def _built_for_equals(self, coefficients):
+        b = self._built_for
+        return b is not None and len(b) == len(coefficients) and np.array_equal(b, coefficients)
+
+    def _set_up(self, coefficients):
+        t0 = time.perf_counter()
+        self.ksp.setUp()  # the first time; later it returns at once and leaves the PC alone
+        self.ksp.getPC().setUp()  # which rebuilds when K changed (unless reuse is set)
+        self.setup_seconds += time.perf_counter() - t0
+        self._built_for = coefficients.copy()
+        self.rebuilds += 1
+
+    def destroy(self):
+        self.ksp.destroy()
+        self.nullspace.destroy()
+
+
+def _memory_lean_galerkin_products():
+    """GAMG's coarse operators P^T A P on more than one rank by PETSc's "allatonce" product
+    (-matptap_via, a global option: the products are new matrices without a prefix), unless
+    the user chose one.  The default "scalable" product keeps intermediate matrices for
+    the next set-up; at 526k tetrahedra on 2 ranks they were 200 MB per rank, which kept
+    the peak at 2.6 GB per million tetrahedra (1.95 with allatonce).  The price is a
+    slower set-up: there the first solve took 24 s instead of 9 s, a set-up for a new E
+    about 12 s instead of 2 s (taoreg.bench forward).  GAMG is the default only on meshes
+    too big for a factor, where memory is what matters; a user with memory to spare gives
+    -matptap_via scalable."""
+    db = PETSc.Options()
+    if not db.hasName("matptap_via"):
+        db.setValue("matptap_via", "allatonce")
+
+
+def refactor_needed(built_for, coefficients, rtol, max_its):
+    """Whether to refactor K(coefficients) rather than precondition CG with the factor of
+    K(built_for): when CG would need more than max_its iterations.
+
+    For K = sum_r E_r K_r with every K_r semi-definite, the eigenvalues of
+    K(E_old)^-1 K(E_new) lie between the smallest and the largest E_new,r / E_old,r (a
+    Rayleigh quotient is a weighted mean of them; the rows of fixed dofs keep ratio 1), which
+    bounds the iterations.  The rule depends on E only, never on timings, so that a run is
+    reproducible.  Without a factor yet, or coefficients of another length, it rebuilds."""
+    if built_for is None or len(built_for) != len(coefficients):
+        return True
+    ratio = np.append(np.asarray(coefficients) / np.asarray(built_for), 1.0)
+    return cg_iterations(ratio.max() / ratio.min(), rtol) > max_its
+
+
+def cg_iterations(kappa, rtol):
+    """CG iterations to reduce the error by rtol on an operator of condition number kappa
+    (the classical bound 2 ((sqrt(kappa) - 1) / (sqrt(kappa) + 1))^k <= rtol)."""
+    if kappa <= 1.0 + 1e-12:
+        return 1
+    q = (math.sqrt(kappa) - 1.0) / (math.sqrt(kappa) + 1.0)
+    return max(1, math.ceil(math.log(rtol / 2.0) / math.log(q)))
+
+
+def _injected_fault(n, rank):
+    """Test hook (the reliability tests): TAOREG_FAULT=diverge:N makes the N-th solve of every
+    solver diverge; TAOREG_FAULT=rank:R:N makes rank R alone fail at its N-th solve."""
+    fault = os.environ.get("TAOREG_FAULT")
+    if not fault:
+        return
+    parts = fault.split(":")
+    if parts[0] == "diverge" and n == int(parts[1]):
+        raise SolverError(f"the elasticity solve diverged: DIVERGED_INJECTED at solve {n} (TAOREG_FAULT)",
+                          collective=True)
+    if parts[0] == "rank" and rank == int(parts[1]) and n == int(parts[2]):
+        raise TaoregError(f"injected failure at solve {n} on this rank only (TAOREG_FAULT)")
+
+
+def _reason_name(reason):
+    for name in dir(PETSc.KSP.ConvergedReason):
+        if not name.startswith("_") and getattr(PETSc.KSP.ConvergedReason, name) == reason:
+            return name
+    return str(reason)

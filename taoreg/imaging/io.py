@@ -1,0 +1,209 @@
+"""Reading and writing images with SimpleITK, refusing what cannot be used with one line.
+
+Coordinates are ITK physical coordinates in mm (LPS); see taoreg.imaging.grid.  Writes are
+atomic: a file is written under a temporary name in its folder and renamed into place.
+"""
+import os
+import re
+import shutil
+import tempfile
+
+import numpy as np
+import SimpleITK as sitk
+
+from ..errors import InputError
+from ..output import write_atomically
+from ..quiet import captured_stderr
+
+# Voxels handled at once when checking labels.
+CHUNK = 1 << 20
+# Formats whose header and data are separate files (the header names the data file, so
+# they are written into a temporary folder under their final names).
+TWO_FILE = (".mhd", ".hdr", ".nhdr")
+
+
+def _sitk_reason(exc):
+    """A one-line reason from a SimpleITK/ITK error, which spans many lines with source paths."""
+    text = str(exc)
+    known = (("Zero-valued spacing", "the voxel spacing is zero or not a number"),
+             ("Bad direction", "the direction matrix is singular"),
+             ("Unable to determine ImageIO reader", "not an image file in a format SimpleITK reads "
+              "(unknown format or corrupt file)"),
+             ("Unable to determine ImageIO writer", "SimpleITK cannot write this format (use "
+              ".nii.gz, .mha or .nrrd)"),
+             ("Numerical result out of range", "a header value is out of range"),
+             ("MetaImageIO", "not a valid MetaImage file (truncated or corrupt)"))
+    for key, reason in known:
+        if key in text:
+            return reason
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    # NRRD's reader explains itself in its last "[nrrd] function: reason" line.
+    nrrd = [ln for ln in lines if ln.startswith("[nrrd]") and not ln.endswith((":", "trouble"))]
+    if nrrd:
+        return nrrd[-1].split(":", 1)[-1].strip()
+    for ln in reversed(lines):
+        m = re.search(r"(?:ITK |itk::|sitk::)ERROR:\s*(?:\w+\(0x[0-9a-f]+\):\s*)?(.*)", ln)
+        if m and m.group(1):
+            return m.group(1)
+    return lines[-1] if lines else "unknown error"
+
+
+def _nifti_shortfall(path):
+    """Why a NIfTI file's voxel data is cut short (a one-line reason), or None.
+
+    ITK's NIfTI reader fills missing voxels with zeros without a word, so a truncated
+    download would pass for an image."""
+    import gzip
+    import struct
+    import zlib
+
+    gz = path.lower().endswith(".nii.gz")
+    if not (gz or path.lower().endswith(".nii")):
+        return None
+    try:
+        with (gzip.open(path, "rb") if gz else open(path, "rb")) as fh:
+            head = fh.read(540)
+    except (OSError, EOFError, zlib.error):
+        return None  # SimpleITK read it; leave the verdict to it
+    for order in "<>":
+        if len(head) >= 348 and struct.unpack(order + "i", head[:4])[0] == 348:
+            dims = struct.unpack(order + "8h", head[40:56])
+            bitpix = struct.unpack(order + "h", head[72:74])[0]
+            offset = int(struct.unpack(order + "f", head[108:112])[0])
+            break
+        if len(head) >= 540 and struct.unpack(order + "i", head[:4])[0] == 540:
+            dims = struct.unpack(order + "8q", head[16:80])
+            bitpix = struct.unpack(order + "h", head[14:16])[0]
+            offset = struct.unpack(order + "q", head[168:176])[0]
+            break
+    else:
+        return None
+    if not 1 <= dims[0] <= 7:
+        return None
+    expected = max(offset, 352) + int(np.prod([max(d, 1) for d in dims[1:dims[0] + 1]])) * bitpix // 8
+    if not gz:
+        found = os.path.getsize(path)
+        return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
+    # The gzip trailer holds the data size mod 2^32; only when it disagrees (a cut file, or
+    # several gzip members) is the whole stream decompressed to count.
+    with open(path, "rb") as fh:
+        fh.seek(-4, os.SEEK_END)
+        if struct.unpack("<I", fh.read(4))[0] == expected % 2**32:
+            return None
+    found = 0
+    try:
+        with gzip.open(path, "rb") as fh:
+            while True:
+                block = fh.read(1 << 22)
+                if not block:
+                    break
+                found += len(block)
+    except (OSError, EOFError, zlib.error):
+        return f"the compressed data is cut short or corrupt (expected {expected} bytes)"
+    return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
+
+
+def check_geometry(image, where):
+    """Refuse an image that is not 3-D or whose spacing, origin or direction is unusable."""
+    if image.GetDimension() != 3:
+        raise InputError(f"{where} is {image.GetDimension()}-D; a 3-D image is needed")
+    spacing = np.array(image.GetSpacing())
+    if not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
+        raise InputError(f"{where}: the voxel spacing {tuple(spacing.tolist())} must be finite "
+                         f"and positive")
+    origin = np.array(image.GetOrigin())
+    if not np.all(np.isfinite(origin)):
+        raise InputError(f"{where}: the origin {tuple(origin.tolist())} is not finite")
+    direction = np.array(image.GetDirection()).reshape(3, 3)
+    if not np.all(np.isfinite(direction)):
+        raise InputError(f"{where}: the direction matrix has non-finite entries")
+    if abs(np.linalg.det(direction)) < 1e-6:
+        raise InputError(f"{where}: the direction matrix is singular")
+    if min(image.GetSize()) < 1:
+        raise InputError(f"{where} has no voxels")
+
+
+def read_image(path, what):
+    """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels")."""
+    if not os.path.isfile(path):
+        raise InputError(f"{what} image {path} does not exist")
+    try:
+        with captured_stderr():  # ITK's MetaIO/NIfTI readers complain on the console
+            image = sitk.ReadImage(path)
+    except RuntimeError as exc:
+        raise InputError(f"cannot read {what} image {path}: {_sitk_reason(exc)}") from None
+    short = _nifti_shortfall(path)
+    if short:
+        raise InputError(f"cannot read {what} image {path}: {short}")
+    check_geometry(image, f"{what} image {path}")
+    return image
+
+
+def read_labels(path, what):
+    """A label image: (image with an integer pixel type, its array [z, y, x]).
+
+    A floating-point image is accepted when every voxel holds an integer (some tools save
+    label maps as float); it is converted to 32-bit integers."""
+    image = read_image(path, what)
+    where = f"{what} image {path}"
+    if image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError(f"{where} has {image.GetNumberOfComponentsPerPixel()} components per "
+                         f"voxel; a label image has one")
+    array = sitk.GetArrayFromImage(image)
+    if np.issubdtype(array.dtype, np.integer):
+        return image, array
+    if not np.issubdtype(array.dtype, np.floating):
+        raise InputError(f"{where}: pixel type {image.GetPixelIDTypeAsString()} is not a label type")
+    flat = array.reshape(-1)
+    limit = float(np.iinfo(np.int32).max)
+    for s in range(0, len(flat), CHUNK):
+        v = flat[s:s + CHUNK]
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.isfinite(v) & (v == np.round(v)) & (np.abs(v) <= limit))
+        if bad.any():
+            i = s + int(np.argmax(bad))
+            z, y, x = np.unravel_index(i, array.shape)
+            raise InputError(f"{where} holds non-integer values (e.g. {float(flat[i])!r} at voxel "
+                             f"x={x}, y={y}, z={z}); labels must be integers")
+    labels = array.astype(np.int32)
+    out = sitk.GetImageFromArray(labels)
+    out.CopyInformation(image)
+    return out, labels
+
+
+def _image_ext(path):
+    name = os.path.basename(path).lower()
+    if name.endswith(".gz") and "." in name[:-3]:
+        return os.path.splitext(name[:-3])[1] + ".gz"
+    return os.path.splitext(name)[1]
+
+
+def write_image(image, path, compress=True):
+    """Write an image atomically: under a temporary name in the same folder, then renamed.
+
+    Formats with separate header and data files (.mhd, .hdr, .nhdr) are written into a
+    temporary folder under their final names, then moved, the header last."""
+    ext = _image_ext(path)
+
+    def write(tmp):
+        try:
+            sitk.WriteImage(image, tmp, compress)
+        except RuntimeError as exc:
+            raise InputError(f"cannot write image {path}: {_sitk_reason(exc)}") from None
+
+    if ext not in TWO_FILE:
+        write_atomically(path, os.path.basename(path)[-len(ext):] if ext else "", write)
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"cannot write {path}: folder {folder} does not exist")
+    tmpdir = tempfile.mkdtemp(prefix=".taoreg-", dir=folder)
+    try:
+        write(os.path.join(tmpdir, os.path.basename(path)))
+        header = os.path.basename(path)
+        for name in sorted(os.listdir(tmpdir), key=lambda n: n == header):
+            os.replace(os.path.join(tmpdir, name), os.path.join(folder, name))
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)

@@ -1,0 +1,330 @@
+"""TAO BLMVM on the registration, jointly or alternating between forces and elasticities.
+
+The seed's alternating scheme (section 2.2): n iterations on the forces with E fixed, then
+n on E with the forces fixed, repeated until a cycle improves Phi by less than a relative
+tolerance.  Each phase is a fresh TAO solve restricted to an index set of x (the force
+entries or the E entries), so that the quasi-Newton memory of one phase does not pollute
+the other.  Any -tao_* option applies to every phase; in alternating mode the length of a
+phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).  A phase also
+ends when its projected gradient has fallen below PHASE_GTTOL times its value at the
+phase's start (TAO's -tao_gttol).
+
+An E phase starts BLMVM from the Gauss-Newton Hessian of Phi in E (its initial Hessian H0,
+recomputed at every E phase; -taoreg_E_gauss_newton).  Without it, the first step of an E
+phase comes from the quasi-Newton memory of the previous E phase, learnt under other forces,
+or from a scaled gradient: on the 95k-tetrahedron phantom such steps sent E to its bounds
+(E = 340 kPa for a 3.7 kPa prostate), each costing a refactorization before the line search
+came back, 11 of the 23 refactorizations of the run.
+"""
+import time
+
+import numpy as np
+from petsc4py import PETSc
+
+from ..errors import SolverError
+
+# An alternating phase ends when its projected gradient has dropped by this factor (TAO's
+# gttol).  The E phases (a few moduli) get there in 2-4 of their iterations, after which Phi
+# moved by less than 0.01 mm^2 on the phantoms while each evaluation still costs two lagged
+# solves: on the demo the registration went from 26.2 to 21.2 s with the landmark error
+# unchanged (0.112 -> 0.114 mm).  The force phases never reached it in those runs.
+PHASE_GTTOL = 1e-3
+
+
+def reason_name(reason):
+    for name in dir(PETSc.TAO.Reason):
+        if not name.startswith("_") and getattr(PETSc.TAO.Reason, name) == reason:
+            return name
+    return str(reason)
+
+
+class Optimizer:
+    def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
+                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=True, lag_max_its=None, on_phase_end=None,
+                 resume=None, gauss_newton_E=True):
+        """on_phase_end(x, cycle, phase, cycle_start_objective): called after every phase (the
+        checkpoint); resume: (cycle, phase, cycle_start_objective) of a checkpoint to go on from."""
+        self.problem = problem
+        self.params = problem.params
+        self.log = log
+        self.alternate = alternate and self.params.n_E > 0
+        self.phase_its = phase_its
+        self.max_cycles = max_cycles
+        self.cycle_rtol = cycle_rtol
+        self.rms_tol = rms_tol
+        self.joint_max_it = joint_max_it
+        self.names = label_names or {}
+        self.lag_pc = lag_pc
+        self.lag_max_its = lag_max_its
+        self.on_phase_end = on_phase_end or (lambda *args: None)
+        self.resume = resume
+        self.gauss_newton_E = gauss_newton_E
+        self.history = []
+        self.reasons = []
+        self.t0 = time.perf_counter()
+        self.stop_reason = None
+        self.converged = False
+        self.solver_failure = False
+        self._phases = {}
+
+    # ---------------------------------------------------------------- driving
+    def run(self, x):
+        """Optimize x in place; returns the reason the optimization stopped.
+
+        A failed elasticity solve ends the optimization with the best parameters evaluated
+        so far in x, the reason in stop_reason and converged False, instead of losing the run.
+        """
+        try:
+            return self._run(x)
+        except SolverError as exc:
+            best = self.problem.best
+            if best is None:
+                raise
+            best[1].copy(x)
+            self.converged = False
+            self.solver_failure = True
+            self.stop_reason = (f"stopped early, keeping the best parameters so far (objective {best[0]:.6g}): "
+                                f"{exc}")
+            self.log(f"taoreg: {self.stop_reason}")
+            return self.stop_reason
+
+    def _run(self, x):
+        p = self.params
+        if not self.alternate:
+            name = "joint" if p.n_E else "F"
+            reason = self._phase(x, None, name, 0, self.joint_max_it, joint=True)
+            self.on_phase_end(x, 0, name, None)
+            self.converged = reason.startswith("CONVERGED")
+            self.stop_reason = f"TAO: {reason}"
+            return self.stop_reason
+        first, done, resumed_start = (1, None, None) if self.resume is None else self.resume
+        reason = "none"
+        for cycle in range(first, self.max_cycles + 1):
+            start = resumed_start if cycle == first and resumed_start is not None else self.problem.state_at(x)[0]
+            for name, iset in (("F", p.is_F), ("E", p.is_E)):
+                if cycle == first and done is not None and ("F", "E").index(name) <= ("F", "E").index(done):
+                    continue  # done before the checkpoint
+                reason = self._phase(x, iset, name, cycle, self.phase_its)
+                self.on_phase_end(x, cycle, name, start)
+                if self._converged_rms():
+                    self.converged = True
+                    self.stop_reason = f"RMS distance below -taoreg_rms_tol ({self.rms_tol} mm)"
+                    return self.stop_reason
+            end = self.problem.state_at(x)[0]
+            if start - end <= self.cycle_rtol * start:
+                self.converged = not reason.startswith("DIVERGED_LS")
+                self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
+                                    f" (relative), below -taoreg_alternate_rtol {self.cycle_rtol:g}; "
+                                    f"last TAO phase: {reason}")
+                return self.stop_reason
+        self.converged = False
+        self.stop_reason = f"reached -taoreg_alternate_cycles {self.max_cycles}; last TAO phase: {reason}"
+        return self.stop_reason
+
+    def _converged_rms(self):
+        return self.rms_tol > 0 and self.history and self.history[-1]["rms_mm"] <= self.rms_tol
+
+    def _phase(self, x, iset, name, cycle, max_it, joint=False):
+        """One TAO solve over the entries `iset` of x (all of x when iset is None).
+
+        Each phase is a new TaoSolve from the current x.  The TAO object of a phase kind is
+        kept, and BLMVM recycles its quasi-Newton matrix by default (-tao_blmvm_recycle), so
+        that the curvature learnt in one force phase is not thrown away at the next.
+        """
+        if name not in self._phases:
+            self._phases[name] = _Phase(self, x, iset, name, max_it, joint)
+        ph = self._phases[name]
+        ph.cycle = cycle
+        solver = self.problem.forward.solver
+        # E changes at every evaluation of an E phase: keep the factor or preconditioner of an
+        # earlier E instead of rebuilding it each time (-taoreg_lag_pc, -taoreg_lag_max_its)
+        solver.lag(self.lag_pc and name == "E", self.lag_max_its)
+        try:
+            ph.solve(x)
+        except SolverError as exc:
+            raise SolverError(f"{exc} (during the {name} phase, cycle {cycle})") from None
+        finally:
+            solver.lag(False)
+        reason = reason_name(ph.tao.getConvergedReason())
+        self.reasons.append((name, cycle, reason))
+        if reason.startswith("DIVERGED_LS"):
+            # TAO keeps the last accepted point: the phase ends there, the next one goes on
+            self.log(f"taoreg: the line search failed in the {name} phase (cycle {cycle}): the objective "
+                     f"could not be decreased along the quasi-Newton direction; the phase ends at the last "
+                     f"accepted point (try -tao_ls_type armijo, -tao_blmvm_recycle 0 or a larger "
+                     f"-taoreg_distance_spacing)")
+        return reason
+
+    def destroy(self):
+        for ph in self._phases.values():
+            ph.destroy()
+        self._phases = {}
+
+    # ---------------------------------------------------------------- progress and history
+    def _record(self, x, phase, cycle, its, gnorm):
+        problem = self.problem
+        phi, sums, E = problem.state_at(x)
+        misfit = problem.misfit
+        rms = misfit.rms(sums)
+        total = misfit.total_rms(sums)
+        labels = problem.params.labels
+        est = problem.params.est
+        entry = dict(phase=phase, cycle=cycle, iteration=its, objective=phi, rms_mm=total,
+                     rms_by_organ={int(k): v for k, v in rms.items()},
+                     E={int(labels[r]): float(E[r]) for r in range(len(labels))},
+                     gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
+                     adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+        self.history.append(entry)
+        Etxt = " ".join(f"{self._name(labels[r])}={E[r]:.4g}" for r in est)
+        organs = " ".join(f"{self._name(k)}={v:.3f}" for k, v in rms.items())
+        self.log(f"taoreg: {phase:5s} cycle {cycle:2d} it {its:3d}  Phi {phi:.4e} mm^2  "
+                 f"RMS {total:.4f} mm ({organs})  E[kPa] {Etxt or '-'}  |g| {gnorm:.3e}  "
+                 f"solves {problem.forward_solves}+{problem.adjoint_solves}")
+
+    def _name(self, label):
+        return self.names.get(int(label), str(int(label)))
+
+    def history_arrays(self):
+        """The history as columns (for result.h5)."""
+        if not self.history:
+            return {}
+        h = self.history
+        out = {k: np.array([e[k] for e in h]) for k in ("cycle", "iteration", "objective", "rms_mm",
+                                                         "gradient_norm", "forward_solves",
+                                                         "adjoint_solves", "time_s")}
+        out["phase"] = np.array([e["phase"] for e in h], dtype="S5")
+        labels = sorted(h[0]["E"])
+        out["E_labels"] = np.array(labels)
+        out["E"] = np.array([[e["E"][l] for l in labels] for e in h])
+        organs = sorted(h[0]["rms_by_organ"])
+        out["organ_labels"] = np.array(organs)
+        out["rms_by_organ_mm"] = np.array([[e["rms_by_organ"][l] for l in organs] for e in h])
+        return out
+
+
+class _Phase:
+    """A TAO BLMVM solver over one index set of x, with the scatters between x and its part."""
+
+    def __init__(self, opt, x, iset, name, max_it, joint):
+        comm = PETSc.COMM_WORLD
+        self.opt, self.name, self.cycle = opt, name, 0
+        problem = opt.problem
+        self.G = x.duplicate()
+        lb, ub = opt.params.bounds()
+        if iset is None:
+            self.xp, self.scatter = x.duplicate(), None
+            self.lb, self.ub = lb, ub
+        else:
+            self.xp = PETSc.Vec().createMPI((iset.getLocalSize(), PETSc.DECIDE), comm=comm)
+            self.scatter = PETSc.Scatter().create(x, iset, self.xp, None)
+            self.lb, self.ub = self.xp.duplicate(), self.xp.duplicate()
+            self._forward(lb, self.lb)
+            self._forward(ub, self.ub)
+            lb.destroy()
+            ub.destroy()
+        self.x = x
+
+        def objgrad(tao, xs, g):
+            if self.scatter is None:
+                return problem.objective_gradient(xs, g)
+            self._reverse(xs, self.x)
+            phi = problem.objective_gradient(self.x, self.G)
+            self._forward(self.G, g)
+            return phi
+
+        def monitor(tao):
+            # iteration 0 of a phase is its start (the previous phase's end): recorded too, so
+            # that the history shows every phase, also one that ends without a step
+            its, f, gnorm, _, _, _ = tao.getSolutionStatus()
+            self._to_x(tao.getSolution())
+            opt._record(self.x, self.name, self.cycle, its, gnorm)
+
+        tao = PETSc.TAO().create(comm=comm)
+        tao.setType(PETSc.TAO.Type.BLMVM)
+        self.H0 = None
+        if name == "E" and opt.gauss_newton_E:  # set before the first solve: TAO's set-up reads it
+            self.H0 = _SmallMatrix(self.xp)
+            tao.setLMVMH0(self.H0.mat)
+        tao.setObjectiveGradient(objgrad, self.xp.duplicate())
+        tao.setVariableBounds((self.lb, self.ub))
+        tao.setMonitor(monitor)
+        tao.setMaximumIterations(max_it)
+        if not joint:
+            tao.setTolerances(gttol=PHASE_GTTOL)  # before setFromOptions: -tao_gttol overrides it
+        db = PETSc.Options()
+        if not db.hasName("tao_blmvm_recycle"):
+            db.setValue("tao_blmvm_recycle", "1")
+            tao.setFromOptions()
+            db.delValue("tao_blmvm_recycle")
+        else:
+            tao.setFromOptions()
+        if not joint:
+            tao.setMaximumIterations(max_it)
+        self.tao = tao
+
+    def _forward(self, full, part):
+        self.scatter.scatter(full, part, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+
+    def _reverse(self, part, full):
+        self.scatter.scatter(part, full, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.REVERSE)
+
+    def _to_x(self, xs):
+        if self.scatter is None:
+            xs.copy(self.x)
+        else:
+            self._reverse(xs, self.x)
+
+    def solve(self, x):
+        self.x = x
+        if self.H0 is not None:
+            self.H0.set(self.opt.problem.gauss_newton_E(x))
+        if self.scatter is None:
+            x.copy(self.xp)
+        else:
+            self._forward(x, self.xp)
+        self.tao.solve(self.xp)
+        self._to_x(self.xp)
+
+    def destroy(self):
+        self.tao.destroy()
+        if self.H0 is not None:
+            self.H0.mat.destroy()
+        for v in (self.G, self.xp, self.lb, self.ub):
+            v.destroy()
+        if self.scatter is not None:
+            self.scatter.destroy()
+
+
+class _SmallMatrix:
+    """A small dense SPD matrix (the E block) as a PETSc Mat with a solve, held whole on every
+    rank and applied to the entries of a Vec that rank owns (all on rank 0 for the E entries).
+    BLMVM uses it as its initial Hessian H0: MatSolve applies H0^-1 to the gradient."""
+
+    def __init__(self, like):
+        n, N = like.getLocalSize(), like.getSize()
+        self.H = np.eye(N)
+        self.mat = PETSc.Mat().createPython([(n, N), (n, N)], self, comm=like.getComm())
+        self.mat.setUp()
+
+    def set(self, H):
+        """H: (N, N), the same on every rank.  Regularized by 1e-10 of its trace, so that a
+        modulus that does not change Phi (an organ without surface) leaves it invertible."""
+        H = 0.5 * (H + H.T)
+        tr = np.trace(H)
+        if not np.isfinite(tr) or tr <= 0.0:
+            H = np.eye(len(H))
+        else:
+            H = H + 1e-10 * tr * np.eye(len(H))
+        self.H = H
+        self.mat.assemble()  # a new state: PETSc must not keep anything computed from the old H
+
+    def _apply(self, x, y, f):
+        a = x.getArray(readonly=True)
+        if len(a):
+            y.getArray()[:] = f(a)
+
+    def mult(self, mat, x, y):
+        self._apply(x, y, lambda a: self.H @ a)
+
+    def solve(self, mat, b, x):
+        self._apply(b, x, lambda a: np.linalg.solve(self.H, a))

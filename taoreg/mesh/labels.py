@@ -1,0 +1,263 @@
+"""Tetrahedral meshes of segmented label images, with CGAL (through pygalmesh).
+
+mesh_from_labels meshes a box around the organs: the region of interest (ROI) is the
+bounding box of the requested labels grown by a margin.  Inside it every voxel belongs to
+a region: a requested organ keeps its label, everything else (label 0 and labels not
+asked for) becomes the tissue label.  CGAL's labelled-image domain makes one mesh whose
+faces conform to every boundary between two labels, so organs that touch share their
+interface faces and the mesh can be simulated as one body.
+
+Coordinates: CGAL meshes the image in its own frame, voxel (i, j, k) at (i vx, j vy, k vz)
+(voxel centres, tested); this module maps them to ITK's physical frame (LPS, mm),
+physical = origin + direction @ (spacing * index).
+"""
+import os
+import tempfile
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from ..errors import InputError
+from ..imaging.grid import (
+    bounding_box,
+    direction_matrix,
+    label_array_xyz,
+    physical_points,
+)
+from ..labels import check_label, check_labels
+from ..quiet import captured_stderr, last_line
+from .tetmesh import TET_FACES, make_mesh, signed_volumes
+
+# CGAL's exuder works until every tetrahedron's smallest dihedral angle is above this
+# bound (degrees).  Without a bound (0) it goes on improving every vertex's star as long
+# as it can: on the 95k-tetrahedron phantom that took 9.5 s of 10.3 s of meshing, against
+# 0.9 s with the bound 30, for the same smallest angle (5.07 degrees), no slivers and a
+# mean radius ratio of 0.790 both ways.
+EXUDE_BOUND = 30.0
+
+# Components of the mesh (connected through shared faces) with fewer tetrahedra than this
+# fraction of the largest are debris of the meshing (e.g. a voxel island the mesher only
+# partly resolved): they would float free and make K singular, so they are dropped.
+TINY_COMPONENT = 0.01
+
+
+def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=5.0,
+                     facet_distance_mm=None, seed=0, min_facet_angle=25.0,
+                     max_radius_edge_ratio=3.0, extra_labels=(), exude_bound=EXUDE_BOUND):
+    """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
+
+    label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
+    tissue_label: region id given to every other voxel inside the ROI.  margin_mm: how far
+    the ROI extends beyond the organs' bounding box (clipped to the image).  size_mm: the
+    largest circumradius of a tetrahedron and of a surface Delaunay ball.  facet_distance_mm:
+    how far a surface facet may stray from the label boundary (default: half the smallest
+    voxel spacing).  seed: CGAL's random seed; the same input and options give the same mesh.
+
+    Returns a TetMesh in physical coordinates (mm) with positively oriented tetrahedra and
+    regions = image labels, nodes sorted by coordinates.  Two attributes are added:
+    mesh.inverted_by_mesher, the number of tetrahedra CGAL produced with non-positive volume
+    (before any reorientation; quality() reports it), and mesh.roi = (lo, hi), the inclusive
+    voxel-index bounds (x, y, z) of the meshed region of interest.
+    min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape criteria.
+    extra_labels: labels kept as regions of their own where they occur inside the ROI (bone),
+    without enlarging the ROI and without being required.  exude_bound: the smallest
+    dihedral angle (degrees) CGAL's sliver exuder aims at; 0 lets it improve for as long as
+    it can (slower, see EXUDE_BOUND).
+    """
+    import SimpleITK as sitk  # here: SimpleITK costs every process ~95 MB
+
+    if not isinstance(label_image, sitk.Image):
+        raise InputError(f"mesh_from_labels: label_image must be a SimpleITK image, not {type(label_image).__name__}")
+    if label_image.GetDimension() != 3 or label_image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError("mesh_from_labels: the label image must be a 3-D scalar image")
+    organs = check_labels(labels, "mesh_from_labels")
+    tissue = check_label(tissue_label, "tissue_label")
+    margin_mm = _number(margin_mm, "margin_mm", positive=False)
+    size_mm = _number(size_mm, "size_mm")
+    spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
+    facet_distance_mm = _number(0.5 * float(spacing.min()) if facet_distance_mm is None else facet_distance_mm,
+                                "facet_distance_mm")
+    min_facet_angle = _number(min_facet_angle, "min_facet_angle")
+    max_radius_edge_ratio = _number(max_radius_edge_ratio, "max_radius_edge_ratio")
+    exude_bound = _number(exude_bound, "exude_bound", positive=False)
+    if exude_bound > 90:
+        raise InputError("mesh_from_labels: exude_bound must be between 0 and 90 degrees")
+    if min_facet_angle > 30 or max_radius_edge_ratio < 2:
+        # CGAL's refinement is only guaranteed to terminate within these bounds.
+        raise InputError("mesh_from_labels: min_facet_angle must be at most 30 degrees and "
+                         "max_radius_edge_ratio at least 2")
+
+    arr = label_array_xyz(label_image)
+    present = _present(arr, organs)
+    missing = [lab for lab in organs if not present[lab]]
+    if missing:
+        raise InputError(f"label image: label{'s' if len(missing) > 1 else ''} "
+                         f"{', '.join(map(str, missing))} not in the image (no voxel has it)")
+
+    # The ROI in voxel indices [lo, hi] (x, y, z), grown by the margin along each image axis.
+    lo, hi = bounding_box(np.isin(arr, organs))
+    grow = np.ceil(margin_mm / spacing - 1e-9).astype(np.int64)
+    lo = np.maximum(lo - grow, 0)
+    hi = np.minimum(hi + grow, np.array(arr.shape) - 1)
+    roi = arr[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
+
+    # CGAL meshes label > 0 only, in 8 or 16 bits: small codes 1 (tissue), 2, 3, ... (organs)
+    # whatever the label values, and a one-voxel border of 0 around the ROI so that the
+    # domain ends at the ROI's outer voxel faces (half a voxel beyond the outer centres).
+    extra = [int(lab) for lab in extra_labels if int(lab) not in organs and int(lab) != tissue
+             and np.any(roi == int(lab))]
+    region_of_code = np.array([0, tissue] + [lab for lab in organs + extra if lab != tissue], dtype=np.int64)
+    codes = np.ones(roi.shape, dtype=np.uint8 if len(region_of_code) < 256 else np.uint16)
+    for code, lab in enumerate(region_of_code[2:], start=2):
+        codes[roi == lab] = code
+    codes = np.pad(codes, 1)
+
+    # pygalmesh writes the voxel sizes with 6 decimals: in units of the largest spacing
+    # they keep 6 significant digits, and the points are divided by the sizes as written,
+    # so the mapping back to voxel indices is exact whatever the spacing.
+    unit = float(spacing.max())
+    written = np.array([float(f"{s:f}") for s in spacing / unit])
+    raw = _run_cgal(codes, tuple(written), size_mm / unit, facet_distance_mm / unit,
+                    min_facet_angle, max_radius_edge_ratio, exude_bound, seed)
+
+    tets, refs = _tetra(raw)
+    cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
+    codes_of_refs = _codes_of_refs(codes, cgal, tets, refs)
+    points, tets, refs = _canonical_order(cgal, tets, refs)
+    index = points - 1.0 + lo
+    points = physical_points(label_image, index)
+    # CGAL's tetrahedra are positive in its own (right-handed, voxel-scaled) frame; a
+    # direction matrix with det < 0 mirrors them, which is a change of frame, not inversion.
+    handed = np.sign(np.linalg.det(direction_matrix(label_image)))
+    vol = signed_volumes(points, tets) * handed
+    inverted = int(np.sum(vol <= 0))
+    if handed < 0:
+        tets = tets[:, [0, 2, 1, 3]]
+    regions = region_of_code[codes_of_refs[refs]]
+
+    keep = _large_components(tets)
+    notes = []
+    if not keep.all():
+        notes.append(f"dropped {int((~keep).sum())} tetrahedra in small disconnected pieces of the mesh")
+        tets, regions = tets[keep], regions[keep]
+    lost = [lab for lab in organs if not np.any(regions == lab)]
+    if lost:
+        raise InputError(f"label image: label{'s' if len(lost) > 1 else ''} {', '.join(map(str, lost))} "
+                         f"too small to be meshed with size_mm={size_mm:g}, facet_distance_mm={facet_distance_mm:g}; "
+                         f"use smaller values")
+    mesh = make_mesh(points, tets, regions, source="label image")
+    mesh.notes = notes + mesh.notes + [
+        f"meshed ROI voxels {lo.tolist()}..{hi.tolist()} (x, y, z): {len(mesh.tets)} tetrahedra, "
+        f"{len(mesh.points)} nodes, {inverted} inverted by the mesher"]
+    mesh.inverted_by_mesher = inverted
+    mesh.roi = (lo, hi)
+    return mesh
+
+
+# --- checks of the arguments ----------------------------------------------------------------
+
+
+def _number(value, name, positive=True):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = float("nan")
+    if not np.isfinite(x) or x < 0 or (positive and x == 0):
+        raise InputError(f"mesh_from_labels: {name} must be a {'positive' if positive else 'non-negative'} "
+                         f"number (got {value!r})")
+    return x
+
+
+def _present(arr, labels):
+    """For each label, whether any voxel has it (a pass per label: cheaper than sorting the image)."""
+    return {lab: bool(np.any(arr == lab)) for lab in labels}
+
+
+# --- CGAL -----------------------------------------------------------------------------------
+
+def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
+    import pygalmesh
+
+    # No perturbation: CGAL's perturber gives a different mesh on each call in the same
+    # process even with a fixed seed (it walks sets ordered by memory address); the exuder
+    # alone is repeatable and still leaves no tetrahedron below SLIVER_DEGREES in the tests.
+    # lloyd and odt are off: they are slow and the exuded mesh is good enough for P1 elasticity.
+    # The image goes through an INR file, as in pygalmesh.generate_from_array, which does not
+    # pass the exuder's bound on.
+    fh, inr = tempfile.mkstemp(suffix=".inr")
+    os.close(fh)
+    with captured_stderr() as log:
+        try:
+            pygalmesh.save_inr(codes, voxel_size, inr)
+            return pygalmesh.generate_from_inr(
+                inr, max_cell_circumradius=float(size),
+                max_radius_surface_delaunay_ball=float(size), max_facet_distance=float(facet_distance),
+                min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
+                lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
+                verbose=False, seed=int(seed))
+        except Exception as exc:  # CGAL's errors arrive as RuntimeError or from meshio's reader
+            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
+            raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
+        finally:
+            os.remove(inr)
+
+
+def _tetra(raw):
+    blocks = [i for i, c in enumerate(raw.cells) if c.type == "tetra" and len(c.data)]
+    if not blocks:
+        raise InputError("label image: CGAL returned no tetrahedra (are size_mm and facet_distance_mm "
+                         "too large for the organs?)")
+    tets = np.concatenate([raw.cells[i].data for i in blocks]).astype(np.int64)
+    refs = np.concatenate([np.asarray(raw.cell_data["medit:ref"][i]).reshape(-1) for i in blocks]).astype(np.int64)
+    return tets, refs
+
+
+def _codes_of_refs(codes, cgal, tets, refs):
+    """The label code of each subdomain id CGAL wrote.
+
+    CGAL's medit writer numbers the subdomains present in the mesh 1, 2, ... in increasing
+    order of their labels, so the ids shift when a label is absent (e.g. no tissue when the
+    margin is 0).  Each id is given the code most of its tetrahedra's centres fall on.
+    """
+    centre = np.rint(cgal[tets].mean(axis=1)).astype(np.int64)
+    centre = np.clip(centre, 0, np.array(codes.shape) - 1)
+    under = codes[centre[:, 0], centre[:, 1], centre[:, 2]].astype(np.int64)
+    votes = np.zeros((refs.max() + 1, int(codes.max()) + 1), dtype=np.int64)
+    np.add.at(votes, (refs, under), 1)
+    votes[:, 0] = 0  # a tetrahedron at the domain's edge may have its centre on the border voxels
+    return votes.argmax(axis=1)
+
+
+def _canonical_order(points, tets, refs):
+    """Nodes sorted by coordinates and tetrahedra by nodes, keeping each one's orientation.
+
+    CGAL's output order depends on memory addresses: the same mesh comes out in a different
+    order from run to run.  Sorting makes the arrays identical for identical meshes.
+    """
+    node_order = np.lexsort(points.T[::-1])
+    renum = np.empty(len(points), dtype=np.int64)
+    renum[node_order] = np.arange(len(points))
+    tets = renum[tets]
+    perm = np.argsort(tets, axis=1)
+    t = np.take_along_axis(tets, perm, axis=1)
+    a, b = np.triu_indices(4, 1)
+    odd = np.sum(perm[:, a] > perm[:, b], axis=1) % 2 == 1
+    t[odd] = t[odd][:, [0, 1, 3, 2]]  # an odd sort would reverse the orientation: undo it
+    order = np.lexsort(t.T[::-1])
+    return points[node_order], t[order], refs[order]
+
+
+def _large_components(tets):
+    """Mask of the tetrahedra in face-connected components that are not tiny (see TINY_COMPONENT)."""
+    m = len(tets)
+    key = np.sort(tets[:, TET_FACES].reshape(-1, 3), axis=1)
+    owner = np.repeat(np.arange(m), 4)
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
+    pair = np.flatnonzero(np.all(ks[1:] == ks[:-1], axis=1))
+    a, b = owner[order[pair]], owner[order[pair + 1]]
+    graph = sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
+    _, comp = csgraph.connected_components(graph, directed=False)
+    size = np.bincount(comp)
+    return size[comp] >= TINY_COMPONENT * size.max()

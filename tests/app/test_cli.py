@@ -1,0 +1,122 @@
+"""The command line as a user meets it: options, errors, output, and 1 rank against 2."""
+import json
+import os
+
+import h5py
+import meshio
+import numpy as np
+import pytest
+
+from tests.helpers.cli import ROOT
+
+MESH = os.path.join(ROOT, "meshes", "box_inclusion.msh")
+BASE = ["-taoreg_mode", "forward", "-taoreg_moving_mesh", MESH, "-taoreg_fix_outer_boundary",
+        "-taoreg_E0", "10,2:30", "-taoreg_pressure", "2:2.0"]
+
+
+def displacement(folder):
+    m = meshio.read(os.path.join(folder, "forward.xdmf"))
+    return m.point_data["displacement"]
+
+
+def test_forward_run_writes_paraview_output(tmp_path, taoreg_cli):
+    out = tmp_path / "run"
+    r = taoreg_cli(BASE + ["-taoreg_output", str(out)])
+    assert r.returncode == 0, r.stderr
+    assert "max |u|" in r.stdout
+    assert sorted(os.listdir(out)) == ["forward.h5", "forward.xdmf", "summary.json"]
+    U = displacement(out)
+    m = meshio.read(os.path.join(out, "forward.xdmf"))
+    assert U.shape == (1280, 3) and np.abs(U).max() > 1e-3
+    assert set(m.cell_data) >= {"region", "E"}
+    s = json.loads((out / "summary.json").read_text())
+    assert s["E"] == {"1": 10.0, "2": 30.0} and s["ranks"] == 1
+    with h5py.File(out / "forward.h5") as h5:
+        assert len(h5.keys()) >= 3
+
+
+def test_one_and_two_ranks_agree(tmp_path, taoreg_cli):
+    r1 = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path / "one")])
+    r2 = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path / "two")], ranks=2)
+    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
+    u1, u2 = displacement(tmp_path / "one"), displacement(tmp_path / "two")
+    assert np.abs(u1 - u2).max() < 1e-8 * np.abs(u1).max()
+    assert json.loads((tmp_path / "two" / "summary.json").read_text())["ranks"] == 2
+
+
+def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
+    opts = tmp_path / "run.opts"
+    opts.write_text("\n".join(BASE[i] + " " + BASE[i + 1] if i + 1 < len(BASE) and not
+                              BASE[i + 1].startswith("-") else BASE[i]
+                              for i in range(len(BASE)) if BASE[i].startswith("-")))
+    r = taoreg_cli(["-options_file", str(opts), "-options_file", os.path.join(ROOT, "options", "direct.opts"),
+                    "-taoreg_output", str(tmp_path / "d"), "-elast_ksp_view"])
+    assert r.returncode == 0, r.stderr
+    assert "type: mumps" in r.stdout or "MUMPS" in r.stdout
+    r2 = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path / "g"), "-options_file",
+                            os.path.join(ROOT, "options", "gamg.opts"), "-elast_ksp_view"])
+    assert r2.returncode == 0 and "type: gamg" in r2.stdout
+    assert np.abs(displacement(tmp_path / "d") - displacement(tmp_path / "g")).max() < 1e-8
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["-taoreg_presure", "2:1"], "unknown option -taoreg_presure (did you mean -taoreg_pressure?)"),
+    (["-taoreg_tissue"], "unknown option -taoreg_tissue"),
+    (["-taoreg_E0", "10,2:abc"], "option -taoreg_E0: 'abc' is not a number"),
+    (["-taoreg_E0", "10,2:-1"], "-taoreg_E0: -1 for label 2 is out of range"),
+    (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 for label 1 is out of range"),
+    (["-taoreg_partition", "metis"], "option -taoreg_partition: 'metis' is not one of petsc, rcb"),
+    (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label(s) 7 not in the mesh"),
+])
+def test_bad_options_are_one_clear_line(tmp_path, taoreg_cli, extra, message):
+    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path)] + extra)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "summary.json").exists()
+
+
+def test_no_fixed_node_refused(tmp_path, taoreg_cli):
+    args = [a for a in BASE if a != "-taoreg_fix_outer_boundary"] + ["-taoreg_output", str(tmp_path)]
+    r = taoreg_cli(args)
+    assert r.returncode == 2
+    assert "no fixed node" in r.stderr and "singular" in r.stderr
+
+
+def test_missing_mesh(tmp_path, taoreg_cli):
+    r = taoreg_cli(["-taoreg_mode", "forward", "-taoreg_moving_mesh", str(tmp_path / "no.msh"),
+                    "-taoreg_pressure", "2:1"])
+    assert r.returncode == 2 and "no.msh does not exist" in r.stderr
+
+
+def test_diverged_solve_names_reason_and_options(tmp_path, taoreg_cli):
+    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-elast_ksp_type", "cg", "-elast_pc_type", "gamg",
+                           "-elast_ksp_max_it", "2"])
+    assert r.returncode == 3
+    assert "DIVERGED_MAX_IT" in r.stderr and "-elast_ksp_type" in r.stderr
+    assert not (tmp_path / "forward.xdmf").exists()
+
+
+def test_help_lists_taoreg_options_then_petsc(taoreg_cli):
+    r = taoreg_cli(["-help"])
+    assert r.returncode == 0
+    out = r.stdout
+    assert out.index("-taoreg_moving_mesh") < out.index("-elast_ksp_type")
+    assert "-taoreg_E0" in out and "default 10" in out
+    assert "-part_mat_partitioning_type" in out
+
+
+def test_simulation_modules_do_not_load_simpleitk():
+    # SimpleITK's libraries cost every process ~95 MB of resident memory (the forward
+    # benchmark's GAMG rows): only the image modules may load it, when they are used
+    import subprocess
+    import sys
+
+    code = ("import sys, petsc4py; petsc4py.init([]); "
+            "import taoreg.fem.forward, taoreg.app.options, taoreg.inverse.register, taoreg.app.run, "
+            "taoreg.mesh.labels; "
+            "print('SimpleITK' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

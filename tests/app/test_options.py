@@ -1,0 +1,84 @@
+"""The -taoreg_ option table: typed values, defaults, unknown and unused options."""
+import pytest
+from petsc4py import PETSc
+
+from taoreg.app.options import OPTIONS, AppOptions, help_table
+from taoreg.errors import InputError
+from taoreg.labels import lookup
+
+
+@pytest.fixture
+def db():
+    d = PETSc.Options()
+    before = set(d.getAll())
+    yield d
+    for k in set(d.getAll()) - before:
+        d.delValue(k)
+
+
+def test_defaults_and_typed_values(db):
+    o = AppOptions(db)
+    assert o["E0"] == {None: 10.0} and o["fixed_labels"] == () and o["fix_outer_boundary"] is False
+    db.setValue("taoreg_E0", "12, 3:30 ,4:1e2")
+    db.setValue("taoreg_fixed_labels", "5,6")
+    db.setValue("taoreg_fix_outer_boundary", None)
+    db.setValue("taoreg_label_names", "1:prostate,2:bladder")
+    assert o["E0"] == {None: 12.0, 3: 30.0, 4: 100.0}
+    assert o["fixed_labels"] == (5, 6) and o["fix_outer_boundary"] is True
+    assert o["label_names"] == {1: "prostate", 2: "bladder"}
+    assert lookup(o["E0"], 4, "E0") == 100.0 and lookup(o["E0"], 9, "E0") == 12.0
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("E0", "1,2", "two default values"),
+    ("E0", "inf", "not a finite number"),
+    ("fixed_labels", "5,x", "'x' is not an integer"),
+    ("fix_outer_boundary", "maybe", "not true or false"),
+    ("label_names", "prostate", "is not LABEL:NAME"),
+    ("mode", "inverse", "is not one of"),
+])
+def test_malformed_values_name_the_option(db, name, value, message):
+    db.setValue("taoreg_" + name, value)
+    with pytest.raises(InputError, match=message) as e:
+        AppOptions(db)[name]
+    assert f"-taoreg_{name}" in str(e.value)
+
+
+def test_unknown_option_suggests_the_closest(db):
+    db.setValue("taoreg_fixed_label", "5")
+    with pytest.raises(InputError, match="did you mean -taoreg_fixed_labels"):
+        AppOptions(db).check_known()
+
+
+def test_given_but_unread_option_is_an_error(db):
+    db.setValue("taoreg_pressure", "2:1")
+    o = AppOptions(db)
+    o.check_known()
+    o["moving_mesh"]
+    with pytest.raises(InputError, match="-taoreg_pressure was given but is not used"):
+        o.check_used()
+    o["pressure"]
+    o.check_used()
+
+
+def test_help_table_has_every_option_with_default_and_help():
+    text = help_table()
+    for opt in OPTIONS.values():
+        assert "-taoreg_" + opt.name in text
+        assert opt.help and opt.help in text
+
+
+@pytest.mark.mpi
+def test_unread_options_are_judged_alike_on_every_rank(db):
+    """Rank 0 alone reads the input options: one read there counts on every rank (otherwise
+    the other ranks would stop with an error while rank 0 goes on, and the run would hang)."""
+    db.setValue("taoreg_pressure", "2:1")
+    db.setValue("taoreg_margin", "5")
+    o = AppOptions(db)
+    if PETSc.COMM_WORLD.getRank() == 0:
+        o["pressure"]
+    with pytest.raises(InputError, match="-taoreg_margin was given but is not used") as e:
+        o.check_used()  # collective: raises on every rank
+    assert e.value.collective
+    o["margin"]
+    o.check_used()

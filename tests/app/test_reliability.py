@@ -1,0 +1,97 @@
+"""Reliability: solver trouble mid-run, a killed run resumed from its checkpoint, an error
+met by one MPI rank only."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import pytest
+
+from tests.helpers.cases import P, make_case
+from tests.helpers.cli import env
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    return make_case(str(tmp_path_factory.mktemp("rel")), 4.0, 6.0, {P.BLADDER: 20.0, P.RECTUM: 15.0})
+
+
+def summary(folder):
+    with open(os.path.join(folder, "summary.json")) as fh:
+        return json.load(fh)
+
+
+# a path that does not stop early, and every phase a fresh TAO restart: resumable exactly
+STEADY = ["-taoreg_alternate_cycles", "4", "-taoreg_alternate_rtol", "0", "-taoreg_rms_tol", "0",
+          "-tao_blmvm_recycle", "0"]
+
+
+def test_killed_run_resumes_to_the_same_result(case, tmp_path, taoreg_cli):
+    whole = taoreg_cli(case + STEADY + ["-taoreg_output", str(tmp_path / "whole")])
+    assert whole.returncode == 0, whole.stderr
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "taoreg", *case, *STEADY, "-taoreg_output", str(out)]
+    proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "checkpoint.h5"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists():
+            with h5py.File(ckpt, "r") as h5:
+                if h5.attrs["cycle"] >= 2:
+                    break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # nothing half-written: the previous checkpoint is intact, no result yet
+    visible = sorted(p for p in os.listdir(out) if not p.startswith("."))
+    assert visible == ["checkpoint.h5"], visible
+    resumed = taoreg_cli(case + STEADY + ["-taoreg_output", str(out), "-taoreg_restart", str(ckpt)])
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming" in resumed.stdout
+    a, b = summary(tmp_path / "whole"), summary(out)
+    assert b["objective"] == pytest.approx(a["objective"], rel=1e-7)
+    for k in a["E"]:
+        assert b["E"][k] == pytest.approx(a["E"][k], rel=1e-7)
+    assert b["iterations"] == a["iterations"]
+
+
+def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_cli):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"not hdf5")
+    r = taoreg_cli(case + ["-taoreg_restart", str(bad), "-taoreg_output", str(tmp_path / "o")])
+    assert r.returncode == 2 and "cannot read checkpoint" in r.stderr
+    with h5py.File(tmp_path / "foreign.h5", "w") as h5:
+        h5.attrs["version"] = 99
+    r = taoreg_cli(case + ["-taoreg_restart", str(tmp_path / "foreign.h5"), "-taoreg_output", str(tmp_path / "o")])
+    assert r.returncode == 2 and "not a taoreg checkpoint" in r.stderr
+
+
+def test_diverged_solve_keeps_the_best_result(case, tmp_path):
+    out = tmp_path / "div"
+    r = subprocess.run([sys.executable, "-m", "taoreg", *case, "-taoreg_alternate_cycles", "6",
+                        "-taoreg_output", str(out)], env=env(TAOREG_FAULT="diverge:30"), capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 3, r.stderr
+    assert "stopped early, keeping the best parameters" in r.stdout and "DIVERGED" in r.stdout
+    s = summary(out)
+    assert s["converged"] is False and s["solver_failure"] is True
+    for organ, rms in s["surface_rms_mm"].items():
+        assert rms < s["surface_rms_before_mm"][organ]  # the progress made before the failure is kept
+    with h5py.File(out / "result.h5") as h5:
+        assert s["objective"] == pytest.approx(h5["history/objective"][:].min(), rel=1e-9)
+
+
+def test_error_on_one_rank_stops_every_rank(case, tmp_path):
+    cmd = ["mpirun", "--oversubscribe", "-n", "2", sys.executable, "-m", "taoreg", *case,
+           "-taoreg_output", str(tmp_path / "mpi")]
+    t0 = time.time()
+    r = subprocess.run(cmd, env=env(TAOREG_FAULT="rank:1:8"), capture_output=True, text=True, timeout=300)
+    assert time.time() - t0 < 300
+    assert r.returncode != 0
+    lines = [l for l in r.stderr.splitlines() if l.startswith("taoreg: error")]
+    assert len(lines) == 1 and "rank 1" in lines[0] and "injected failure" in lines[0], r.stderr
+    assert not (tmp_path / "mpi" / "summary.json").exists()

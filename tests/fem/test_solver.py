@@ -1,0 +1,131 @@
+"""The elasticity solver: the lagged factorization through an E phase, and its cost model."""
+import numpy as np
+import pytest
+
+from taoreg.fem.solver import cg_iterations, refactor_needed
+from tests.helpers.meshes import cube_with_organ, model, on_rank0
+
+pytestmark = pytest.mark.mpi
+
+
+def test_cg_iterations_bound():
+    assert cg_iterations(1.0, 1e-10) == 1
+    # kappa 4: q = 1/3, 2 q^k <= 1e-10 needs k >= 21.6
+    assert cg_iterations(4.0, 1e-10) == 22
+    ks = [cg_iterations(k, 1e-10) for k in (1.01, 1.1, 2.0, 10.0, 100.0)]
+    assert ks == sorted(ks) and ks[0] < ks[-1]
+
+
+def test_refactor_needed():
+    # no factor yet, or a K of another shape: rebuild
+    assert refactor_needed(None, [1.0, 2.0], 1e-10, 15)
+    assert refactor_needed([1.0, 2.0], [1.0, 2.0, 3.0], 1e-10, 15)
+    # a 1% change needs 5 iterations: keep the factor
+    assert not refactor_needed([1.0, 2.0], [1.0, 2.02], 1e-10, 15)
+    # a 10x change needs 37: rebuild
+    assert refactor_needed([1.0, 2.0], [1.0, 20.0], 1e-10, 15)
+    assert not refactor_needed([1.0, 2.0], [1.0, 20.0], 1e-10, 40)
+    # all E scaled alike still changes K against the fixed rows (ratio 1)
+    assert refactor_needed([1.0, 2.0], [10.0, 20.0], 1e-10, 15)
+
+
+def _model_and_rhs(comm):
+    mesh = on_rank0(comm, cube_with_organ)
+    m = model(comm, mesh, fixed=lambda ms: ms.points[:, 2] < 1e-9, poisson=0.4)
+    assert m.direct  # a small mesh is factorized by default
+    F = None
+    if comm.rank == 0:
+        F = np.zeros_like(mesh.points)
+        F[mesh.points[:, 2] > 12 - 1e-9] = [0.3, -0.1, 0.2]
+    return m, m.scatter_nodal(F)
+
+
+def _fresh_solution(m, f, E):
+    """The solution for E by a model that has never seen another E."""
+    m.solver.lag(False)
+    m.set_E(E)
+    u = m.vec()
+    m.solve(f, u)
+    m.solver.lag(True)
+    return u
+
+
+def test_lagged_factor_gives_the_solution_within_the_bound(comm):
+    m, f = _model_and_rhs(comm)
+    E0 = np.array([10.0, 30.0])
+    m.set_E(E0)
+    u = m.vec()
+    m.solve(f, u)
+    s = m.solver
+    rebuilds = s.rebuilds
+    s.lag(True, max_its=1000)  # never refactor: the factor of E0 is kept
+    E1 = np.array([10.0, 36.0])
+    m.set_E(E1)
+    its = m.solve(f, u)
+    assert s.rebuilds == rebuilds
+    assert 1 < its <= cg_iterations(36.0 / 30.0, s.ksp.getTolerances()[0])
+    ref = _fresh_solution(m, f, E1)
+    ref.axpy(-1.0, u)
+    assert ref.norm() <= 1e-8 * u.norm()
+
+
+def test_lagged_factor_is_rebuilt_past_the_iteration_limit(comm):
+    m, f = _model_and_rhs(comm)
+    m.set_E([10.0, 30.0])
+    u = m.vec()
+    m.solve(f, u)
+    s = m.solver
+    s.lag(True, max_its=15)
+    rebuilds = s.rebuilds
+    m.set_E([10.0, 300.0])  # ~120 iterations with the old factor
+    its = m.solve(f, u)
+    assert s.rebuilds == rebuilds + 1 and its == 1
+    m.set_E([10.0, 301.0])  # 0.3%: the new factor is kept
+    its = m.solve(f, u)
+    assert s.rebuilds == rebuilds + 1 and its > 1
+    s.lag(False)
+    m.set_E([10.0, 302.0])  # out of the lagged phase every new E is factorized
+    assert m.solve(f, u) == 1 and s.rebuilds == rebuilds + 2
+
+
+def test_gamg_on_several_ranks_takes_the_lean_galerkin_product_and_solves(comm):
+    from petsc4py import PETSc
+
+    from taoreg.fem.solver import ElasticSolver
+
+    db = PETSc.Options()
+    given = db.hasName("matptap_via")
+    m, f = _model_and_rhs(comm)
+    m.set_E(np.array([10.0, 30.0]))
+    u = m.vec()
+    m.solve(f, u)  # the factor's solution
+    gamg = ElasticSolver(m.K, m.lm.owned_coords, prefix="gamgtest_", direct=False)
+    try:
+        if not given:
+            assert db.hasName("matptap_via") == (comm.size > 1)
+            assert comm.size == 1 or db.getString("matptap_via") == "allatonce"
+        v = m.vec()
+        its = gamg.solve(f, v)
+        assert its > 1 and gamg.ksp.getPC().getType() == "gamg"
+        v.axpy(-1.0, u)
+        assert v.norm() <= 1e-7 * u.norm()
+    finally:
+        gamg.destroy()
+        if not given and db.hasName("matptap_via"):
+            db.delValue("matptap_via")
+
+
+def test_a_chosen_galerkin_product_is_kept(comm):
+    from petsc4py import PETSc
+
+    from taoreg.fem.solver import ElasticSolver
+
+    db = PETSc.Options()
+    db.setValue("matptap_via", "scalable")
+    try:
+        m, _ = _model_and_rhs(comm)
+        m.set_E(np.array([10.0, 30.0]))
+        ElasticSolver(m.K, m.lm.owned_coords, prefix="gamgtest2_", direct=False).destroy()
+        assert db.getString("matptap_via") == "scalable"
+    finally:
+        db.delValue("matptap_via")

@@ -1,0 +1,114 @@
+"""Image files: every unusable image refused with one line naming it, labels, atomic writes."""
+import gzip
+import struct
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from taoreg.errors import InputError
+from taoreg.imaging.io import check_geometry, read_image, read_labels, write_image
+from taoreg.imaging.landmarks import write_landmarks
+
+RNG = np.random.default_rng(20100414)
+
+
+def write_mha(path, **fields):
+    header = dict(ObjectType="Image", NDims="3", DimSize="2 2 2", ElementType="MET_UCHAR",
+                  ElementSpacing="1 1 1", Offset="0 0 0", TransformMatrix="1 0 0 0 1 0 0 0 1",
+                  ElementDataFile="LOCAL")
+    header.update(fields)
+    with open(path, "wb") as fh:
+        fh.write("".join(f"{k} = {v}\n" for k, v in header.items()).encode())
+        fh.write(bytes(8))
+    return str(path)
+
+
+def test_read_image_bad_inputs(tmp_path):
+    ok = sitk.Image((4, 4, 4), sitk.sitkInt16)
+    ok.SetSpacing((0.5, 0.5, 2.0))
+    write_image(ok, str(tmp_path / "ok.nii.gz"))
+    image = read_image(str(tmp_path / "ok.nii.gz"), "reference")
+    assert image.GetSize() == (4, 4, 4) and image.GetSpacing() == (0.5, 0.5, 2.0)
+
+    cases = []
+    cases.append((str(tmp_path / "missing.nii.gz"),
+                  "moving labels image .*missing.nii.gz does not exist"))
+    (tmp_path / "garbage.nii.gz").write_bytes(RNG.integers(0, 256, 400, dtype=np.uint8).tobytes())
+    cases.append((str(tmp_path / "garbage.nii.gz"), "cannot read moving labels image .*garbage.nii.gz: "
+                  "not an image file"))
+    sitk.WriteImage(sitk.Image((5, 5), sitk.sitkUInt8), str(tmp_path / "flat.nii.gz"))
+    cases.append((str(tmp_path / "flat.nii.gz"), "flat.nii.gz is 2-D; a 3-D image is needed"))
+    # MetaImage headers are text; ITK reads "nan" as 0 and refuses a zero spacing.
+    for name, spacing in (("nan.mha", "nan 1 1"), ("zero.mha", "1 0 1")):
+        cases.append((write_mha(tmp_path / name, ElementSpacing=spacing),
+                      f"{name}: the voxel spacing is zero or not a number"))
+    cases.append((write_mha(tmp_path / "singular.mha", TransformMatrix="1 0 0 1 0 0 0 0 1"),
+                  "singular.mha: the direction matrix is singular"))
+    nan_origin = sitk.Image((3, 3, 3), sitk.sitkUInt8)
+    nan_origin.SetOrigin((float("nan"), 0.0, 0.0))
+    sitk.WriteImage(nan_origin, str(tmp_path / "origin.nii"))
+    cases.append((str(tmp_path / "origin.nii"),
+                  r"origin.nii: the origin \(nan, 0.0, 0.0\) is not finite"))
+    # NIfTI's sform is binary: put a NaN in its first row.
+    raw = bytearray((tmp_path / "ok.nii.gz").read_bytes())
+    raw = bytearray(gzip.decompress(bytes(raw)))
+    raw[280:284] = struct.pack("<f", float("nan"))
+    (tmp_path / "nandir.nii").write_bytes(bytes(raw))
+    cases.append((str(tmp_path / "nandir.nii"),
+                  "nandir.nii: the direction matrix has non-finite entries"))
+    # ITK's NIfTI reader fills a cut file with zeros: taoreg checks the size.
+    noise = sitk.GetImageFromArray(RNG.random((20, 20, 20)).astype(np.float32))
+    write_image(noise, str(tmp_path / "noise.nii.gz"))
+    full = (tmp_path / "noise.nii.gz").read_bytes()
+    (tmp_path / "cut.nii.gz").write_bytes(full[:len(full) // 2])
+    cases.append((str(tmp_path / "cut.nii.gz"), "cut.nii.gz: the compressed data is cut short"))
+    (tmp_path / "cut.nii").write_bytes(gzip.decompress((tmp_path / "ok.nii.gz").read_bytes())[:400])
+    cases.append((str(tmp_path / "cut.nii"), r"cut.nii: the file is truncated \(400 of 480 bytes\)"))
+    for path, message in cases:
+        with pytest.raises(InputError, match=message):
+            read_image(path, "moving labels")
+    with pytest.raises(InputError, match="spacing .* must be finite and positive"):
+        bad = sitk.Image((2, 2, 2), sitk.sitkUInt8)
+        bad.SetSpacing((1.0, float("inf"), 1.0))
+        check_geometry(bad, "test image")
+
+
+def test_read_labels(tmp_path):
+    a = np.zeros((3, 4, 5), dtype=np.float32)
+    a[1, 2, 3] = 4
+    image = sitk.GetImageFromArray(a)
+    image.SetSpacing((1.0, 2.0, 3.0))
+    write_image(image, str(tmp_path / "labels.mha"))
+    labels, array = read_labels(str(tmp_path / "labels.mha"), "moving labels")
+    assert labels.GetPixelID() == sitk.sitkInt32 and labels.GetSpacing() == (1.0, 2.0, 3.0)
+    assert array.dtype == np.int32 and array[1, 2, 3] == 4 and array.sum() == 4
+    a[0, 1, 2] = 2.5
+    write_image(sitk.GetImageFromArray(a), str(tmp_path / "soft.nrrd"))
+    with pytest.raises(InputError, match=r"soft.nrrd holds non-integer values \(e.g. 2.5 at voxel "
+                                         r"x=2, y=1, z=0\)"):
+        read_labels(str(tmp_path / "soft.nrrd"), "moving labels")
+    u8 = sitk.GetImageFromArray(np.arange(24, dtype=np.uint8).reshape(2, 3, 4))
+    write_image(u8, str(tmp_path / "u8.mhd"))
+    written = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("u8"))
+    assert written == ["u8.mhd", "u8.zraw"]
+    labels, array = read_labels(str(tmp_path / "u8.mhd"), "reference labels")
+    assert labels.GetPixelID() == sitk.sitkUInt8
+    assert np.array_equal(array, np.arange(24).reshape(2, 3, 4))
+    with pytest.raises(InputError, match="cannot write .*nowhere.*does not exist"):
+        write_image(u8, str(tmp_path / "nowhere" / "x.nii.gz"))
+
+
+def test_written_files_are_not_private(tmp_path):
+    """Results go through a private temporary file; once in place they have the mode any new
+    file gets under the umask, so that colleagues and PACS exporters can read them."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        write_landmarks(str(tmp_path / "p.csv"), np.zeros((2, 3)))
+        write_image(sitk.Image(4, 4, 4, sitk.sitkUInt8), str(tmp_path / "i.nii.gz"))
+    finally:
+        os.umask(old)
+    for name in ("p.csv", "i.nii.gz"):
+        assert os.stat(tmp_path / name).st_mode & 0o777 == 0o644, name

@@ -1,0 +1,128 @@
+"""From label images to results, end to end on a small phantom (serial command line)."""
+import json
+import os
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from taoreg.imaging.landmarks import read_landmarks
+from tests.helpers.cli import run_taoreg
+
+
+def run_phantom(args, cwd=None):
+    return run_taoreg(args, cwd=cwd, module="taoreg.phantom")
+
+
+@pytest.fixture(scope="module")
+def phantom(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("phantom")
+    r = run_phantom(["-phantom_output", str(folder), "-phantom_scale", "0.7", "-phantom_truth_mesh_size", "2.5",
+                     "-phantom_spacing", "1,1,2", "-phantom_landmarks", "3"])
+    assert r.returncode == 0, r.stderr
+    return folder
+
+
+def base(phantom, out):
+    p = lambda name: str(phantom / name)  # noqa: E731
+    return ["-taoreg_moving_labels", p("moving_labels.nii.gz"), "-taoreg_reference_labels",
+            p("reference_labels.nii.gz"), "-taoreg_fixed_labels", "5", "-taoreg_output", str(out),
+            "-taoreg_label_names", "1:tissue,2:prostate,3:bladder,4:rectum,5:bone"]
+
+
+def test_phantom_outputs(phantom):
+    names = set(os.listdir(phantom))
+    assert {"moving_labels.nii.gz", "reference_labels.nii.gz", "moving_image.nii.gz", "reference_image.nii.gz",
+            "true_displacement.nii.gz", "landmarks_moving.csv", "landmarks_reference.csv", "truth.json"} <= names
+    truth = json.loads((phantom / "truth.json").read_text())
+    assert truth["max_displacement_mm"] > 1.0
+    m, _ = read_landmarks(str(phantom / "landmarks_moving.csv"))
+    r, _ = read_landmarks(str(phantom / "landmarks_reference.csv"))
+    # the true field maps the reference landmarks back onto the moving ones
+    tf = sitk.DisplacementFieldTransform(sitk.ReadImage(str(phantom / "true_displacement.nii.gz"), sitk.sitkVectorFloat64))
+    back = np.array([tf.TransformPoint(tuple(p)) for p in r])
+    assert np.abs(back - m).max() < 0.2  # linear interpolation of the true field between voxels
+    labels = sitk.GetArrayFromImage(sitk.ReadImage(str(phantom / "moving_labels.nii.gz")))
+    assert set(np.unique(labels)) == {1, 2, 3, 4, 5}
+
+
+def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
+    out = tmp_path / "reg"
+    args = base(phantom, out) + ["-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
+                                 "-taoreg_landmarks", str(phantom / "landmarks_moving.csv"),
+                                 "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "6"]
+    r = run_taoreg(args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("displacement.nii.gz", "warped_labels.nii.gz", "warped_image.nii.gz", "landmarks.csv",
+                 "result.h5", "result.xdmf", "moving_mesh.xdmf", "moving_mesh.h5", "report.png", "summary.json"):
+        assert (out / name).exists(), name
+    s = json.loads((out / "summary.json").read_text())
+    for organ, m in s["organs"].items():
+        assert m["dice_after"] > m["dice_before"], organ
+        assert m["surface_rms_mm_after"] < 1.0, (organ, m)  # below one voxel (1 mm in-plane)
+    # landmarks inside the prostate: better than the identity ("rigid": bones aligned)
+    moved, _ = read_landmarks(str(out / "landmarks.csv"))
+    truth, _ = read_landmarks(str(phantom / "landmarks_reference.csv"))
+    start, _ = read_landmarks(str(phantom / "landmarks_moving.csv"))
+    assert np.linalg.norm(moved - truth, axis=1).mean() < np.linalg.norm(start - truth, axis=1).mean()
+    # the displacement field is an ITK transform on the reference grid
+    field = sitk.ReadImage(str(out / "displacement.nii.gz"))
+    ref = sitk.ReadImage(str(phantom / "reference_labels.nii.gz"))
+    assert field.GetPixelID() == sitk.sitkVectorFloat64 and field.GetSize() == ref.GetSize()
+    sitk.DisplacementFieldTransform(sitk.Cast(field, sitk.sitkVectorFloat64))
+    assert s["map"]["reference_voxels_inside_mesh"] > 0.1
+    assert "min_jacobian" in s["map"] and s["mesh_quality"]["inverted"] == 0
+    # the mesh can be reused, and gives the same registration
+    again = tmp_path / "again"
+    r2 = run_taoreg(base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"),
+                                            "-taoreg_alternate_cycles", "6", "-taoreg_report", "0"])
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    s2 = json.loads((again / "summary.json").read_text())
+    assert s2["objective"] == pytest.approx(s["objective"], rel=1e-6)
+
+
+def test_label_images_one_and_two_ranks(phantom, tmp_path):
+    """The whole chain from label images on 2 ranks (rank 0 alone reads the inputs) gives
+    what 1 rank gives, to solver tolerance."""
+    args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
+            "-taoreg_alternate_cycles", "2", "-taoreg_report", "0"]
+    r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
+    assert r1.returncode == 0, r1.stderr[-2000:]
+    r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
+    assert s2["ranks"] == 2
+    assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
+    for k in s1["E"]:
+        assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
+    a, _ = read_landmarks(str(tmp_path / "one" / "landmarks.csv"))
+    b, _ = read_landmarks(str(tmp_path / "two" / "landmarks.csv"))
+    assert np.abs(a - b).max() < 1e-3  # mm
+
+
+def test_bad_image_inputs(phantom, tmp_path):
+    b = base(phantom, tmp_path / "x")
+    r = run_taoreg(b + ["-taoreg_organs", "2,7"])
+    assert r.returncode == 2 and "organ label 7 is missing" in r.stderr
+    shifted = tmp_path / "far.nii.gz"
+    img = sitk.ReadImage(str(phantom / "reference_labels.nii.gz"))
+    img.SetOrigin((1000.0, 0.0, 0.0))
+    sitk.WriteImage(img, str(shifted))
+    args = list(b)
+    args[args.index("-taoreg_reference_labels") + 1] = str(shifted)
+    r = run_taoreg(args)
+    assert r.returncode == 2 and "do not overlap" in r.stderr
+    arr = sitk.GetArrayFromImage(sitk.ReadImage(str(phantom / "reference_labels.nii.gz")))
+    arr[arr == 3] = 1  # the bladder is gone from the reference
+    empty = sitk.GetImageFromArray(arr)
+    empty.CopyInformation(img)
+    empty.SetOrigin(sitk.ReadImage(str(phantom / "reference_labels.nii.gz")).GetOrigin())
+    sitk.WriteImage(empty, str(tmp_path / "nobladder.nii.gz"))
+    args[args.index("-taoreg_reference_labels") + 1] = str(tmp_path / "nobladder.nii.gz")
+    r = run_taoreg(args)
+    assert r.returncode == 2 and "organ label 3 is missing" in r.stderr and "nobladder" in r.stderr
+    (tmp_path / "junk.nii.gz").write_bytes(b"\x1f\x8b not an image")
+    args[args.index("-taoreg_reference_labels") + 1] = str(tmp_path / "junk.nii.gz")
+    r = run_taoreg(args)
+    assert r.returncode == 2 and "junk.nii.gz" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x").exists() or not os.listdir(tmp_path / "x")

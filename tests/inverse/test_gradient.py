@@ -1,0 +1,169 @@
+"""Gradients of the registration objective: adjoint against the seed's Jacobian route,
+Taylor tests (serial and on 2 ranks)."""
+import numpy as np
+import pytest
+
+from taoreg.inverse.gradcheck import finite_difference, taylor_test
+from taoreg.inverse.optimizer import Optimizer
+from taoreg.inverse.register import Config, build
+from tests.helpers.meshes import (
+    ball_surface,
+    cube_with_organ,
+    cube_with_two_organs,
+    on_rank0,
+)
+
+pytestmark = pytest.mark.mpi
+
+
+def tiny_setup(comm, **kw):
+    mesh = on_rank0(comm, cube_with_organ)
+    ref = on_rank0(comm, lambda: {2: ball_surface((6.3, 5.8, 6.1), 2.9)})
+    cfg = Config(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0, quiet=True,
+                 E0={None: 10.0, 2: 20.0}, **kw)
+    return build(comm, cfg, mesh, ref)
+
+
+def perturbed_point(s, seed=3):
+    """A point away from the optimum: E and forces perturbed reproducibly on any number of ranks."""
+    x = s.x0.copy()
+    rng = np.random.default_rng(seed)
+    n = x.getSize()
+    full = rng.normal(size=n)
+    lo, hi = x.getOwnershipRange()
+    a = x.getArray()
+    a += 0.3 * full[lo:hi]
+    dx = x.duplicate()
+    dx.getArray()[:] = rng.normal(size=n)[lo:hi]
+    return x, dx
+
+
+@pytest.mark.parametrize("energy", [0.0, 0.05])
+def test_adjoint_gradient_matches_jacobian_route(comm, energy):
+    s = tiny_setup(comm, energy_penalty=energy)
+    x, _ = perturbed_point(s)
+    g_adj, g_jac = x.duplicate(), x.duplicate()
+    s.problem.gradient_method = "adjoint"
+    f1 = s.problem.objective_gradient(x, g_adj)
+    solves = s.problem.adjoint_solves
+    s.problem.gradient_method = "jacobian"
+    f2 = s.problem.objective_gradient(x, g_jac)
+    assert s.problem.adjoint_solves - solves == x.getSize()  # one solve per parameter
+    assert f1 == pytest.approx(f2, rel=1e-12) and f1 > 0
+    d = g_adj.copy()
+    d.axpy(-1.0, g_jac)
+    assert d.norm() < 1e-7 * g_adj.norm()
+    assert abs(g_adj.getValue(0) if comm.rank == 0 else 0) >= 0  # E entry present
+
+
+@pytest.mark.parametrize("penalty, energy", [(0.0, 0.0), (0.5, 0.0), (0.0, 0.05)])
+def test_taylor_remainder_is_second_order(comm, penalty, energy):
+    s = tiny_setup(comm, force_penalty=penalty, energy_penalty=energy)
+    x, dx = perturbed_point(s)
+    eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
+    assert rem[0] > 1e-10  # the test is not vacuous
+    assert np.all(rates >= 1.9), rates
+
+
+def test_elasticity_entry_against_finite_difference(comm):
+    s = tiny_setup(comm)
+    x, _ = perturbed_point(s)
+    dx = x.duplicate()
+    dx.set(0.0)
+    if comm.rank == 0:
+        dx.setValue(0, 1.0)  # the E entry of the organ
+    dx.assemble()
+    fd, slope = finite_difference(s.problem, x, dx, eps=1e-5)
+    assert abs(slope) > 1e-8
+    assert fd == pytest.approx(slope, rel=1e-6)
+
+
+def two_organ_setup(comm, **kw):
+    """Two estimated moduli (organs 2 and 3), each matched to a ball."""
+    mesh = on_rank0(comm, cube_with_two_organs)
+    ref = on_rank0(comm, lambda: {2: ball_surface((4.6, 6.2, 5.9), 1.9), 3: ball_surface((7.5, 5.8, 6.2), 2.2)})
+    cfg = Config(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0, quiet=True,
+                 E0={None: 10.0, 2: 20.0, 3: 5.0}, **kw)
+    return build(comm, cfg, mesh, ref)
+
+
+def E_step(s, x, k, h):
+    """x with its k-th E entry moved by h (the E entries live on rank 0)."""
+    y = x.copy()
+    if y.getComm().getRank() == 0:
+        y.getArray()[k] += h
+    return y
+
+
+def residuals(s, x):
+    """sqrt(w) phi at this rank's surface nodes after a forward solve: Phi's misfit is |r|^2 / 2."""
+    s.problem.objective(x)
+    ua = s.problem.u.getArray(readonly=True).reshape(-1, 3)
+    return np.concatenate([np.sqrt(o.w) * o.dmap(o.X + ua[o.local], gradient=False) for o in s.misfit.organs])
+
+
+@pytest.mark.parametrize("energy", [0.0, 0.05])
+def test_gauss_newton_E_is_JtJ_of_the_residuals_plus_the_energy_hessian(comm, energy):
+    s = two_organ_setup(comm, energy_penalty=energy)
+    x, _ = perturbed_point(s)
+    p = s.problem
+    n = p.params.n_E
+    assert n == 2
+    H = p.gauss_newton_E(x)
+    assert p.sensitivity_solves == n
+    h = 1e-5
+    J = np.column_stack([(residuals(s, E_step(s, x, k, h)) - residuals(s, E_step(s, x, k, -h))) / (2 * h)
+                         for k in range(n)])
+    expected = comm.allreduce(J.T @ J)
+    if energy:
+        def e(y):
+            p.objective(y)
+            return 0.5 * energy * p.f.dot(p.u)
+        h2 = 1e-3
+        for a in range(n):
+            for b in range(n):
+                pp, pm = E_step(s, E_step(s, x, a, h2), b, h2), E_step(s, E_step(s, x, a, h2), b, -h2)
+                mp, mm = E_step(s, E_step(s, x, a, -h2), b, h2), E_step(s, E_step(s, x, a, -h2), b, -h2)
+                expected[a, b] += (e(pp) - e(pm) - e(mp) + e(mm)) / (4 * h2 * h2)
+    assert abs(H[0, 1]) > 1e-3 * np.sqrt(H[0, 0] * H[1, 1])  # the organs are coupled: a full matrix
+    np.testing.assert_allclose(H, expected, rtol=1e-5, atol=1e-8 * np.abs(expected).max())
+    assert np.all(np.linalg.eigvalsh(H) > 0)
+
+
+@pytest.mark.parametrize("gauss_newton", [True, False])
+def test_first_E_step_follows_the_gauss_newton_hessian(comm, gauss_newton):
+    """BLMVM's first step in an E phase (no memory yet) is along -H0^-1 g: the Gauss-Newton
+    step when -taoreg_E_gauss_newton is on, the gradient when it is off."""
+    s = two_organ_setup(comm)
+    p = s.problem
+    starts = {}
+
+    def at_phase_end(x, cycle, phase, start):
+        a = x.getArray(readonly=True)[:p.params.n_E_local].copy()
+        starts[phase] = comm.bcast(a if comm.rank == 0 else None, root=0)
+        if phase == "F":
+            g = x.duplicate()
+            p.objective_gradient(x, g)
+            ga = g.getArray(readonly=True)[:p.params.n_E_local].copy()
+            starts["g"] = comm.bcast(ga if comm.rank == 0 else None, root=0)
+            starts["H"] = p.gauss_newton_E(x)
+            g.destroy()
+
+    opt = Optimizer(p, log=lambda *a: None, phase_its=1, max_cycles=1, gauss_newton_E=gauss_newton,
+                    on_phase_end=at_phase_end)
+    x = s.x0.copy()
+    opt.run(x)
+    opt.destroy()
+    step = starts["E"] - starts["F"]
+    lb, ub = p.params.bounds()
+    assert np.linalg.norm(step) > 1e-6
+    gn = -np.linalg.solve(starts["H"], starts["g"])
+    grad = -starts["g"]
+
+    def cos(a, b):
+        return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+
+    assert cos(gn, grad) < 0.999  # the two directions differ, so the test tells them apart
+    expected, other = (gn, grad) if gauss_newton else (grad, gn)
+    assert cos(step, expected) > 1 - 1e-6
+    assert cos(step, other) < 0.9995

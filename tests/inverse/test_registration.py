@@ -1,0 +1,160 @@
+"""Registration end to end on the phantom: recovery without an inverse crime, identifiability of
+the prostate's stiffness, the alternating history, bounds, and 1 rank against 2."""
+import os
+
+import h5py
+import meshio
+import numpy as np
+import pytest
+
+from tests.helpers.cases import DIRECT1, P, make_case, summary
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    return make_case(str(tmp_path_factory.mktemp("case")), 4.0, 6.0, {P.BLADDER: 20.0, P.RECTUM: 15.0})
+
+
+def test_recovery_on_a_coarser_mesh_one_and_two_ranks(case, tmp_path, taoreg_cli):
+    args = case + ["-taoreg_alternate_cycles", "4", "-taoreg_rms_tol", "0"] + DIRECT1
+    r1 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
+    assert r1.returncode == 0, r1.stderr
+    r2 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "two")], ranks=2)
+    assert r2.returncode == 0, r2.stderr
+    s1, s2 = summary(tmp_path / "one"), summary(tmp_path / "two")
+    before = max(s1["surface_rms_before_mm"].values())
+    assert before > 1.0  # the bladder moved by millimetres
+    for organ, rms in s1["surface_rms_mm"].items():
+        assert rms < 0.1 * 1.0, (organ, rms)  # below 10% of the distance-map spacing (1 mm)
+    assert s2["ranks"] == 2
+    assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
+    for k in s1["E"]:
+        assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
+    # one line per iteration, with the objective and the RMS distance in mm
+    lines = [l for l in r1.stdout.splitlines() if " it " in l]
+    assert len(lines) == s1["iterations"] + len(s1["phases"]) and "mm" in lines[-1]
+    # the outputs ParaView and h5py read
+    m = meshio.read(tmp_path / "one" / "result.xdmf")
+    assert m.point_data["displacement"].shape == (len(m.points), 3)
+    with h5py.File(tmp_path / "one" / "result.h5") as h5:
+        assert h5["history/objective"].shape[0] == len(lines)
+        assert list(h5["parameters/labels"][:]) == [1, 2, 3, 4, 5]
+    for key in ("E", "objective", "surface_rms_mm", "iterations", "forward_solves", "adjoint_solves",
+                "time_s", "ranks"):
+        assert key in s1
+    assert s1["forward_solves"] >= s1["iterations"]
+
+
+def test_history_alternates_and_E_stays_in_bounds(case, tmp_path, taoreg_cli):
+    out = tmp_path / "alt"
+    r = taoreg_cli(case + ["-taoreg_alternate_cycles", "3", "-taoreg_alternate_its", "3",
+                           "-taoreg_E_min", "9", "-taoreg_E_max", "10.5", "-taoreg_rms_tol", "0",
+                           "-taoreg_alternate_rtol", "0", "-taoreg_output", str(out)] + DIRECT1)
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out / "result.h5") as h5:
+        phase = [p.decode() for p in h5["history/phase"][:]]
+        cycle = h5["history/cycle"][:]
+        E = h5["history/E"][:]
+        labels = list(h5["history/E_labels"][:])
+    # F then E in every cycle, at most 3 iterations each (plus the start of each phase)
+    runs = [phase[0]]
+    for p in phase[1:]:
+        if p != runs[-1]:
+            runs.append(p)
+    assert runs == ["F", "E"] * 3
+    assert sorted(set(cycle)) == [1, 2, 3]
+    for organ in (P.PROSTATE, P.BLADDER, P.RECTUM):
+        col = E[:, labels.index(organ)]
+        assert np.all(col >= 9 - 1e-12) and np.all(col <= 10.5 + 1e-12)
+    assert np.all(E[:, labels.index(P.TISSUE)] == 10.0)  # the tissue keeps E0
+    s = summary(out)
+    assert [p["phase"] for p in s["phases"]] == ["F", "E"] * 3
+
+
+def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_cli):
+    # the alternating phases stop once their projected gradient fell 1000-fold (optimize.PHASE_GTTOL)
+    from taoreg.inverse.optimizer import PHASE_GTTOL
+
+    args = case + ["-taoreg_alternate_cycles", "2", "-taoreg_alternate_its", "10", "-taoreg_rms_tol", "0",
+                   "-taoreg_alternate_rtol", "0"] + DIRECT1
+    reasons = {}
+    for name, extra in (("default", []), ("off", ["-tao_gttol", "0"])):
+        out = tmp_path / name
+        r = taoreg_cli(args + extra + ["-taoreg_output", str(out)])
+        assert r.returncode == 0, r.stderr
+        s = summary(out)
+        reasons[name] = [p["reason"] for p in s["phases"]]
+        with h5py.File(out / "result.h5") as h5:
+            key = list(zip([p.decode() for p in h5["history/phase"][:]], h5["history/cycle"][:]))
+            gnorm = h5["history/gradient_norm"][:]
+        for p in s["phases"]:
+            g = gnorm[[k == (p["phase"], p["cycle"]) for k in key]]
+            if p["reason"] == "CONVERGED_GTTOL":
+                assert g[-1] <= PHASE_GTTOL * g[0] < g[-2]
+            elif name == "default" and p["reason"] == "DIVERGED_MAXITS":
+                assert g[-1] > PHASE_GTTOL * g[0]  # it would have ended earlier otherwise
+    assert "CONVERGED_GTTOL" in reasons["default"]
+    assert "CONVERGED_GTTOL" not in reasons["off"]
+
+
+@pytest.mark.slow
+def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
+    """Forces only on the bladder and rectum walls; the prostate, 3x stiffer than the tissue,
+    deforms only through them: its E / E_tissue is recovered within 10%."""
+    folder = str(tmp_path_factory.mktemp("ident"))
+    args = make_case(folder, 2.5, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
+    out = os.path.join(folder, "out")
+    r = taoreg_cli(args + ["-taoreg_force_labels", "3,4", "-taoreg_estimate_labels", "2",
+                           "-taoreg_E0", "10,3:5,4:5", "-taoreg_distance_spacing", "0.5",
+                           "-taoreg_alternate", "0", "-tao_max_it", "300", "-taoreg_rms_tol", "0",
+                           "-taoreg_output", out] + DIRECT1)
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    ratio = s["E"]["2"] / s["E"]["1"]
+    assert abs(ratio / 3.0 - 1) < 0.10, s["E"]
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    """A 12 mm cube with a cubic organ, and a ball as the organ's reference surface, as files."""
+    from tests.helpers.meshes import ball_surface, cube_with_organ
+
+    m = cube_with_organ()
+    meshio.write(tmp_path / "cube.vtu", meshio.Mesh(m.points, [("tetra", m.tets)],
+                                                    cell_data={"region": [m.regions]}))
+    s = ball_surface((6.3, 5.8, 6.1), 2.9)
+    meshio.write(tmp_path / "ball.stl", meshio.Mesh(s.vertices, [("triangle", s.triangles)]))
+    return ["-taoreg_moving_mesh", str(tmp_path / "cube.vtu"), "-taoreg_reference_surfaces",
+            f"2:{tmp_path / 'ball.stl'}", "-taoreg_fix_outer_boundary", "-taoreg_distance_spacing", "0.5",
+            "-taoreg_output", str(tmp_path / "out")]
+
+
+def test_tao_test_gradient_agrees(tiny, taoreg_cli):
+    r = taoreg_cli(tiny + ["-tao_test_gradient", "-taoreg_alternate", "0", "-tao_max_it", "1",
+                           "-taoreg_E0", "10,2:20"])
+    assert r.returncode == 0, r.stderr
+    ratios = [float(l.split("||G - Gfd||/||G|| =")[1].split(",")[0])
+              for l in r.stdout.splitlines() if "2-norm ||G - Gfd||/||G||" in l]
+    assert len(ratios) >= 2
+    assert max(ratios) < 1e-5, ratios
+
+
+def test_undetermined_scale_is_refused(tiny, taoreg_cli):
+    r = taoreg_cli(tiny + ["-taoreg_estimate_labels", "1,2"])
+    assert r.returncode == 2
+    assert "includes the tissue label" in r.stderr or "scale of E and F is not determined" in r.stderr
+    r = taoreg_cli(tiny + ["-taoreg_tissue_label", "2", "-taoreg_estimate_labels", "1,2"])
+    assert r.returncode == 2 and "tissue label" in r.stderr
+
+
+def test_forward_options_unused_in_registration(tiny, taoreg_cli):
+    r = taoreg_cli(tiny + ["-taoreg_pressure", "2:1"])
+    assert r.returncode == 2 and "-taoreg_pressure was given but is not used" in r.stderr
+
+
+def test_zero_initial_forces_and_area_weights(tiny, taoreg_cli, tmp_path):
+    r = taoreg_cli(tiny + ["-taoreg_init", "zero", "-taoreg_weights", "area", "-taoreg_alternate_cycles", "3"])
+    assert r.returncode == 0, r.stderr
+    s = summary(tmp_path / "out")
+    assert s["surface_rms_mm"]["2"] < s["surface_rms_before_mm"]["2"] / 5
+    assert s["stop_reason"]

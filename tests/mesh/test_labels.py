@@ -1,0 +1,225 @@
+"""Meshing of label images with CGAL, in physical space (the image of tests.helpers.labelimage)."""
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+from taoreg.errors import InputError
+from taoreg.imaging.refsurface import surfaces_from_labels
+from taoreg.inverse.surfaces import boundary_surface, count_open_edges, organ_faces
+from taoreg.mesh.labels import EXUDE_BOUND, mesh_from_labels
+from taoreg.mesh.quality import quality
+from taoreg.mesh.tetmesh import (
+    TET_FACES,
+    boundary_faces,
+    face_area_normals,
+    signed_volumes,
+)
+from tests.helpers.labelimage import (
+    DIRECTIONS,
+    OPTS,
+    ORGANS,
+    RADII,
+    SHAPE,
+    SPACING,
+    TISSUE,
+    organ_labels,
+    surface_distance,
+    to_image,
+    to_index,
+)
+
+
+@pytest.fixture(scope="module")
+def labels():
+    return organ_labels()
+
+
+@pytest.fixture(scope="module", params=sorted(DIRECTIONS))
+def case(request, labels):
+    img = to_image(labels, DIRECTIONS[request.param])
+    return img, mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+
+
+def test_cgal_frame_is_voxel_centres():
+    """A box of voxels 5..14 in a 20^3 image of 1 x 2 x 3 mm voxels: its mesh spans index
+    4.5..14.5 along every axis, i.e. CGAL puts voxel i's centre at i * voxel size."""
+    lab = np.zeros((20, 20, 20), np.uint8)
+    lab[5:15, 5:15, 5:15] = 2
+    img = to_image(lab, np.eye(3), spacing=(1.0, 2.0, 3.0), origin=(0.0, 0.0, 0.0))
+    m = mesh_from_labels(img, [2], TISSUE, margin_mm=0.0, size_mm=3.0, facet_distance_mm=0.3)
+    idx = m.points / np.array([1.0, 2.0, 3.0])
+    assert np.allclose(idx.min(axis=0), 4.5, atol=0.05) and np.allclose(idx.max(axis=0), 14.5, atol=0.05)
+    assert set(m.labels) == {2}  # margin 0: the ROI is the organ's box, no tissue
+
+
+def test_interfaces_conform(case):
+    img, m = case
+    assert set(m.labels) == {TISSUE, 2, 3}  # label 5 was not asked for: it is tissue
+    # Every face is in one tetrahedron (outer boundary) or two (inside): no hanging faces.
+    key = np.sort(m.tets[:, TET_FACES].reshape(-1, 3), axis=1)
+    uniq, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    assert set(count.tolist()) <= {1, 2}
+    faces, inner, outer = boundary_faces(m.tets, m.regions)
+    iface = outer >= 0
+    assert iface.any()
+    fkey = np.sort(faces[iface], axis=1)
+    pos = np.searchsorted(uniq.view([("", uniq.dtype)] * 3).ravel(), fkey.view([("", fkey.dtype)] * 3).ravel())
+    assert np.all(count[pos] == 2) and np.all(inner[iface] != outer[iface])
+    # Each region's boundary is a closed surface, which it cannot be across a non-conforming interface.
+    for lab in m.labels:
+        assert count_open_edges(boundary_surface(m, lab).triangles) == 0
+    # The organs lie inside the ROI: only tissue reaches the outer boundary.
+    assert set(inner[~iface].tolist()) == {TISSUE}
+
+
+def test_touching_organs_share_their_interface(case, labels):
+    _, m = case
+    faces, inner, outer = boundary_faces(m.tets, m.regions)
+    area = np.linalg.norm(face_area_normals(m.points, faces[(inner == 2) & (outer == 3)]), axis=1).sum()
+    back = np.linalg.norm(face_area_normals(m.points, faces[(inner == 3) & (outer == 2)]), axis=1).sum()
+    assert area == pytest.approx(back, rel=1e-12)
+    # The voxel faces between the halves, and the ellipse cut half a voxel off the centre.
+    voxel_area = np.sum((labels[:-1] == 2) & (labels[1:] == 3)) * SPACING[1] * SPACING[2]
+    x = 0.5 * SPACING[0] / RADII[0]
+    analytic = np.pi * RADII[1] * RADII[2] * (1 - x ** 2)
+    assert area == pytest.approx(voxel_area, rel=0.1)
+    assert area == pytest.approx(analytic, rel=0.1)
+
+
+def test_region_volumes_match_the_labels(case, labels):
+    _, m = case
+    lo, hi = m.roi
+    roi = labels[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
+    vox = float(np.prod(SPACING))
+    vol = signed_volumes(m.points, m.tets)
+    for lab in ORGANS:
+        assert vol[m.regions == lab].sum() == pytest.approx(np.sum(roi == lab) * vox, rel=0.05)
+    assert vol.sum() == pytest.approx(roi.size * vox, rel=0.02)  # the whole ROI box is meshed
+
+
+def test_quality_and_orientation(case):
+    _, m = case
+    q = quality(m)
+    assert q["inverted"] == 0 and np.all(signed_volumes(m.points, m.tets) > 0)
+    assert not any("reoriented" in n for n in m.notes)  # a mirroring direction is not an inversion
+    assert q["tetrahedra"] == len(m.tets) and q["nodes"] == len(m.points)
+    assert q["min_dihedral_deg"] > 3.0 and q["slivers"] <= 0.001 * len(m.tets)
+    assert 0.05 < q["radius_ratio_min"] <= q["radius_ratio_mean"] <= 1.0
+    assert q["radius_ratio_mean"] > 0.6
+
+
+def test_mesh_sits_on_the_label_image(case, labels):
+    img, m = case
+    # Tetrahedra centres looked up in the image with SimpleITK's transform: the label there
+    # is the tetrahedron's region (except for a few that straddle a voxelated boundary).
+    organ = np.isin(m.regions, ORGANS)
+    sample = np.flatnonzero(organ)[::7]
+    idx = np.rint(to_index(img, m.points[m.tets[sample]].mean(axis=1))).astype(int)
+    found = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+    assert np.mean(found == m.regions[sample]) > 0.95
+    # Organ surface nodes lie on the marching-cubes surfaces of the same labels.
+    surfs = surfaces_from_labels(img, ORGANS)
+    for lab in ORGANS:
+        nodes = np.unique(organ_faces(m, lab))
+        d = surface_distance(m.points[nodes], surfs[lab])
+        assert d.mean() < 0.5 * SPACING.min() and np.percentile(d, 95) < 0.5 * SPACING.max()
+        # The check is sharp: it fails for the classic mistake of voxel corners for centres,
+        # the same nodes shifted by half a voxel along each image axis.
+        half = np.asarray(img.GetDirection()).reshape(3, 3) @ (0.5 * SPACING)
+        assert surface_distance(m.points[nodes] + half, surfs[lab]).mean() > max(2 * d.mean(), 0.5 * SPACING.min())
+
+
+def test_roi_is_the_grown_bounding_box(case, labels):
+    img, m = case
+    organ = np.isin(labels, ORGANS)
+    nz = [np.flatnonzero(organ.any(axis=tuple(a for a in range(3) if a != k))) for k in range(3)]
+    grow = np.ceil(OPTS["margin_mm"] / SPACING).astype(int)
+    lo = np.array([n[0] for n in nz]) - grow
+    hi = np.array([n[-1] for n in nz]) + grow
+    assert np.array_equal(m.roi[0], lo) and np.array_equal(m.roi[1], hi)
+    idx = to_index(img, m.points)
+    # The mesh ends at the outer faces of the ROI voxels, half a voxel beyond their centres.
+    assert np.allclose(idx.min(axis=0), lo - 0.5, atol=0.05)
+    assert np.allclose(idx.max(axis=0), hi + 0.5, atol=0.05)
+
+
+def test_deterministic(labels):
+    img = to_image(labels, DIRECTIONS["rotated"])
+    a = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    b = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    assert np.array_equal(a.points, b.points) and np.array_equal(a.tets, b.tets)
+    assert np.array_equal(a.regions, b.regions)
+
+
+def test_bad_input(labels):
+    img = to_image(labels, np.eye(3))
+    with pytest.raises(InputError, match="label 7 not in the image"):
+        mesh_from_labels(img, [2, 7], TISSUE, **OPTS)
+    empty = to_image(np.zeros(SHAPE, np.uint8), np.eye(3))
+    with pytest.raises(InputError, match="label 2 not in the image"):
+        mesh_from_labels(empty, [2], TISSUE, **OPTS)
+    with pytest.raises(InputError, match="no labels given"):
+        mesh_from_labels(img, [], TISSUE, **OPTS)
+    with pytest.raises(InputError, match="tissue_label must be a positive integer"):
+        mesh_from_labels(img, [2], 0, **OPTS)
+    with pytest.raises(InputError, match="size_mm must be a positive"):
+        mesh_from_labels(img, [2], TISSUE, margin_mm=5.0, size_mm=0.0)
+    with pytest.raises(InputError, match="must be a SimpleITK image"):
+        mesh_from_labels(labels, [2], TISSUE, **OPTS)
+    speck = labels.copy()
+    speck[30, 30, 10] = 7  # one voxel: the mesher does not see it at 6 mm
+    with pytest.raises(InputError, match="label 7 too small to be meshed with size_mm=6"):
+        mesh_from_labels(to_image(speck, np.eye(3)), [2, 7], TISSUE, margin_mm=6.0, size_mm=6.0,
+                         facet_distance_mm=2.0)
+    with pytest.raises(InputError, match="margin_mm must be a non-negative number"):
+        mesh_from_labels(img, [2], TISSUE, margin_mm="wide")
+
+
+def test_cgal_output_is_kept_off_stderr(labels, capfd):
+    img = to_image(labels, np.eye(3))
+    mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    assert capfd.readouterr().err == ""
+
+
+def test_cgal_failures(labels, monkeypatch, capfd):
+    import meshio
+    import pygalmesh
+
+    img = to_image(labels, np.eye(3))
+    before = set(os.listdir(tempfile.gettempdir()))
+
+    def fails(*args, **kwargs):
+        os.write(2, b"CGAL error: precondition violated\n")
+        raise RuntimeError("")
+
+    monkeypatch.setattr(pygalmesh, "generate_from_inr", fails)
+    with pytest.raises(InputError, match="CGAL could not mesh it .CGAL error: precondition violated"):
+        mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    os.write(2, b"fd 2 is back\n")  # restored after the error
+    assert capfd.readouterr().err == "fd 2 is back\n"
+    monkeypatch.setattr(pygalmesh, "generate_from_inr",
+                        lambda *a, **k: meshio.Mesh(np.zeros((3, 3)), [("triangle", np.array([[0, 1, 2]]))]))
+    with pytest.raises(InputError, match="CGAL returned no tetrahedra"):
+        mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    assert not [f for f in os.listdir(tempfile.gettempdir()) if f.endswith(".inr") and f not in before]
+
+
+def test_exude_bound_reaches_cgal(labels, monkeypatch):
+    import pygalmesh
+
+    img = to_image(labels, np.eye(3))
+    seen = []
+    real = pygalmesh.generate_from_inr
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["exude_sliver_bound"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pygalmesh, "generate_from_inr", spy)
+    mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    mesh_from_labels(img, ORGANS, TISSUE, exude_bound=12.0, **OPTS)
+    assert seen == [EXUDE_BOUND, 12.0]
+    with pytest.raises(InputError, match="exude_bound"):
+        mesh_from_labels(img, ORGANS, TISSUE, exude_bound=120.0, **OPTS)
