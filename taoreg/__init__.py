@@ -1,2 +1,111 @@
-"""taoreg: physically-based deformable registration of segmented medical images (PETSc/TAO)."""
+"""taoreg: physically-based deformable registration of segmented medical images, with PETSc/TAO.
+
+The method is the paper this code calls "the seed" throughout: Lee, Foskey, Niethammer and
+Lin, *Physically-based deformable image registration with material property and boundary
+condition estimation*, ISBI 2010.  The moving anatomy is meshed with tetrahedra that
+conform to the organ surfaces; linear elasticity K(E) u = F is simulated with PETSc; each
+organ's Young's modulus E and the forces F on the organ surfaces are estimated with TAO so
+that the simulated organ surfaces land on the reference ones.  "Section 2.2" or "Eq. 5" in a
+comment refers to the seed.
+
+Conventions: mm, kPa, and so forces in mN; ITK's physical coordinates (LPS: x to the
+patient's left, y posterior, z superior).  The nodal displacement u of a mesh runs from
+the moving to the reference anatomy (x -> x + u(x)); an ITK displacement field D on the
+reference grid runs the other way (y -> y + D(y)), as ITK resamples.  Functions are
+collective over MPI ranks unless they say "rank 0": inputs (meshes, images) live on rank 0.
+
+The Python API::
+
+    import taoreg
+    result = taoreg.register("moving_labels.nii.gz", "reference_labels.nii.gz",
+                             fixed_labels=(5,), alternate_cycles=10)
+    print(result.E)                  # {label: kPa}
+    result.write("out/case1")        # displacement.nii.gz, warped images, result.h5, ...
+
+PETSc reads its options (solvers, TAO) when it is first used; to give options, call
+petsc4py.init(sys.argv) before anything else.  The command line is `python -m taoreg
+-options_file run.opts` (taoreg.app).
+
+Packages: fem (elements, K(E), solver, forward model), mesh (tetrahedral meshes, meshing of
+label images, partition and distribution, point location), inverse (surfaces, distance
+maps, misfit, parameters, the problem and its adjoint gradient, optimizer, register_mesh),
+imaging (images, landmarks, displacement fields, reference surfaces, metrics, report,
+baselines, register_images), app (the command line), phantom, compare, bench.
+"""
+import importlib
+import os
+
 __version__ = "0.1.0"
+
+# name -> module of the public API; imported on first use, so that `import taoreg` does not
+# initialize PETSc before the command line has given it its options
+_API = {
+    "RegistrationSettings": "taoreg.inverse.settings",
+    "OptimizerSettings": "taoreg.inverse.optimizer",
+    "ModelSettings": "taoreg.fem.forward",
+    "MeshingSettings": "taoreg.mesh.labels",
+    "register_mesh": "taoreg.inverse.register",
+    "register_images": "taoreg.imaging.pipeline",
+    "Registration": "taoreg.inverse.result",
+    "ImageRegistration": "taoreg.imaging.result",
+    "RegistrationState": "taoreg.inverse.state",
+    "ForwardModel": "taoreg.fem.forward",
+    "simulate": "taoreg.fem.forward",
+    "Simulation": "taoreg.fem.forward",
+    "TetMesh": "taoreg.mesh.tetmesh",
+    "make_mesh": "taoreg.mesh.tetmesh",
+    "read_mesh": "taoreg.mesh.io",
+    "mesh_from_labels": "taoreg.mesh.labels",
+    "Surface": "taoreg.inverse.surfaces",
+    "read_surface": "taoreg.inverse.surfaces",
+    "surfaces_from_labels": "taoreg.imaging.refsurface",
+    "TaoregError": "taoreg.errors",
+    "InputError": "taoreg.errors",
+    "SolverError": "taoreg.errors",
+}
+
+__all__ = ["register", *_API]
+
+MESH_FILES = (".msh", ".vtu", ".vtk", ".xdmf", ".xmf", ".mesh", ".med")
+
+
+def register(moving, reference, settings=None, **kwargs):
+    """Register the moving anatomy to the reference one; returns the result (write() writes it).
+
+    moving, reference: two label images (file names or SimpleITK images), or a tetrahedral
+    mesh (TetMesh or mesh file) and {label: reference surface (Surface or file)} of its
+    organs.  settings: RegistrationSettings; any of its fields (and of its model and
+    optimizer, and for label images of MeshingSettings) can be given by name, e.g.
+    fixed_labels=(5,), E0={None: 10.0, 2: 30.0}, alternate_cycles=10, size_mm=3.0.  The other
+    keywords are those of register_images (moving_image, landmarks, moving_mesh,
+    reference_surfaces, ...) or register_mesh (log, on_phase_end, resume, comm).
+    Collective: the inputs are read on rank 0.
+    """
+    from .mesh.tetmesh import TetMesh
+
+    is_mesh = isinstance(moving, TetMesh) or (isinstance(moving, (str, os.PathLike))
+                                              and os.fspath(moving).lower().endswith(MESH_FILES))
+    if is_mesh:
+        from .inverse.register import register_mesh
+        from .inverse.surfaces import surface_input
+        from .mesh.io import read_mesh
+        from .parallel import on_root, world
+
+        comm = kwargs.get("comm") or world()
+        mesh = moving if isinstance(moving, TetMesh) else on_root(comm, read_mesh, os.fspath(moving),
+                                                                    kwargs.pop("region_key", "auto"))
+        surfaces = on_root(comm, lambda: {int(l): surface_input(s) for l, s in reference.items()})
+        return register_mesh(mesh, surfaces, settings, **kwargs)
+    from .imaging.pipeline import register_images
+
+    return register_images(moving, reference, settings, **kwargs)
+
+
+def __getattr__(name):
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'taoreg' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_API))

@@ -5,8 +5,8 @@ import sys
 def _main():
     from .app.startup import init_petsc
 
-    want_help = init_petsc(sys.argv)
-    from .app.run import main
+    want_help = init_petsc(sys.argv)  # before anything imports PETSc
+    from .app import main
 
     return main(want_help=want_help)
 

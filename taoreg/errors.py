@@ -4,21 +4,40 @@ An error is collective when every rank raises it (an option, an input read on ra
 broadcast, a diverged solve): rank 0 says it once and every rank exits.  Any other error
 met by one rank alone is printed by that rank, which then stops every rank (MPI_Abort), so
 that no rank waits forever for the others.
+
+Messages name the parameters they are about as the library calls them, marked with
+backquotes: "`E0`: -1 for label 2 is out of range".  str() of an error shows them plainly
+("E0: ..."); the command line (taoreg.app) shows them as the options that set them.
+Progress lines and stop reasons use the same marks (see plain()).
 """
+import re
+
+# A parameter name in a message: an identifier in backquotes.
+PARAMETER = re.compile(r"`([A-Za-z_][A-Za-z0-9_]*)`")
+
+
+def plain(text):
+    """The text with its parameter marks removed: "`rms_tol`" -> "rms_tol"."""
+    return PARAMETER.sub(r"\1", str(text))
 
 
 class TaoregError(Exception):
-    """Base class: the message is meant for the user, on one line."""
+    """Base class: the message is meant for the user, on one line.
+
+    `marked` keeps the message with its parameter marks, for the command line to show them
+    as option names; str() is the plain text.
+    """
 
     exit_status = 1
 
     def __init__(self, message, collective=False):
-        super().__init__(message)
+        super().__init__(plain(message))
+        self.marked = str(message)
         self.collective = collective
 
 
 class InputError(TaoregError):
-    """Bad input: a file, an option, or a model that cannot be simulated. Exit status 2."""
+    """Bad input: a file, a parameter, or a model that cannot be simulated. Exit status 2."""
 
     exit_status = 2
 

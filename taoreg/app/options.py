@@ -1,134 +1,63 @@
-"""taoreg's application options: one typed table, read from the PETSc options database.
+"""Application options: typed tables of options read from the PETSc options database.
 
-Every option lives under the prefix ``-taoreg_``.  Values are parsed here, so every
-malformed value gives the same kind of one-line message naming the option.  An
-option that is not in the table, or that was given but never read by the run, is an
-error: a misspelled option must not be silently ignored.
+An option table lists, for each option under a prefix (``-taoreg_``, ``-phantom_``, ...),
+its type, its default, a one-line help and the section -help shows it in.  An option that
+sets a field of a settings dataclass (or a parameter of a function) takes its default from
+there, so that the command line and the library cannot drift apart: the settings are the
+one source of defaults, the table adds the command line's words.
+
+Values are parsed here, so every malformed value gives the same kind of one-line message
+naming the option.  An option that is not in the table, or that was given but never read by
+the run, is an error: a misspelled option must not be silently ignored.
 """
 import difflib
+import inspect
 import math
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields, is_dataclass
 
 from petsc4py import PETSc
 
+from ..errors import PARAMETER
 from ..errors import InputError as _InputError
-from ..fem.solver import DIRECT_MAX_TETS, LAG_MAX_ITS
-from ..labels import lookup  # noqa: F401 (re-exported for the tests until the table moves)
-from ..mesh.labels import EXUDE_BOUND
 
 
 def InputError(message):  # noqa: N802 - every rank parses the same options: collective
     return _InputError(message, collective=True)
 
-PREFIX = "taoreg_"
-
 
 @dataclass(frozen=True)
 class Option:
-    name: str  # without the -taoreg_ prefix
+    name: str  # without the prefix
     kind: str  # one of PARSERS
     default: object
     help: str
     section: str
     choices: tuple = ()
     default_text: str = None  # how -help shows a default that is not a plain value
+    sets: tuple = None  # (settings dataclass or function, field or parameter name) the option sets
 
 
-def _table():
-    S = []
-
-    def add(section, name, kind, default, help, choices=(), default_text=None):
-        S.append(Option(name, kind, default, help, section, tuple(choices), default_text))
-
-    g = "general"
-    add(g, "mode", "choice", "register", "what to run: a registration, or one forward simulation",
-        ("register", "forward"))
-    add(g, "output", "path", "out", "output folder (created if missing)")
-    add(g, "label_names", "namemap", {}, "names of labels in messages and reports, e.g. 1:prostate,2:bladder")
-    add(g, "debug", "bool", False, "show the traceback of an error")
-    add(g, "quiet", "bool", False, "print no progress lines")
-
-    m = "mesh"
-    add(m, "moving_mesh", "path", None, "tetrahedral mesh of the moving anatomy (.msh, .vtu, .xdmf; mm)")
-    add(m, "region_key", "string", "auto",
-        "cell-data array with the region id of each tetrahedron (auto: gmsh:physical, region, ...)")
-    add(m, "partition", "choice", "petsc", "how nodes are split over ranks: PETSc MatPartitioning "
-        "(-part_mat_partitioning_type) or recursive coordinate bisection", ("petsc", "rcb"))
-
-    add(m, "direct_max_tets", "int", DIRECT_MAX_TETS, "meshes up to this size are solved by a Cholesky factorization "
-        "by default, larger ones by CG + GAMG (-elast_ksp_type/-elast_pc_type override both)")
-
-    p = "physics"
-    add(p, "E0", "labelmap", {None: 10.0},
-        "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, e.g. 10,3:30")
-    add(p, "poisson", "labelmap", {None: 0.45}, "Poisson ratio per region, same syntax as -taoreg_E0")
-    add(p, "fixed_labels", "labels", (), "regions whose nodes do not move (bone), e.g. 5,6")
-    add(p, "fix_outer_boundary", "bool", False, "also fix the nodes of the outer boundary of the mesh")
-
-    i = "images"
-    add(i, "moving_labels", "path", None, "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
-    add(i, "reference_labels", "path", None, "label image of the reference anatomy")
-    add(i, "moving_image", "path", None, "intensity image of the moving anatomy, to warp (optional)")
-    add(i, "landmarks", "path", None, "CSV with header x,y,z: points in the moving image (mm) to carry over")
-    add(i, "organs", "labels", None, "labels matched and estimated", default_text="all labels except tissue and fixed")
-    add(i, "margin", "real", 10.0, "margin of tissue meshed around the organs (mm)")
-    add(i, "mesh_size", "real", 4.0, "largest tetrahedron (circumradius, mm) of the mesh made from the labels")
-    add(i, "mesh_facet_distance", "real", 0.0, "largest distance of a mesh face from the label surface "
-        "(mm; 0: half the smallest voxel spacing)")
-    add(i, "mesh_exude_bound", "real", EXUDE_BOUND, "smallest dihedral angle (degrees) CGAL's sliver exuder "
-        "aims at (0: improve for as long as it can, slower)")
-    add(i, "report", "bool", True, "write report.png (slices before and after, convergence)")
-
-    r = "registration"
-    add(r, "reference_surfaces", "namemap", {},
-        "closed reference surface of each organ, LABEL:FILE pairs, e.g. 2:prostate.stl,3:bladder.stl")
-    add(r, "tissue_label", "int", -1,
-        "region whose E stays at E0 and so fixes the scale of E and F", default_text="-1: the largest "
-        "region that is neither an organ nor fixed")
-    add(r, "estimate_labels", "labels", None, "regions whose E is estimated", default_text="all organs")
-    add(r, "force_labels", "labels", None, "organs whose surface nodes carry estimated forces",
-        default_text="all organs")
-    add(r, "E_min", "labelmap", {None: 0.1}, "lower bound of E in kPa per region (> 0)")
-    add(r, "E_max", "labelmap", {None: 1e4}, "upper bound of E in kPa per region")
-    add(r, "weights", "choice", "unit", "weight of a surface node: 1 (the seed) or its share of the "
-        "organ's surface area", ("unit", "area"))
-    add(r, "distance_spacing", "real", 1.0, "grid spacing of the distance maps (mm)")
-    add(r, "distance_margin", "real", 10.0, "margin of the distance-map grids around each reference surface (mm)")
-    add(r, "init", "choice", "distance", "initial forces: reactions to the closest-point displacements "
-        "(seed section 2.2), or zero", ("distance", "zero"))
-    add(r, "gradient", "choice", "adjoint", "gradient by one adjoint solve, or by one solve per "
-        "parameter (the seed's Eq. 7-8, slow; for checks)", ("adjoint", "jacobian"))
-    add(r, "alternate", "bool", True, "alternate force and elasticity phases (seed section 2.2); "
-        "0 optimizes all parameters jointly")
-    add(r, "alternate_its", "int", 5, "TAO iterations per phase of the alternating scheme")
-    add(r, "alternate_cycles", "int", 20, "maximum number of force+elasticity cycles")
-    add(r, "alternate_rtol", "real", 1e-3, "stop when a cycle improves the objective by less than this (relative)")
-    add(r, "rms_tol", "real", 1e-3, "stop when the RMS surface distance falls below this (mm)")
-    add(r, "force_penalty", "real", 0.0, "alpha of the force penalty alpha/2 sum |F_v|^2 (mm^2/mN^2; 0: none)")
-    add(r, "energy_penalty", "real", 0.0, "beta of the elastic-energy penalty beta/2 F.u (mm^2 per mN mm; "
-        "0: none): prefers the least-energy deformation that explains the shapes")
-    add(r, "init_smoothing", "int", 5, "smoothing iterations of the closest-point displacements of the "
-        "initial guess along the surfaces (0: none)")
-    add(r, "restart", "path", None, "resume from this checkpoint.h5 (written after every phase in the "
-        "output folder) with the same inputs and options")
-    add(r, "E_gauss_newton", "bool", True, "start each E phase's BLMVM from the Gauss-Newton Hessian "
-        "of Phi in E (one sensitivity solve per estimated E; 0: BLMVM's own scaling)")
-    add(r, "lag_pc", "bool", True, "through an E phase, precondition CG with the factor of an earlier E "
-        "(0: refactor at every new E)")
-    add(r, "lag_max_its", "int", LAG_MAX_ITS, "refactor when the lagged factor would need more CG iterations than "
-        "this (bounded from the E ratios)")
-    add(r, "force_scale", "real", 0.0, "force unit of the optimization variables in mN (0: the RMS "
-        "nodal force of the initial guess)")
-
-    f = "forward"
-    add(f, "pressure", "labelmap", {},
-        "forward: pressure in kPa on the boundary of a region, pushing it outwards (inflating it), e.g. 2:1.5")
-    add(f, "nodal_forces", "path", None,
-        "forward: CSV with header node,fx,fy,fz (node index in the mesh file, force in mN)")
-    return S
+def default_of(source, name):
+    """The default of field `name` of a dataclass, or of parameter `name` of a function."""
+    if is_dataclass(source):
+        f = {f.name: f for f in fields(source)}[name]
+        return f.default_factory() if f.default_factory is not MISSING else f.default
+    return inspect.signature(source).parameters[name].default
 
 
-OPTIONS = {o.name: o for o in _table()}
+class Table(dict):
+    """An option table: {name: Option} in the order -help shows them, with the lines -help
+    prints above them."""
+
+    def __init__(self, intro=()):
+        super().__init__()
+        self.intro = list(intro)
+
+    def add(self, section, name, kind, help, default=None, choices=(), default_text=None, sets=None):
+        """Add an option; with sets=(source, field) its default is the source's (default_of)."""
+        if sets is not None:
+            default = default_of(*sets)
+        self[name] = Option(name, kind, default, help, section, tuple(choices), default_text, sets)
 
 
 # ---------------------------------------------------------------- parsing of values
@@ -240,12 +169,36 @@ def _format_default(opt):
 class AppOptions:
     """Typed access to one table of options under one prefix; remembers what the run read."""
 
-    def __init__(self, db=None, table=None, prefix=PREFIX, mode_option="mode"):
+    def __init__(self, table, prefix, db=None, mode_option="mode"):
         self.db = db if db is not None else PETSc.Options()
-        self.table = OPTIONS if table is None else table
+        self.table = table
         self.prefix = prefix
         self.mode_option = mode_option
         self.read = set()
+        # a settings field or function parameter -> the option that sets it
+        self.option_of = {o.sets[1]: o.name for o in table.values() if o.sets is not None}
+
+    def settings(self, cls):
+        """An instance of the settings dataclass cls with every field that an option sets read
+        from it (nested settings dataclasses likewise); the other fields keep their defaults."""
+        values = {}
+        for f in fields(cls):
+            if isinstance(f.type, type) and is_dataclass(f.type):
+                values[f.name] = self.settings(f.type)
+        for opt in self.table.values():
+            if opt.sets is not None and opt.sets[0] is cls:
+                values[opt.sets[1]] = self[opt.name]
+        return cls(**values)
+
+    def render(self, text):
+        """A message for the user: the parameter names marked in it (see taoreg.errors)
+        become the options that set them, "`rms_tol`" -> "-taoreg_rms_tol"."""
+        def option(match):
+            name = match.group(1)
+            name = self.option_of.get(name, name)
+            return f"-{self.prefix}{name}" if name in self.table else match.group(1)
+
+        return PARAMETER.sub(option, str(text))
 
     def given(self, name):
         """True when the user gave the option (on the command line or in an options file)."""
@@ -305,16 +258,9 @@ class AppOptions:
                                  f"{where}; remove it")
 
 
-HELP_INTRO = [
-    "taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
-    "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
-    "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):"]
-
-
-def help_table(table=None, prefix=PREFIX, intro=HELP_INTRO):
+def help_table(table, prefix):
     """An option table, grouped by section, as printed by -help."""
-    table = OPTIONS if table is None else table
-    lines = list(intro) + [""]
+    lines = list(table.intro) + [""]
     width = max(len(o.name) for o in table.values()) + len(prefix) + 2
     section = None
     for opt in table.values():

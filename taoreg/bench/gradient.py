@@ -46,7 +46,8 @@ def case(h, counts, jacobian_max, solver="default"):
     from ..inverse import surfaces
     from ..inverse.parameters import ParameterSpace
     from ..inverse.problem import RegistrationProblem
-    from ..inverse.register import Config, build
+    from ..inverse.register import build
+    from ..inverse.settings import RegistrationSettings
     from ..parallel import world
 
     comm = world()
@@ -57,8 +58,8 @@ def case(h, counts, jacobian_max, solver="default"):
     if comm.rank == 0:
         moved = P.deformed(mesh, U)
         ref = {l: surfaces.boundary_surface(moved, l) for l in (P.PROSTATE, P.BLADDER, P.RECTUM)}
-    cfg = Config(fixed_labels=(P.BONE,), fix_outer_boundary=True, quiet=True)
-    s = build(comm, cfg, mesh, ref)
+    settings = RegistrationSettings().replace(fixed_labels=(P.BONE,), fix_outer_boundary=True)
+    s = build(comm, settings, mesh, ref)
     model, p0 = s.model, s.params
     f, u = model.vec(), model.vec()
     p0.force_vector(s.x0, f)
@@ -70,13 +71,13 @@ def case(h, counts, jacobian_max, solver="default"):
         model.solve(f, u)
 
     t_solve, = _interleaved_medians([cold_solve])
-    all_nodes = np.flatnonzero(s.roles["force_mask"])
+    all_nodes = np.flatnonzero(s.force_mask)
     rows = []
     for n_params in counts:
         k = max(1, min(len(all_nodes), (n_params - p0.n_E) // 3))
         # a spread-out subset of the force nodes, the same on every rank
         nodes = all_nodes[np.linspace(0, len(all_nodes) - 1, k).round().astype(int)]
-        p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles["estimate"], p0.E_min, p0.E_max,
+        p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles.estimate, p0.E_min, p0.E_max,
                            np.unique(nodes), p0.force_scale)
         problem = RegistrationProblem(model, s.misfit, p)
         x, g = p.initial(), p.vec()

@@ -1,10 +1,10 @@
-"""python -m taoreg.compare -options_file options/compare.opts
-
-The seed's Table 1 on phantoms with known truth: landmark errors inside the prostate (and
+"""The seed's Table 1 on phantoms with known truth: landmark errors inside the prostate (and
 dense errors, Dice, surface distances, folding, run time) for the identity ("rigid": the
 bones are aligned), SimpleITK Demons on images whose prostate is replaced by its mean
 intensity (as the seed did), SimpleITK B-spline free-form deformation, and taoreg.  Every
 method is judged only through its displacement field in ITK's convention.
+
+The command line is taoreg.compare.cli (python -m taoreg.compare -options_file options/compare.opts).
 """
 import csv
 import json
@@ -19,27 +19,6 @@ PROSTATE = 2
 ORGANS = (2, 3, 4)
 NAMES = {1: "tissue", 2: "prostate", 3: "bladder", 4: "rectum", 5: "bone"}
 METHODS = ("identity", "demons", "bspline", "taoreg")
-
-
-def _table():
-    from ..app.options import Option  # imports PETSc: only after init_petsc()
-
-    S = []
-
-    def add(name, kind, default, help, choices=(), default_text=None):
-        S.append(Option(name, kind, default, help, "compare", tuple(choices), default_text))
-
-    add("output", "path", "out/compare", "folder for the cases, the fields, compare.csv, the table and the plot")
-    add("seeds", "labels", (1, 2, 3), "phantom seeds: one case (patient) each")
-    add("scale", "real", 1.0, "scale of the phantom anatomy")
-    add("spacing", "reals", (1.0, 1.0, 2.0), "voxel spacing of the phantom images (mm)")
-    add("truth_mesh_size", "real", 3.0, "element size of the truth simulation (mm)")
-    add("landmarks", "int", 4, "landmarks (calcifications) in each prostate")
-    add("methods", "string", ",".join(METHODS), "methods to run, among " + ", ".join(METHODS))
-    add("taoreg_options", "path", "options/compare_taoreg.opts", "options file of the taoreg runs")
-    add("reuse", "bool", True, "reuse cases and fields already in the output folder")
-    add("quiet", "bool", False, "print only the table")
-    return {o.name: o for o in S}
 
 
 # ---------------------------------------------------------------- metrics of one field
@@ -124,32 +103,34 @@ def run_taoreg(folder, options_file, log):
 
 
 # ---------------------------------------------------------------- driver
-def run_compare(comm, opts):
+def compare_cases(comm, folder, seeds=(1, 2, 3), scale=1.0, spacing=(1.0, 1.0, 2.0), truth_mesh_size=3.0,
+                  landmarks=4, methods=METHODS, taoreg_options="options/compare_taoreg.opts", reuse=True,
+                  log=print):
+    """Make the phantom cases (one per seed) in folder, run every method on each, score them,
+    and write compare.csv, compare.md and compare.png; returns the markdown tables.
+
+    Serial.  taoreg_options: the options file of the taoreg runs; reuse: keep cases and
+    fields already in the folder."""
     import SimpleITK as sitk
 
     from ..errors import InputError
     from ..imaging.io import write_image
-    from ..phantom.cli import make_phantom
+    from ..phantom.case import make_phantom
 
-    folder, seeds, scale = opts["output"], opts["seeds"], opts["scale"]
-    spacing, h, n_marks = opts["spacing"], opts["truth_mesh_size"], opts["landmarks"]
-    methods = [m.strip() for m in opts["methods"].split(",") if m.strip()]
-    taoreg_options, reuse, quiet = opts["taoreg_options"], opts["reuse"], opts["quiet"]
-    opts.check_used()
     bad = [m for m in methods if m not in METHODS]
     if bad:
-        raise InputError(f"-compare_methods: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})",
+        raise InputError(f"`methods`: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})",
                          collective=True)
     if taoreg_options and not os.path.isfile(taoreg_options):
-        raise InputError(f"-compare_taoreg_options: {taoreg_options} does not exist", collective=True)
+        raise InputError(f"`taoreg_options`: {taoreg_options} does not exist", collective=True)
     if comm.size > 1:
         raise InputError("taoreg.compare runs serially (taoreg itself can run on more ranks)", collective=True)
-    log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
     rows = []
     for seed in seeds:
         case_dir = os.path.join(folder, f"case{seed}")
         if not (reuse and os.path.exists(os.path.join(case_dir, "truth.json"))):
-            make_phantom(comm, case_dir, seed=seed, scale=scale, spacing=spacing, h=h, n_landmarks=n_marks, log=log)
+            make_phantom(comm, case_dir, seed=seed, scale=scale, spacing=spacing, h=truth_mesh_size,
+                         n_landmarks=landmarks, log=log)
         case = load_case(case_dir)
         for method in methods:
             field_path = os.path.join(case_dir, f"field_{method}.nii.gz")
@@ -170,8 +151,7 @@ def run_compare(comm, opts):
             log(f"compare: case {seed}: {method:8s} landmarks {np.mean(m['landmark_errors_mm']):.3f} mm, "
                 f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
                 f"folded {m['folded_fraction']:.4f}, {seconds:.1f} s")
-    table = write_outputs(folder, rows, methods, seeds)
-    print(table, flush=True)
+    return write_outputs(folder, rows, methods, seeds)
 
 
 def seed_table(rows, methods, seeds):
@@ -250,17 +230,3 @@ def write_outputs(folder, rows, methods, seeds):
     plt.close(fig)
     os.replace(os.path.join(folder, ".compare.png.tmp.png"), os.path.join(folder, "compare.png"))
     return text
-
-
-def main():
-    from ..app.startup import init_petsc
-
-    want_help = init_petsc(sys.argv, program="compare")
-    from ..app.run import run_app
-
-    return run_app(run_compare, table=_table(), prefix="compare_", want_help=want_help,
-                   intro=["taoreg.compare options (the taoreg runs read -compare_taoreg_options):"])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
-"""python -m taoreg.compare -options_file options/compare.opts (see taoreg/compare/__init__.py)."""
+"""python -m taoreg.compare -options_file options/compare.opts (see taoreg/compare/cli.py)."""
 import sys
 
-from . import main
+from .cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -29,15 +29,15 @@ def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
     """Bool per node: zero displacement.  Refuses a model that nothing holds in place."""
     missing = sorted(set(fixed_labels) - set(mesh.labels.tolist()))
     if missing:
-        raise InputError(f"-taoreg_fixed_labels: label(s) {', '.join(map(str, missing))} "
+        raise InputError(f"`fixed_labels`: label(s) {', '.join(map(str, missing))} "
                          f"not in the mesh {mesh.source} (labels: {', '.join(map(str, mesh.labels))})")
     fixed = region_nodes(mesh, fixed_labels)
     if fix_outer_boundary:
         fixed |= outer_boundary_nodes(mesh)
     if not fixed.any():
         raise InputError("no fixed node: the model could float away as a rigid body (its stiffness "
-                         "matrix is singular); set -taoreg_fixed_labels (bone) or "
-                         "-taoreg_fix_outer_boundary")
+                         "matrix is singular); set `fixed_labels` (bone) or "
+                         "`fix_outer_boundary`")
     # Three non-collinear fixed nodes suppress all six rigid-body modes.
     p = mesh.points[fixed]
     if len(p) < 3 or np.linalg.matrix_rank(p - p.mean(axis=0), tol=1e-9 * np.ptp(mesh.points)) < 2:
@@ -46,26 +46,26 @@ def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
     return fixed
 
 
-def pressure_forces(mesh, pressures, against=None):
+def pressure_forces(mesh, pressure, against=None):
     """Nodal forces (n, 3) of a pressure (kPa) on the boundary of each given region, pointing out of it.
 
     Each boundary face carries p * area along its outer normal, a third on each of its nodes.
     against: if given, only the faces between the region and these regions (-1: the outside).
     """
     forces = np.zeros_like(mesh.points)
-    if not pressures:
+    if not pressure:
         return forces
     faces, inner, outer = boundary_faces(mesh.tets, mesh.regions)
     if against is not None:
         keep = np.isin(outer, list(against))
         faces, inner = faces[keep], inner[keep]
     an = face_area_normals(mesh.points, faces)
-    for label, p in pressures.items():
+    for label, p in pressure.items():
         if label is None:
-            raise InputError("-taoreg_pressure needs LABEL:VALUE pairs (a default value makes no sense)")
+            raise InputError("`pressure` needs a value per region, LABEL:VALUE (a default value makes no sense)")
         sel = inner == label
         if not sel.any():
-            raise InputError(f"-taoreg_pressure: region {label} is not in the mesh {mesh.source}")
+            raise InputError(f"`pressure`: region {label} is not in the mesh {mesh.source}")
         for k in range(3):
             np.add.at(forces, faces[sel, k], p * an[sel] / 3.0)
     return forces

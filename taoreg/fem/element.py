@@ -56,3 +56,11 @@ def strain(G, ue):
     """Small strain tensors (n, 3, 3) from element gradients and nodal displacements (n, 4, 3)."""
     grad = np.einsum("eai,eaj->eij", ue, G)  # du_i/dx_j
     return 0.5 * (grad + grad.transpose(0, 2, 1))
+
+
+def deformation_jacobians(points, tets, U):
+    """det(I + grad u) of each tetrahedron under the P1 map x -> x + u(x); <= 0 where it inverts."""
+    G, _ = shape_gradients(points[tets])
+    grad = np.einsum("eai,eaj->eij", U[tets], G)
+    grad[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    return np.linalg.det(grad)

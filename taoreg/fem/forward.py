@@ -1,23 +1,66 @@
 """The forward model: a distributed mesh, K(E), boundary conditions and the solver, wired together.
 
+    K(E) u = F,   K(E) = sum_r E_r K_r   (linear elasticity, P1 tetrahedra, mm, kPa, mN)
+
 Vectors are PETSc Vecs over the dofs in the distributed numbering (node-major, 3 per node);
 `scatter_nodal` and `gather_nodal` convert to and from (n, 3) arrays in the order of the
-mesh as read, on rank 0.
+mesh as read, on rank 0.  The mesh and the fixed-node mask are given on rank 0 only; every
+method is collective unless it says otherwise.
 """
+import time
+from dataclasses import dataclass, field, replace
+
 import numpy as np
 from petsc4py import PETSc
 
+from .. import output
+from ..errors import InputError
 from ..labels import region_values
 from ..mesh.distribute import distribute
+from ..parallel import on_root, world
 from .solver import DIRECT_MAX_TETS, ElasticSolver
 from .stiffness import Stiffness
 
+PARTITIONS = ("petsc", "rcb")
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """The elastic model of a mesh: materials, supports, and how it is distributed and solved.
+
+    E0 and poisson are labelmaps ({None: default, label: value}); E0 is the Young's modulus
+    in kPa (in a registration: its initial guess, and the value of the regions not
+    estimated).  fixed_labels: regions whose nodes do not move (bone); fix_outer_boundary:
+    the nodes of the mesh's outer boundary do not move either.  partition: how nodes are
+    split over ranks ("petsc": PETSc's MatPartitioning, "rcb": recursive coordinate
+    bisection).  direct_max_tets: meshes up to this size are solved with a Cholesky factor
+    by default, larger ones with CG + GAMG.
+    """
+
+    E0: dict = field(default_factory=lambda: {None: 10.0})
+    poisson: dict = field(default_factory=lambda: {None: 0.45})
+    fixed_labels: tuple = ()
+    fix_outer_boundary: bool = False
+    partition: str = PARTITIONS[0]
+    direct_max_tets: int = DIRECT_MAX_TETS
+
+    def __post_init__(self):
+        if self.partition not in PARTITIONS:
+            raise InputError(f"`partition` must be one of {', '.join(PARTITIONS)} (got {self.partition!r})",
+                             collective=True)
+        object.__setattr__(self, "fixed_labels", tuple(int(l) for l in self.fixed_labels))
+
 
 class ForwardModel:
-    def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=DIRECT_MAX_TETS):
-        """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only.
-        Meshes of up to direct_max_tets tetrahedra are solved by a Cholesky factorization by
-        default, larger ones by CG + GAMG (see solver.py)."""
+    """The elastic model of a distributed mesh: K(E) as a PETSc Mat, its solver, and the
+    conversions between nodal arrays in file order (rank 0) and distributed dof Vecs."""
+
+    def __init__(self, comm, mesh, fixed, poisson, partition=ModelSettings.partition,
+                 direct_max_tets=ModelSettings.direct_max_tets):
+        """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only;
+        poisson: a labelmap of Poisson ratios.  Meshes of up to direct_max_tets tetrahedra
+        are solved by a Cholesky factorization by default, larger ones by CG + GAMG (see
+        solver.py)."""
         self.comm = comm
         self.mesh = mesh  # rank 0 only
         self.lm = distribute(comm, mesh, partition)
@@ -118,3 +161,82 @@ class ForwardModel:
     def destroy(self):
         self.solver.destroy()
         self.stiffness.destroy()
+
+
+@dataclass
+class Simulation:
+    """A forward simulation K(E) u = F of a mesh.
+
+    displacement (n, 3, mm) and forces (n, 3, mN) at the nodes of the mesh as read, E_cells
+    per tetrahedron: on rank 0 (None on the other ranks); E and poisson {label: value}, the
+    solver's iterations, the times (s) of the set-up and the solve, and the number of fixed
+    nodes: on every rank.
+    """
+
+    mesh: object
+    E: dict
+    poisson: dict
+    displacement: np.ndarray
+    forces: np.ndarray
+    E_cells: np.ndarray
+    iterations: int
+    setup_s: float
+    solve_s: float
+    fixed_nodes: int = 0
+    comm: object = field(repr=False, default=None)
+
+    def summary(self):
+        """What summary.json holds (rank 0)."""
+        mesh = self.mesh
+        return {
+            "mode": "forward", "mesh": mesh.source, "nodes": len(mesh.points),
+            "tetrahedra": len(mesh.tets), "ranks": self.comm.size,
+            "E": {str(l): e for l, e in self.E.items()}, "poisson": {str(l): v for l, v in self.poisson.items()},
+            "max_displacement_mm": float(np.max(np.linalg.norm(self.displacement, axis=1))),
+            "solver_iterations": self.iterations, "time_setup_s": self.setup_s, "time_solve_s": self.solve_s,
+        }
+
+    def write(self, folder):
+        """forward.h5, forward.xdmf (ParaView) and summary.json into folder, staged.  Collective:
+        rank 0 writes; an error there is raised on every rank."""
+        return on_root(self.comm, self._write, folder)
+
+    def _write(self, folder):
+        mesh = self.mesh
+        with output.Staging(folder) as st:
+            output.write_result(st.path("forward.h5"), st.path("forward.xdmf"), mesh.points, mesh.tets,
+                                point_data={"displacement": self.displacement, "force": self.forces},
+                                cell_data={"region": mesh.regions, "E": self.E_cells})
+            output.write_json(st.path("summary.json"), self.summary())
+
+
+def simulate(mesh, forces, settings=None, *, comm=None, **changes):
+    """Solve K(E) u = F once: E from settings.E0, the supports from settings.fixed_labels and
+    fix_outer_boundary (a model that nothing holds in place is refused).
+
+    Collective.  mesh: TetMesh and forces: (n, 3) nodal forces (mN) in its node order, both
+    on rank 0; settings: ModelSettings, with `changes` applied by name.  Returns a Simulation.
+    """
+    from . import boundary
+
+    t0 = time.perf_counter()
+    settings = replace(settings or ModelSettings(), **changes)
+    comm = world() if comm is None else comm
+    fixed = on_root(comm, boundary.fixed_nodes, mesh, settings.fixed_labels, settings.fix_outer_boundary)
+    model = ForwardModel(comm, mesh, fixed, settings.poisson, settings.partition, settings.direct_max_tets)
+    try:
+        E = region_values(model.labels, settings.E0, "E0", 0.0)
+        setup_s = time.perf_counter() - t0
+        model.set_E(E)
+        f, u = model.vec(), model.vec()
+        model.scatter_nodal(forces, out=f)
+        t1 = time.perf_counter()
+        its = model.solve(f, u)
+        solve_s = time.perf_counter() - t1
+        U = model.gather_nodal(u)
+        E_cells = model.gather_cells(E[np.searchsorted(model.labels, model.lm.regions)])
+    finally:
+        model.destroy()
+    labels = [int(l) for l in model.labels]
+    return Simulation(mesh, dict(zip(labels, map(float, E))), dict(zip(labels, map(float, model.poisson))), U,
+                      forces, E_cells, its, setup_s, solve_s, int(model.fixed.sum()), comm)

@@ -1,36 +1,44 @@
 """The elasticity solver: one KSP for forward and adjoint solves (K is symmetric).
 
-Default CG + GAMG with the six rigid-body modes as near-null space, to a tight relative
-tolerance (gradients are checked against finite differences, which needs accurate
-solves).  Everything can be changed under the solver's prefix, e.g. -elast_ksp_type,
--elast_pc_type; options/direct.opts selects a Cholesky factorization (the forward
-model's default up to -taoreg_direct_max_tets).  The preconditioner or factorization is
+Either a Cholesky factorization (direct=True: CHOLMOD in serial, MUMPS in parallel) or CG +
+GAMG with the six rigid-body modes as near-null space, to a tight relative tolerance
+(gradients are checked against finite differences, which needs accurate solves).  These
+are programmatic defaults: the KSP then reads the options under its prefix (default
+"elast_": -elast_ksp_type, -elast_pc_type, ...).  The preconditioner or factorization is
 rebuilt only when K changes, i.e. when E changes, and through a lagged phase (lag) only when
 the old one would need more than lag_max_its CG iterations.
 """
 import math
-import os
 import time
 
 import numpy as np
 from petsc4py import PETSc
 
-from ..errors import SolverError, TaoregError
+from ..errors import SolverError
 
 DEFAULT_RTOL = 1e-10
-# A lagged factor is kept while CG needs at most this many iterations with it.  Each E is
-# solved twice (forward, adjoint), and on the 95k-tetrahedron phantom one refactorization
-# costs about 30 CG iterations with an old factor (1.4 s against 0.05 s): past ~15
-# iterations a new factor is cheaper.  Limits of 8, 15 and 30 gave 92, 80 and 104 s of
-# optimization there.  -taoreg_lag_max_its changes it.
+# A lagged factor is kept while CG needs at most this many iterations with it: each E is
+# solved twice (forward, adjoint), and a refactorization costs as much as a few tens of CG
+# iterations with an old factor (the measurements that chose 15 are in the README).
 LAG_MAX_ITS = 15
-# Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: at 526k
-# tetrahedra CHOLMOD needs 4.7 GB against 0.7 GB (taoreg.bench forward), though a factor is
-# still faster per registration there.
+# Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: a factor
+# grows as N^(4/3) and needs several times the memory of GAMG (README, Performance).
 DIRECT_MAX_TETS = 300000
 
 
+def reason_name(kind, value):
+    """The name of a PETSc enumeration value, e.g. reason_name(PETSc.KSP.ConvergedReason, -3)
+    is 'DIVERGED_ITS' (KSP and TAO converged reasons)."""
+    for name in dir(kind):
+        if not name.startswith("_") and getattr(kind, name) == value:
+            return name
+    return str(value)
+
+
 class ElasticSolver:
+    """One PETSc KSP on K, for the forward, adjoint and sensitivity solves, with the rule
+    that decides when its factorization or preconditioner is rebuilt (see lag)."""
+
     def __init__(self, K, owned_coords, prefix="elast_", direct=False, warm_start=True):
         """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes;
         direct: default to a Cholesky factorization rather than CG + GAMG; warm_start: an
@@ -73,7 +81,6 @@ class ElasticSolver:
         self.lag_max_its = LAG_MAX_ITS
         self.rebuilds = 0
         self.solves = 0
-        self.attempts = 0
         self.iterations = 0
         self.seconds = 0.0
         self.setup_seconds = 0.0
@@ -83,8 +90,6 @@ class ElasticSolver:
 
         coefficients: the E of K = sum_r E_r K_r, which lets a lagged factorization decide
         whether it still serves (refactor_needed)."""
-        self.attempts += 1
-        _injected_fault(self.attempts, self.ksp.getComm().getRank())
         lagged = self._lagging is not None
         if coefficients is not None:
             coefficients = np.asarray(coefficients, dtype=np.float64)
@@ -100,12 +105,11 @@ class ElasticSolver:
         self.iterations += its
         reason = self.ksp.getConvergedReason()
         if reason < 0:
-            name = _reason_name(reason)
+            name = reason_name(PETSc.KSP.ConvergedReason, reason)
             raise SolverError(
                 f"the elasticity solve ({what}) diverged: {name} after {its} iterations; "
                 f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
-                f"-{self.prefix}ksp_max_it (or try -options_file options/direct.opts)",
-                collective=True)  # PETSc's converged reason is the same on every rank
+                f"-{self.prefix}ksp_max_it", collective=True)  # PETSc's converged reason is the same on every rank
         return its
 
     def lag(self, on, max_its=None):
@@ -166,12 +170,10 @@ def _memory_lean_galerkin_products():
     """GAMG's coarse operators P^T A P on more than one rank by PETSc's "allatonce" product
     (-matptap_via, a global option: the products are new matrices without a prefix), unless
     the user chose one.  The default "scalable" product keeps intermediate matrices for
-    the next set-up; at 526k tetrahedra on 2 ranks they were 200 MB per rank, which kept
-    the peak at 2.6 GB per million tetrahedra (1.95 with allatonce).  The price is a
-    slower set-up: there the first solve took 24 s instead of 9 s, a set-up for a new E
-    about 12 s instead of 2 s (taoreg.bench forward).  GAMG is the default only on meshes
-    too big for a factor, where memory is what matters; a user with memory to spare gives
-    -matptap_via scalable."""
+    the next set-up, which on 2 ranks raised the peak memory by a third; the price of
+    "allatonce" is a slower set-up (README, Performance).  GAMG is the default only on
+    meshes too big for a factor, where memory is what matters; a user with memory to spare
+    gives -matptap_via scalable."""
     db = PETSc.Options()
     if not db.hasName("matptap_via"):
         db.setValue("matptap_via", "allatonce")
@@ -199,24 +201,3 @@ def cg_iterations(kappa, rtol):
         return 1
     q = (math.sqrt(kappa) - 1.0) / (math.sqrt(kappa) + 1.0)
     return max(1, math.ceil(math.log(rtol / 2.0) / math.log(q)))
-
-
-def _injected_fault(n, rank):
-    """Test hook (the reliability tests): TAOREG_FAULT=diverge:N makes the N-th solve of every
-    solver diverge; TAOREG_FAULT=rank:R:N makes rank R alone fail at its N-th solve."""
-    fault = os.environ.get("TAOREG_FAULT")
-    if not fault:
-        return
-    parts = fault.split(":")
-    if parts[0] == "diverge" and n == int(parts[1]):
-        raise SolverError(f"the elasticity solve diverged: DIVERGED_INJECTED at solve {n} (TAOREG_FAULT)",
-                          collective=True)
-    if parts[0] == "rank" and rank == int(parts[1]) and n == int(parts[2]):
-        raise TaoregError(f"injected failure at solve {n} on this rank only (TAOREG_FAULT)")
-
-
-def _reason_name(reason):
-    for name in dir(PETSc.KSP.ConvergedReason):
-        if not name.startswith("_") and getattr(PETSc.KSP.ConvergedReason, name) == reason:
-            return name
-    return str(reason)

@@ -123,6 +123,22 @@ def check_geometry(image, where):
         raise InputError(f"{where} has no voxels")
 
 
+def image_input(image, what):
+    """An image given as a file name (read and checked) or as a SimpleITK image (checked)."""
+    if isinstance(image, sitk.Image):
+        check_geometry(image, f"{what} image")
+        return image
+    return read_image(os.fspath(image), what)
+
+
+def labels_input(image, what):
+    """(image, array [z, y, x]) of a label image given as a file name or a SimpleITK image."""
+    if isinstance(image, sitk.Image):
+        check_geometry(image, f"{what} image")
+        return as_labels(image, f"{what} image")
+    return read_labels(os.fspath(image), what)
+
+
 def read_image(path, what):
     """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels")."""
     if not os.path.isfile(path):
@@ -140,12 +156,16 @@ def read_image(path, what):
 
 
 def read_labels(path, what):
-    """A label image: (image with an integer pixel type, its array [z, y, x]).
+    """A label image file: (image with an integer pixel type, its array [z, y, x]).
 
     A floating-point image is accepted when every voxel holds an integer (some tools save
     label maps as float); it is converted to 32-bit integers."""
-    image = read_image(path, what)
-    where = f"{what} image {path}"
+    return as_labels(read_image(path, what), f"{what} image {path}")
+
+
+def as_labels(image, where):
+    """(image with an integer pixel type, its array [z, y, x]) of a label image, or an
+    InputError naming it (`where`) for one that holds anything but integer labels."""
     if image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError(f"{where} has {image.GetNumberOfComponentsPerPixel()} components per "
                          f"voxel; a label image has one")

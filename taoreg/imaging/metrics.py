@@ -20,7 +20,7 @@ from .fields import warp
 from .grid import direction_matrix
 
 __all__ = ["transform_points", "landmark_errors", "dense_error", "dice", "surface_distances",
-           "warp_labels", "jacobian_determinant", "jacobian_stats"]
+           "organ_overlaps", "warp_labels", "jacobian_determinant", "jacobian_stats"]
 
 
 # --- checks -------------------------------------------------------------------------------
@@ -191,6 +191,21 @@ def surface_distances(a_labels, b_labels, label):
     d = np.concatenate([dists[1][contours[0]], dists[0][contours[1]]]).astype(float)
     return {"mean": float(d.mean()), "rms": float(np.sqrt(np.mean(d * d))),
             "p95": float(np.percentile(d, 95)), "max": float(d.max())}
+
+
+def organ_overlaps(organs, before, after, reference):
+    """Dice and symmetric surface distances (mean, RMS, p95) of each organ against the
+    reference labels, before (`before`: the moving labels on the reference grid) and after
+    (`after`: the warped moving labels): {str(organ): {dice_before, dice_after, ...}}."""
+    out = {}
+    for organ in organs:
+        b = surface_distances(before, reference, organ)
+        a = surface_distances(after, reference, organ)
+        out[str(organ)] = dict(
+            dice_before=dice(before, reference, organ), dice_after=dice(after, reference, organ),
+            surface_mean_mm_before=b["mean"], surface_rms_mm_before=b["rms"], surface_p95_mm_before=b["p95"],
+            surface_mean_mm_after=a["mean"], surface_rms_mm_after=a["rms"], surface_p95_mm_after=a["p95"])
+    return out
 
 
 def warp_labels(moving_labels, field):

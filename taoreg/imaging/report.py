@@ -18,6 +18,14 @@ def _extent(image, plane):
     return (0, ny * sy, 0, nz * sz)  # sagittal: y across, z up
 
 
+def shown_organ(organs, names):
+    """The organ drawn in blue: the one named prostate, else the first."""
+    for organ in organs:
+        if names.get(organ, "").lower() == "prostate":
+            return organ
+    return organs[0]
+
+
 def write_report(path, moving_image, warped_image, reference_labels, moving_labels, warped_labels,
                  prostate, organs, history, names=None, title=""):
     """Write the figure.  history: the optimizer's list of iteration records."""

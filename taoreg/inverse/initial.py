@@ -7,7 +7,7 @@ K u0 at those nodes are the initial forces F0.
 Closest points of neighbouring nodes can disagree sharply (a faceted or staircase reference
 surface, a node shared by two organs), and prescribing such jagged displacements inverts
 elements next to the surface.  So the vectors are first smoothed over the organ surfaces
-(-taoreg_init_smoothing iterations of averaging with the surface neighbours; 0 keeps them).
+(init_smoothing iterations of averaging with the surface neighbours; 0 keeps them).
 """
 import numpy as np
 

@@ -2,63 +2,82 @@
 
 The seed's alternating scheme (section 2.2): n iterations on the forces with E fixed, then
 n on E with the forces fixed, repeated until a cycle improves Phi by less than a relative
-tolerance.  Each phase is a fresh TAO solve restricted to an index set of x (the force
-entries or the E entries), so that the quasi-Newton memory of one phase does not pollute
-the other.  Any -tao_* option applies to every phase; in alternating mode the length of a
-phase is -taoreg_alternate_its, in joint mode -tao_max_it (default 200).  A phase also
-ends when its projected gradient has fallen below PHASE_GTTOL times its value at the
-phase's start (TAO's -tao_gttol).
+tolerance.  Each phase is a TAO solve restricted to an index set of x (the force entries or
+the E entries).  Any PETSc -tao_* option applies to every phase; in alternating mode the
+length of a phase is alternate_its, in joint mode TAO's maximum iterations (JOINT_MAX_IT
+unless -tao_max_it is given).  A phase also ends when its projected gradient has fallen
+below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol overrides).
 
 An E phase starts BLMVM from the Gauss-Newton Hessian of Phi in E (its initial Hessian H0,
-recomputed at every E phase; -taoreg_E_gauss_newton).  Without it, the first step of an E
-phase comes from the quasi-Newton memory of the previous E phase, learnt under other forces,
-or from a scaled gradient: on the 95k-tetrahedron phantom such steps sent E to its bounds
-(E = 340 kPa for a 3.7 kPa prostate), each costing a refactorization before the line search
-came back, 11 of the 23 refactorizations of the run.
+recomputed at every E phase; E_gauss_newton).  Without it, the first step of an E phase
+comes from the quasi-Newton memory of the previous E phase, learnt under other forces, or
+from a scaled gradient, and such steps can send E to its bounds, each costing a
+refactorization before the line search comes back (README, How it works).
 """
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from petsc4py import PETSc
 
-from ..errors import SolverError
+from ..errors import InputError, SolverError
+from ..fem.solver import LAG_MAX_ITS, reason_name
+from ..labels import label_name
 
 # An alternating phase ends when its projected gradient has dropped by this factor (TAO's
-# gttol).  The E phases (a few moduli) get there in 2-4 of their iterations, after which Phi
-# moved by less than 0.01 mm^2 on the phantoms while each evaluation still costs two lagged
-# solves: on the demo the registration went from 26.2 to 21.2 s with the landmark error
-# unchanged (0.112 -> 0.114 mm).  The force phases never reached it in those runs.
+# gttol): the E phases (a few moduli) get there in a few iterations, after which further
+# iterations no longer move Phi while each still costs two solves.
 PHASE_GTTOL = 1e-3
+# TAO's iteration limit of a joint optimization (all parameters at once), unless -tao_max_it.
+JOINT_MAX_IT = 200
 
 
-def reason_name(reason):
-    for name in dir(PETSc.TAO.Reason):
-        if not name.startswith("_") and getattr(PETSc.TAO.Reason, name) == reason:
-            return name
-    return str(reason)
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """How the parameters are optimized.
+
+    alternate: the seed's alternating force and elasticity phases (False: all parameters
+    jointly); alternate_its: TAO iterations per phase; alternate_cycles: at most this many
+    force+elasticity cycles; alternate_rtol: stop when a cycle improves Phi by less than this
+    (relative); rms_tol: stop when the RMS surface distance is below it (mm); lag_pc: through
+    an E phase, precondition CG with the factor of an earlier E, refactored when more than
+    lag_max_its CG iterations would be needed; E_gauss_newton: start each E phase from the
+    Gauss-Newton Hessian of Phi in E.
+    """
+
+    alternate: bool = True
+    alternate_its: int = 5
+    alternate_cycles: int = 20
+    alternate_rtol: float = 1e-3
+    rms_tol: float = 1e-3
+    lag_pc: bool = True
+    lag_max_its: int = LAG_MAX_ITS
+    E_gauss_newton: bool = True
+
+    def __post_init__(self):
+        if self.alternate_its < 1 or self.alternate_cycles < 1:
+            raise InputError("`alternate_its` and `alternate_cycles` must be at least 1", collective=True)
+        if self.lag_max_its < 1:
+            raise InputError("`lag_max_its` must be at least 1", collective=True)
 
 
 class Optimizer:
-    def __init__(self, problem, log=print, alternate=True, phase_its=5, max_cycles=20, cycle_rtol=1e-3,
-                 rms_tol=0.0, joint_max_it=200, label_names=None, lag_pc=True, lag_max_its=None, on_phase_end=None,
-                 resume=None, gauss_newton_E=True):
-        """on_phase_end(x, cycle, phase, cycle_start_objective): called after every phase (the
-        checkpoint); resume: (cycle, phase, cycle_start_objective) of a checkpoint to go on from."""
+    """TAO BLMVM over the parameters of a RegistrationProblem, in alternating phases or jointly,
+    keeping the history of every iteration and the reason each phase and the whole run stopped."""
+
+    def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None):
+        """settings: OptimizerSettings; log(text): progress lines (parameter names marked, see
+        taoreg.errors); names: {label: name} for them; on_phase_end(x, cycle, phase,
+        cycle_start_objective): called after every phase (the checkpoint); resume: (cycle,
+        phase, cycle_start_objective) of a checkpoint to go on from."""
         self.problem = problem
         self.params = problem.params
+        self.settings = s = settings or OptimizerSettings()
         self.log = log
-        self.alternate = alternate and self.params.n_E > 0
-        self.phase_its = phase_its
-        self.max_cycles = max_cycles
-        self.cycle_rtol = cycle_rtol
-        self.rms_tol = rms_tol
-        self.joint_max_it = joint_max_it
-        self.names = label_names or {}
-        self.lag_pc = lag_pc
-        self.lag_max_its = lag_max_its
+        self.alternate = s.alternate and self.params.n_E > 0
+        self.names = names or {}
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
-        self.gauss_newton_E = gauss_newton_E
         self.history = []
         self.reasons = []
         self.t0 = time.perf_counter()
@@ -90,39 +109,41 @@ class Optimizer:
 
     def _run(self, x):
         p = self.params
+        s = self.settings
         if not self.alternate:
             name = "joint" if p.n_E else "F"
-            reason = self._phase(x, None, name, 0, self.joint_max_it, joint=True)
+            reason = self._phase(x, None, name, 0, JOINT_MAX_IT, joint=True)
             self.on_phase_end(x, 0, name, None)
             self.converged = reason.startswith("CONVERGED")
             self.stop_reason = f"TAO: {reason}"
             return self.stop_reason
         first, done, resumed_start = (1, None, None) if self.resume is None else self.resume
         reason = "none"
-        for cycle in range(first, self.max_cycles + 1):
+        for cycle in range(first, s.alternate_cycles + 1):
             start = resumed_start if cycle == first and resumed_start is not None else self.problem.state_at(x)[0]
             for name, iset in (("F", p.is_F), ("E", p.is_E)):
                 if cycle == first and done is not None and ("F", "E").index(name) <= ("F", "E").index(done):
                     continue  # done before the checkpoint
-                reason = self._phase(x, iset, name, cycle, self.phase_its)
+                reason = self._phase(x, iset, name, cycle, s.alternate_its)
                 self.on_phase_end(x, cycle, name, start)
                 if self._converged_rms():
                     self.converged = True
-                    self.stop_reason = f"RMS distance below -taoreg_rms_tol ({self.rms_tol} mm)"
+                    self.stop_reason = f"RMS distance below `rms_tol` ({s.rms_tol} mm)"
                     return self.stop_reason
             end = self.problem.state_at(x)[0]
-            if start - end <= self.cycle_rtol * start:
+            if start - end <= s.alternate_rtol * start:
                 self.converged = not reason.startswith("DIVERGED_LS")
                 self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
-                                    f" (relative), below -taoreg_alternate_rtol {self.cycle_rtol:g}; "
+                                    f" (relative), below `alternate_rtol` {s.alternate_rtol:g}; "
                                     f"last TAO phase: {reason}")
                 return self.stop_reason
         self.converged = False
-        self.stop_reason = f"reached -taoreg_alternate_cycles {self.max_cycles}; last TAO phase: {reason}"
+        self.stop_reason = f"reached `alternate_cycles` {s.alternate_cycles}; last TAO phase: {reason}"
         return self.stop_reason
 
     def _converged_rms(self):
-        return self.rms_tol > 0 and self.history and self.history[-1]["rms_mm"] <= self.rms_tol
+        tol = self.settings.rms_tol
+        return tol > 0 and self.history and self.history[-1]["rms_mm"] <= tol
 
     def _phase(self, x, iset, name, cycle, max_it, joint=False):
         """One TAO solve over the entries `iset` of x (all of x when iset is None).
@@ -137,22 +158,22 @@ class Optimizer:
         ph.cycle = cycle
         solver = self.problem.forward.solver
         # E changes at every evaluation of an E phase: keep the factor or preconditioner of an
-        # earlier E instead of rebuilding it each time (-taoreg_lag_pc, -taoreg_lag_max_its)
-        solver.lag(self.lag_pc and name == "E", self.lag_max_its)
+        # earlier E instead of rebuilding it each time (lag_pc, lag_max_its)
+        solver.lag(self.settings.lag_pc and name == "E", self.settings.lag_max_its)
         try:
             ph.solve(x)
         except SolverError as exc:
             raise SolverError(f"{exc} (during the {name} phase, cycle {cycle})") from None
         finally:
             solver.lag(False)
-        reason = reason_name(ph.tao.getConvergedReason())
+        reason = reason_name(PETSc.TAO.Reason, ph.tao.getConvergedReason())
         self.reasons.append((name, cycle, reason))
         if reason.startswith("DIVERGED_LS"):
             # TAO keeps the last accepted point: the phase ends there, the next one goes on
             self.log(f"taoreg: the line search failed in the {name} phase (cycle {cycle}): the objective "
                      f"could not be decreased along the quasi-Newton direction; the phase ends at the last "
                      f"accepted point (try -tao_ls_type armijo, -tao_blmvm_recycle 0 or a larger "
-                     f"-taoreg_distance_spacing)")
+                     f"`distance_spacing`)")
         return reason
 
     def destroy(self):
@@ -182,7 +203,7 @@ class Optimizer:
                  f"solves {problem.forward_solves}+{problem.adjoint_solves}")
 
     def _name(self, label):
-        return self.names.get(int(label), str(int(label)))
+        return label_name(label, self.names)
 
     def history_arrays(self):
         """The history as columns (for result.h5)."""
@@ -242,7 +263,7 @@ class _Phase:
         tao = PETSc.TAO().create(comm=comm)
         tao.setType(PETSc.TAO.Type.BLMVM)
         self.H0 = None
-        if name == "E" and opt.gauss_newton_E:  # set before the first solve: TAO's set-up reads it
+        if name == "E" and opt.settings.E_gauss_newton:  # set before the first solve: TAO's set-up reads it
             self.H0 = _SmallMatrix(self.xp)
             tao.setLMVMH0(self.H0.mat)
         tao.setObjectiveGradient(objgrad, self.xp.duplicate())

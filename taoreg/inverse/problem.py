@@ -59,7 +59,7 @@ class RegistrationProblem:
 
     def objective_gradient(self, x, g):
         """Phi(x), and dPhi/dx written into g: one forward and one adjoint solve (adjoint route),
-        or one solve per parameter (jacobian route, -taoreg_gradient jacobian)."""
+        or one solve per parameter (jacobian route, gradient="jacobian")."""
         E = self._solve_state(x)
         phi = self.misfit(self.u, grad=self.dphi) + self._penalty(x)
         if self.gradient_method == "jacobian":

@@ -58,6 +58,11 @@ def organ_surface_nodes(mesh, label, weights="unit"):
     return nodes, w * (len(nodes) / w.sum())
 
 
+def surface_input(surface):
+    """A reference surface given as a Surface or as a file name (read and checked)."""
+    return surface if isinstance(surface, Surface) else read_surface(os.fspath(surface))
+
+
 def read_surface(path):
     """A closed triangle surface (STL, OBJ, PLY, VTK, VTU, OFF, ...) in mm, checked."""
     import importlib

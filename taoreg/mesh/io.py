@@ -8,7 +8,7 @@ from ..errors import InputError
 from ..quiet import captured_stderr
 from .tetmesh import make_mesh
 
-# Region-id arrays tried, in order, when -taoreg_region_key is auto.
+# Region-id arrays tried, in order, when region_key is "auto".
 REGION_KEYS = ("gmsh:physical", "region", "regions", "region_id", "label", "labels",
                "medit:ref", "cell_tags", "CellEntityIds", "gmsh:geometrical")
 
@@ -20,7 +20,10 @@ READERS = {".msh": "gmsh", ".vtu": "vtu", ".vtk": "vtk", ".xdmf": "xdmf", ".xmf"
 
 
 def read_mesh(path, region_key="auto"):
-    """Read a tetrahedral mesh file; refuse what cannot be simulated with a one-line reason."""
+    """Read a tetrahedral mesh file; refuse what cannot be simulated with a one-line reason.
+
+    region_key: the cell-data array with the region id of each tetrahedron ("auto": the
+    first of REGION_KEYS present, or the only array)."""
     if not os.path.isfile(path):
         raise InputError(f"mesh file {path} does not exist")
     ext = os.path.splitext(path)[1].lower()
@@ -55,7 +58,7 @@ def _region_key(raw, blocks, region_key, source):
     available = sorted(raw.cell_data)
     if region_key != "auto":
         if region_key not in raw.cell_data:
-            raise InputError(f"{source}: no cell-data array '{region_key}' (-taoreg_region_key); "
+            raise InputError(f"{source}: no cell-data array '{region_key}' (`region_key`); "
                              f"arrays present: {', '.join(available) or 'none'}")
         return region_key
     for key in REGION_KEYS:
@@ -64,4 +67,4 @@ def _region_key(raw, blocks, region_key, source):
     if len(available) == 1:
         return available[0]
     raise InputError(f"{source}: cannot tell which cell-data array holds the region ids; "
-                     f"set -taoreg_region_key to one of: {', '.join(available) or 'none (no cell data)'}")
+                     f"set `region_key` to one of: {', '.join(available) or 'none (no cell data)'}")

@@ -13,6 +13,7 @@ physical = origin + direction @ (spacing * index).
 """
 import os
 import tempfile
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -27,13 +28,11 @@ from ..imaging.grid import (
 )
 from ..labels import check_label, check_labels
 from ..quiet import captured_stderr, last_line
-from .tetmesh import TET_FACES, make_mesh, signed_volumes
+from .tetmesh import TET_FACES, TetMesh, make_mesh, signed_volumes
 
 # CGAL's exuder works until every tetrahedron's smallest dihedral angle is above this
-# bound (degrees).  Without a bound (0) it goes on improving every vertex's star as long
-# as it can: on the 95k-tetrahedron phantom that took 9.5 s of 10.3 s of meshing, against
-# 0.9 s with the bound 30, for the same smallest angle (5.07 degrees), no slivers and a
-# mean radius ratio of 0.790 both ways.
+# bound (degrees).  Without a bound (0) it goes on improving every vertex's star for as
+# long as it can, which took ten times as long for the same smallest angle (README).
 EXUDE_BOUND = 30.0
 
 # Components of the mesh (connected through shared faces) with fewer tetrahedra than this
@@ -42,99 +41,89 @@ EXUDE_BOUND = 30.0
 TINY_COMPONENT = 0.01
 
 
-def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=5.0,
-                     facet_distance_mm=None, seed=0, min_facet_angle=25.0,
-                     max_radius_edge_ratio=3.0, extra_labels=(), exude_bound=EXUDE_BOUND):
+@dataclass(frozen=True)
+class MeshingSettings:
+    """How a label image is meshed.
+
+    margin_mm: how far the meshed box extends beyond the organs' bounding box (clipped to
+    the image); size_mm: the largest circumradius of a tetrahedron and of a surface Delaunay
+    ball; facet_distance_mm: how far a surface facet may stray from the label boundary
+    (None or 0: half the smallest voxel spacing); exude_bound: the smallest dihedral angle
+    (degrees) CGAL's sliver exuder aims at (0: improve for as long as it can, slower);
+    min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape
+    criteria; seed: CGAL's random seed (the same input and settings give the same mesh).
+    """
+
+    margin_mm: float = 10.0
+    size_mm: float = 4.0
+    facet_distance_mm: float = None
+    exude_bound: float = EXUDE_BOUND
+    min_facet_angle: float = 25.0
+    max_radius_edge_ratio: float = 3.0
+    seed: int = 0
+
+    def __post_init__(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        set_("margin_mm", _number(self.margin_mm, "margin_mm", positive=False))
+        set_("size_mm", _number(self.size_mm, "size_mm"))
+        if self.facet_distance_mm is not None and self.facet_distance_mm != 0:
+            set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm"))
+        set_("min_facet_angle", _number(self.min_facet_angle, "min_facet_angle"))
+        set_("max_radius_edge_ratio", _number(self.max_radius_edge_ratio, "max_radius_edge_ratio"))
+        set_("exude_bound", _number(self.exude_bound, "exude_bound", positive=False))
+        if self.exude_bound > 90:
+            raise InputError("`exude_bound` must be between 0 and 90 degrees", collective=True)
+        if self.min_facet_angle > 30 or self.max_radius_edge_ratio < 2:
+            # CGAL's refinement is only guaranteed to terminate within these bounds.
+            raise InputError("`min_facet_angle` must be at most 30 degrees and `max_radius_edge_ratio` at "
+                             "least 2", collective=True)
+
+    def facet_distance(self, spacing):
+        """The facet distance (mm) for an image of this voxel spacing."""
+        return self.facet_distance_mm or 0.5 * float(np.min(spacing))
+
+
+@dataclass
+class LabelMesh(TetMesh):
+    """A TetMesh made from a label image: also the inclusive voxel-index bounds (lo, hi),
+    (x, y, z), of the region of interest it fills, and how many tetrahedra CGAL produced with
+    non-positive volume (before any reorientation; quality() reports it)."""
+
+    roi: tuple = None
+    inverted_by_mesher: int = 0
+
+
+def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_labels=(), **changes):
     """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
 
     label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
-    tissue_label: region id given to every other voxel inside the ROI.  margin_mm: how far
-    the ROI extends beyond the organs' bounding box (clipped to the image).  size_mm: the
-    largest circumradius of a tetrahedron and of a surface Delaunay ball.  facet_distance_mm:
-    how far a surface facet may stray from the label boundary (default: half the smallest
-    voxel spacing).  seed: CGAL's random seed; the same input and options give the same mesh.
+    tissue_label: region id given to every other voxel inside the ROI.  settings:
+    MeshingSettings, with `changes` applied by name (e.g. size_mm=3.0).  extra_labels: labels
+    kept as regions of their own where they occur inside the ROI (bone), without enlarging
+    the ROI and without being required.
 
-    Returns a TetMesh in physical coordinates (mm) with positively oriented tetrahedra and
-    regions = image labels, nodes sorted by coordinates.  Two attributes are added:
-    mesh.inverted_by_mesher, the number of tetrahedra CGAL produced with non-positive volume
-    (before any reorientation; quality() reports it), and mesh.roi = (lo, hi), the inclusive
-    voxel-index bounds (x, y, z) of the meshed region of interest.
-    min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape criteria.
-    extra_labels: labels kept as regions of their own where they occur inside the ROI (bone),
-    without enlarging the ROI and without being required.  exude_bound: the smallest
-    dihedral angle (degrees) CGAL's sliver exuder aims at; 0 lets it improve for as long as
-    it can (slower, see EXUDE_BOUND).
+    Returns a LabelMesh in physical coordinates (mm) with positively oriented tetrahedra and
+    regions = image labels, nodes sorted by coordinates.
     """
     import SimpleITK as sitk  # here: SimpleITK costs every process ~95 MB
 
+    settings = replace(settings or MeshingSettings(), **changes)
     if not isinstance(label_image, sitk.Image):
         raise InputError(f"mesh_from_labels: label_image must be a SimpleITK image, not {type(label_image).__name__}")
     if label_image.GetDimension() != 3 or label_image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError("mesh_from_labels: the label image must be a 3-D scalar image")
     organs = check_labels(labels, "mesh_from_labels")
     tissue = check_label(tissue_label, "tissue_label")
-    margin_mm = _number(margin_mm, "margin_mm", positive=False)
-    size_mm = _number(size_mm, "size_mm")
     spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
-    facet_distance_mm = _number(0.5 * float(spacing.min()) if facet_distance_mm is None else facet_distance_mm,
-                                "facet_distance_mm")
-    min_facet_angle = _number(min_facet_angle, "min_facet_angle")
-    max_radius_edge_ratio = _number(max_radius_edge_ratio, "max_radius_edge_ratio")
-    exude_bound = _number(exude_bound, "exude_bound", positive=False)
-    if exude_bound > 90:
-        raise InputError("mesh_from_labels: exude_bound must be between 0 and 90 degrees")
-    if min_facet_angle > 30 or max_radius_edge_ratio < 2:
-        # CGAL's refinement is only guaranteed to terminate within these bounds.
-        raise InputError("mesh_from_labels: min_facet_angle must be at most 30 degrees and "
-                         "max_radius_edge_ratio at least 2")
-
     arr = label_array_xyz(label_image)
-    present = _present(arr, organs)
-    missing = [lab for lab in organs if not present[lab]]
+    missing = [lab for lab, here in _present(arr, organs).items() if not here]
     if missing:
         raise InputError(f"label image: label{'s' if len(missing) > 1 else ''} "
                          f"{', '.join(map(str, missing))} not in the image (no voxel has it)")
-
-    # The ROI in voxel indices [lo, hi] (x, y, z), grown by the margin along each image axis.
-    lo, hi = bounding_box(np.isin(arr, organs))
-    grow = np.ceil(margin_mm / spacing - 1e-9).astype(np.int64)
-    lo = np.maximum(lo - grow, 0)
-    hi = np.minimum(hi + grow, np.array(arr.shape) - 1)
+    lo, hi = region_of_interest(arr, organs, spacing, settings.margin_mm)
     roi = arr[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
-
-    # CGAL meshes label > 0 only, in 8 or 16 bits: small codes 1 (tissue), 2, 3, ... (organs)
-    # whatever the label values, and a one-voxel border of 0 around the ROI so that the
-    # domain ends at the ROI's outer voxel faces (half a voxel beyond the outer centres).
-    extra = [int(lab) for lab in extra_labels if int(lab) not in organs and int(lab) != tissue
-             and np.any(roi == int(lab))]
-    region_of_code = np.array([0, tissue] + [lab for lab in organs + extra if lab != tissue], dtype=np.int64)
-    codes = np.ones(roi.shape, dtype=np.uint8 if len(region_of_code) < 256 else np.uint16)
-    for code, lab in enumerate(region_of_code[2:], start=2):
-        codes[roi == lab] = code
-    codes = np.pad(codes, 1)
-
-    # pygalmesh writes the voxel sizes with 6 decimals: in units of the largest spacing
-    # they keep 6 significant digits, and the points are divided by the sizes as written,
-    # so the mapping back to voxel indices is exact whatever the spacing.
-    unit = float(spacing.max())
-    written = np.array([float(f"{s:f}") for s in spacing / unit])
-    raw = _run_cgal(codes, tuple(written), size_mm / unit, facet_distance_mm / unit,
-                    min_facet_angle, max_radius_edge_ratio, exude_bound, seed)
-
-    tets, refs = _tetra(raw)
-    cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
-    codes_of_refs = _codes_of_refs(codes, cgal, tets, refs)
-    points, tets, refs = _canonical_order(cgal, tets, refs)
-    index = points - 1.0 + lo
-    points = physical_points(label_image, index)
-    # CGAL's tetrahedra are positive in its own (right-handed, voxel-scaled) frame; a
-    # direction matrix with det < 0 mirrors them, which is a change of frame, not inversion.
-    handed = np.sign(np.linalg.det(direction_matrix(label_image)))
-    vol = signed_volumes(points, tets) * handed
-    inverted = int(np.sum(vol <= 0))
-    if handed < 0:
-        tets = tets[:, [0, 2, 1, 3]]
-    regions = region_of_code[codes_of_refs[refs]]
+    codes, region_of_code = cgal_codes(roi, organs, tissue, extra_labels)
+    points, tets, regions, inverted = cgal_mesh(codes, region_of_code, lo, label_image, settings)
 
     keep = _large_components(tets)
     notes = []
@@ -144,28 +133,77 @@ def mesh_from_labels(label_image, labels, tissue_label, margin_mm=10.0, size_mm=
     lost = [lab for lab in organs if not np.any(regions == lab)]
     if lost:
         raise InputError(f"label image: label{'s' if len(lost) > 1 else ''} {', '.join(map(str, lost))} "
-                         f"too small to be meshed with size_mm={size_mm:g}, facet_distance_mm={facet_distance_mm:g}; "
-                         f"use smaller values")
+                         f"too small to be meshed with `size_mm`={settings.size_mm:g}, "
+                         f"`facet_distance_mm`={settings.facet_distance(spacing):g}; use smaller values")
     mesh = make_mesh(points, tets, regions, source="label image")
-    mesh.notes = notes + mesh.notes + [
+    notes = notes + mesh.notes + [
         f"meshed ROI voxels {lo.tolist()}..{hi.tolist()} (x, y, z): {len(mesh.tets)} tetrahedra, "
         f"{len(mesh.points)} nodes, {inverted} inverted by the mesher"]
-    mesh.inverted_by_mesher = inverted
-    mesh.roi = (lo, hi)
-    return mesh
+    return LabelMesh(**{**vars(mesh), "notes": notes}, roi=(lo, hi), inverted_by_mesher=inverted)
+
+
+def region_of_interest(arr, organs, spacing, margin_mm):
+    """The inclusive voxel-index bounds (lo, hi), (x, y, z), of the organs' bounding box grown
+    by the margin along each image axis and clipped to the image."""
+    lo, hi = bounding_box(np.isin(arr, organs))
+    grow = np.ceil(margin_mm / spacing - 1e-9).astype(np.int64)
+    return np.maximum(lo - grow, 0), np.minimum(hi + grow, np.array(arr.shape) - 1)
+
+
+def cgal_codes(roi, organs, tissue, extra_labels):
+    """The ROI's voxels as the small codes CGAL meshes, and the region label of each code.
+
+    CGAL meshes label > 0 only, in 8 or 16 bits: codes 1 (tissue), 2, 3, ... (organs, then
+    the extra labels present) whatever the label values, with a one-voxel border of 0 around
+    the ROI so that the domain ends at the ROI's outer voxel faces (half a voxel beyond the
+    outer centres)."""
+    extra = [int(lab) for lab in extra_labels if int(lab) not in organs and int(lab) != tissue
+             and np.any(roi == int(lab))]
+    region_of_code = np.array([0, tissue] + [lab for lab in organs + extra if lab != tissue], dtype=np.int64)
+    codes = np.ones(roi.shape, dtype=np.uint8 if len(region_of_code) < 256 else np.uint16)
+    for code, lab in enumerate(region_of_code[2:], start=2):
+        codes[roi == lab] = code
+    return np.pad(codes, 1), region_of_code
+
+
+def cgal_mesh(codes, region_of_code, lo, label_image, settings):
+    """CGAL's mesh of the codes, in physical coordinates with positive tetrahedra: (points,
+    tets, regions, number of tetrahedra the mesher made inverted)."""
+    spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
+    # pygalmesh writes the voxel sizes with 6 decimals: in units of the largest spacing
+    # they keep 6 significant digits, and the points are divided by the sizes as written,
+    # so the mapping back to voxel indices is exact whatever the spacing.
+    unit = float(spacing.max())
+    written = np.array([float(f"{s:f}") for s in spacing / unit])
+    raw = _run_cgal(codes, tuple(written), settings.size_mm / unit, settings.facet_distance(spacing) / unit,
+                    settings.min_facet_angle, settings.max_radius_edge_ratio, settings.exude_bound, settings.seed)
+    tets, refs = _tetra(raw)
+    cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
+    codes_of_refs = _codes_of_refs(codes, cgal, tets, refs)
+    points, tets, refs = _canonical_order(cgal, tets, refs)
+    points = physical_points(label_image, points - 1.0 + lo)
+    # CGAL's tetrahedra are positive in its own (right-handed, voxel-scaled) frame; a
+    # direction matrix with det < 0 mirrors them, which is a change of frame, not inversion.
+    handed = np.sign(np.linalg.det(direction_matrix(label_image)))
+    vol = signed_volumes(points, tets) * handed
+    inverted = int(np.sum(vol <= 0))
+    if handed < 0:
+        tets = tets[:, [0, 2, 1, 3]]
+    return points, tets, region_of_code[codes_of_refs[refs]], inverted
 
 
 # --- checks of the arguments ----------------------------------------------------------------
 
 
 def _number(value, name, positive=True):
+    """value as a float, or an InputError naming the parameter `name`."""
     try:
         x = float(value)
     except (TypeError, ValueError):
         x = float("nan")
     if not np.isfinite(x) or x < 0 or (positive and x == 0):
-        raise InputError(f"mesh_from_labels: {name} must be a {'positive' if positive else 'non-negative'} "
-                         f"number (got {value!r})")
+        raise InputError(f"`{name}` must be a {'positive' if positive else 'non-negative'} number "
+                         f"(got {value!r})", collective=True)
     return x
 
 

@@ -117,30 +117,24 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
     the `passive` organs (default: the prostate), also where they touch a loaded organ.
     """
     from ..fem import boundary
-    from ..fem.forward import ForwardModel
-    from ..labels import region_values
+    from ..fem.forward import ModelSettings
+    from ..fem.forward import simulate as solve
+    from ..inverse.surfaces import organ_surface_nodes
     from ..parallel import on_root
 
-    fixed = on_root(comm, boundary.fixed_nodes, mesh, fixed_labels, fix_outer_boundary)
     def loads():
-        from ..inverse.surfaces import organ_surface_nodes
-
         F = boundary.pressure_forces(mesh, pressures, against)
         for label in passive:
             F[organ_surface_nodes(mesh, label)[0]] = 0.0
         return F
 
-    F = on_root(comm, loads)
-    model = ForwardModel(comm, mesh, fixed, {None: poisson})
-    model.set_E(region_values(model.labels, E, "E0", 0.0))
-    u = model.vec()
-    model.solve(model.scatter_nodal(F), u)
-    U = model.gather_nodal(u)
-    model.destroy()
-    return U
+    settings = ModelSettings(E0=E, poisson={None: poisson}, fixed_labels=fixed_labels,
+                             fix_outer_boundary=fix_outer_boundary)
+    return solve(mesh, on_root(comm, loads), settings, comm=comm).displacement
 
 
 def deformed(mesh, U):
+    """The mesh with its nodes moved by U."""
     from ..mesh.tetmesh import TetMesh
 
     return TetMesh(mesh.points + U, mesh.tets, mesh.regions, mesh.node_ids, source=f"{mesh.source} deformed")

@@ -114,8 +114,8 @@ def test_simulation_modules_do_not_load_simpleitk():
     import sys
 
     code = ("import sys, petsc4py; petsc4py.init([]); "
-            "import taoreg.fem.forward, taoreg.app.options, taoreg.inverse.register, taoreg.app.run, "
-            "taoreg.mesh.labels; "
+            "import taoreg.fem.forward, taoreg.app.options, taoreg.app.table, taoreg.app.modes, "
+            "taoreg.inverse.register, taoreg.app.run, taoreg.mesh.labels; "
             "print('SimpleITK' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr

@@ -2,7 +2,8 @@
 import pytest
 from petsc4py import PETSc
 
-from taoreg.app.options import OPTIONS, AppOptions, help_table
+from taoreg.app.options import AppOptions, help_table
+from taoreg.app.table import OPTIONS, PREFIX
 from taoreg.errors import InputError
 from taoreg.labels import lookup
 
@@ -17,7 +18,7 @@ def db():
 
 
 def test_defaults_and_typed_values(db):
-    o = AppOptions(db)
+    o = AppOptions(OPTIONS, PREFIX, db)
     assert o["E0"] == {None: 10.0} and o["fixed_labels"] == () and o["fix_outer_boundary"] is False
     db.setValue("taoreg_E0", "12, 3:30 ,4:1e2")
     db.setValue("taoreg_fixed_labels", "5,6")
@@ -40,19 +41,19 @@ def test_defaults_and_typed_values(db):
 def test_malformed_values_name_the_option(db, name, value, message):
     db.setValue("taoreg_" + name, value)
     with pytest.raises(InputError, match=message) as e:
-        AppOptions(db)[name]
+        AppOptions(OPTIONS, PREFIX, db)[name]
     assert f"-taoreg_{name}" in str(e.value)
 
 
 def test_unknown_option_suggests_the_closest(db):
     db.setValue("taoreg_fixed_label", "5")
     with pytest.raises(InputError, match="did you mean -taoreg_fixed_labels"):
-        AppOptions(db).check_known()
+        AppOptions(OPTIONS, PREFIX, db).check_known()
 
 
 def test_given_but_unread_option_is_an_error(db):
     db.setValue("taoreg_pressure", "2:1")
-    o = AppOptions(db)
+    o = AppOptions(OPTIONS, PREFIX, db)
     o.check_known()
     o["moving_mesh"]
     with pytest.raises(InputError, match="-taoreg_pressure was given but is not used"):
@@ -62,7 +63,7 @@ def test_given_but_unread_option_is_an_error(db):
 
 
 def test_help_table_has_every_option_with_default_and_help():
-    text = help_table()
+    text = help_table(OPTIONS, PREFIX)
     for opt in OPTIONS.values():
         assert "-taoreg_" + opt.name in text
         assert opt.help and opt.help in text
@@ -74,7 +75,7 @@ def test_unread_options_are_judged_alike_on_every_rank(db):
     the other ranks would stop with an error while rank 0 goes on, and the run would hang)."""
     db.setValue("taoreg_pressure", "2:1")
     db.setValue("taoreg_margin", "5")
-    o = AppOptions(db)
+    o = AppOptions(OPTIONS, PREFIX, db)
     if PETSc.COMM_WORLD.getRank() == 0:
         o["pressure"]
     with pytest.raises(InputError, match="-taoreg_margin was given but is not used") as e:

@@ -72,8 +72,8 @@ def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_
 
 def test_diverged_solve_keeps_the_best_result(case, tmp_path):
     out = tmp_path / "div"
-    r = subprocess.run([sys.executable, "-m", "taoreg", *case, "-taoreg_alternate_cycles", "6",
-                        "-taoreg_output", str(out)], env=env(TAOREG_FAULT="diverge:30"), capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "tests.helpers.faults", "diverge:30", *case,
+                        "-taoreg_alternate_cycles", "6", "-taoreg_output", str(out)], env=env(), capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 3, r.stderr
     assert "stopped early, keeping the best parameters" in r.stdout and "DIVERGED" in r.stdout
@@ -86,10 +86,10 @@ def test_diverged_solve_keeps_the_best_result(case, tmp_path):
 
 
 def test_error_on_one_rank_stops_every_rank(case, tmp_path):
-    cmd = ["mpirun", "--oversubscribe", "-n", "2", sys.executable, "-m", "taoreg", *case,
+    cmd = ["mpirun", "--oversubscribe", "-n", "2", sys.executable, "-m", "tests.helpers.faults", "rank:1:8", *case,
            "-taoreg_output", str(tmp_path / "mpi")]
     t0 = time.time()
-    r = subprocess.run(cmd, env=env(TAOREG_FAULT="rank:1:8"), capture_output=True, text=True, timeout=300)
+    r = subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=300)
     assert time.time() - t0 < 300
     assert r.returncode != 0
     lines = [l for l in r.stderr.splitlines() if l.startswith("taoreg: error")]

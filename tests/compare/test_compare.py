@@ -7,7 +7,7 @@ import SimpleITK as sitk
 
 from taoreg import compare
 from taoreg.parallel import world
-from taoreg.phantom.cli import make_phantom
+from taoreg.phantom.case import make_phantom
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from taoreg.inverse.gradcheck import finite_difference, taylor_test
-from taoreg.inverse.optimizer import Optimizer
-from taoreg.inverse.register import Config, build
+from taoreg.inverse.optimizer import Optimizer, OptimizerSettings
+from taoreg.inverse.register import build
+from taoreg.inverse.settings import RegistrationSettings
 from tests.helpers.meshes import (
     ball_surface,
     cube_with_organ,
@@ -19,9 +20,9 @@ pytestmark = pytest.mark.mpi
 def tiny_setup(comm, **kw):
     mesh = on_rank0(comm, cube_with_organ)
     ref = on_rank0(comm, lambda: {2: ball_surface((6.3, 5.8, 6.1), 2.9)})
-    cfg = Config(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0, quiet=True,
-                 E0={None: 10.0, 2: 20.0}, **kw)
-    return build(comm, cfg, mesh, ref)
+    settings = RegistrationSettings().replace(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0,
+                                              E0={None: 10.0, 2: 20.0}, **kw)
+    return build(comm, settings, mesh, ref)
 
 
 def perturbed_point(s, seed=3):
@@ -82,9 +83,9 @@ def two_organ_setup(comm, **kw):
     """Two estimated moduli (organs 2 and 3), each matched to a ball."""
     mesh = on_rank0(comm, cube_with_two_organs)
     ref = on_rank0(comm, lambda: {2: ball_surface((4.6, 6.2, 5.9), 1.9), 3: ball_surface((7.5, 5.8, 6.2), 2.2)})
-    cfg = Config(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0, quiet=True,
-                 E0={None: 10.0, 2: 20.0, 3: 5.0}, **kw)
-    return build(comm, cfg, mesh, ref)
+    settings = RegistrationSettings().replace(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0,
+                                              E0={None: 10.0, 2: 20.0, 3: 5.0}, **kw)
+    return build(comm, settings, mesh, ref)
 
 
 def E_step(s, x, k, h):
@@ -149,8 +150,8 @@ def test_first_E_step_follows_the_gauss_newton_hessian(comm, gauss_newton):
             starts["H"] = p.gauss_newton_E(x)
             g.destroy()
 
-    opt = Optimizer(p, log=lambda *a: None, phase_its=1, max_cycles=1, gauss_newton_E=gauss_newton,
-                    on_phase_end=at_phase_end)
+    settings = OptimizerSettings(alternate_its=1, alternate_cycles=1, rms_tol=0.0, E_gauss_newton=gauss_newton)
+    opt = Optimizer(p, settings, log=lambda *a: None, on_phase_end=at_phase_end)
     x = s.x0.copy()
     opt.run(x)
     opt.destroy()

@@ -1,0 +1,156 @@
+"""What `python -m taoreg` runs: a forward simulation, or a registration of a mesh to surfaces
+or of label images.  Each mode reads its options into settings, checks that every option
+given is used, calls the library, writes the results and prints where they are.
+"""
+import os
+import time
+
+from ..errors import InputError, SolverError
+from ..fem import boundary
+from ..fem.forward import ModelSettings, simulate
+from ..inverse.settings import RegistrationSettings
+from ..labels import label_text
+from ..mesh.io import read_mesh
+from ..mesh.labels import MeshingSettings
+from ..parallel import on_root, print0
+from . import checkpoint
+
+# What to try when the elasticity solver fails.
+SOLVER_HINT = "or try -options_file options/direct.opts"
+
+
+def dispatch(comm, opts):
+    """taoreg's command line: a registration, or one forward simulation (-taoreg_mode)."""
+    if opts["mode"] == "forward":
+        return run_forward(comm, opts)
+    if opts["moving_labels"] is not None:
+        res = run_image_registration(comm, opts)
+    else:
+        res = run_mesh_registration(comm, opts)
+    # solver trouble: the best result so far is written, but the run did not finish
+    return SolverError.exit_status if res.solver_failure else 0
+
+
+def progress(comm, opts):
+    """The progress lines of the library, printed by rank 0 with its parameters as options."""
+    if opts["quiet"]:
+        return lambda text: None
+    return lambda text: print0(comm, opts.render(text))
+
+
+def moving_mesh(comm, opts):
+    """Read the moving mesh on rank 0 (every rank gets the same error if it is bad)."""
+    if opts["moving_mesh"] is None:
+        raise InputError("no moving anatomy: set -taoreg_moving_labels FILE (a label image) or "
+                         "-taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)", collective=True)
+    return opts["moving_mesh"], opts["region_key"]
+
+
+def print_notes(comm, mesh):
+    """What reading the mesh changed (reoriented tetrahedra, dropped nodes), rank 0."""
+    if comm.rank == 0:
+        for note in mesh.notes:
+            print(f"taoreg: {mesh.source}: {note}", flush=True)
+
+
+def run_forward(comm, opts):
+    """Forward simulation: given E and loads, solve K u = F and write the displacement."""
+    path, key = moving_mesh(comm, opts)
+    settings = opts.settings(ModelSettings)
+    pressure, nodal = opts["pressure"], opts["nodal_forces"]
+    folder, names, quiet = opts["output"], opts["label_names"], opts["quiet"]
+    opts.check_used()
+    if not pressure and nodal is None:
+        raise InputError("nothing to simulate: give -taoreg_pressure LABEL:kPa or -taoreg_nodal_forces FILE",
+                         collective=True)
+    mesh = on_root(comm, read_mesh, path, key)
+
+    def loads():
+        f = boundary.pressure_forces(mesh, pressure)
+        if nodal is not None:
+            f += boundary.read_nodal_forces(nodal, mesh)
+        return f
+
+    forces = on_root(comm, loads)
+    try:
+        sim = simulate(mesh, forces, settings, comm=comm)
+    except SolverError as exc:
+        raise SolverError(f"{exc.marked} ({SOLVER_HINT})", collective=exc.collective) from None
+    if not quiet and comm.rank == 0:
+        print_notes(comm, mesh)
+        regions = ", ".join(label_text(l, names) for l in sim.E)
+        print(f"taoreg: {mesh.source}: {len(mesh.points)} nodes, {len(mesh.tets)} tetrahedra, regions {regions}; "
+              f"{sim.fixed_nodes} fixed nodes; {comm.size} rank(s)", flush=True)
+    sim.write(folder)
+    if not quiet and comm.rank == 0:
+        umax = sim.summary()["max_displacement_mm"]
+        print(f"taoreg: solved in {sim.solve_s:.2f} s ({sim.iterations} iterations); max |u| = {umax:.4g} mm")
+        print(f"taoreg: wrote {os.path.join(folder, 'forward.xdmf')} (+ .h5) and "
+              f"{os.path.join(folder, 'summary.json')}", flush=True)
+    return 0
+
+
+def registration_inputs(comm, opts):
+    """The settings, the checkpoint hook and the state to resume from of a registration."""
+    settings = opts.settings(RegistrationSettings)
+    folder, restart = opts["output"], opts["restart"]
+    resume = on_root(comm, checkpoint.read, restart) if restart else None
+    return settings, folder, checkpoint.saver(comm, folder), resume
+
+
+def run_mesh_registration(comm, opts):
+    """Registration of the moving mesh to reference organ surfaces."""
+    from ..inverse.register import register_mesh
+    from ..inverse.surfaces import read_surface
+
+    path, key = moving_mesh(comm, opts)
+    files = opts["reference_surfaces"]
+    if not files:
+        raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
+                         collective=True)
+    settings, folder, save, resume = registration_inputs(comm, opts)
+    log = progress(comm, opts)
+    opts.check_used()
+    mesh = on_root(comm, read_mesh, path, key)
+    reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
+    if not opts["quiet"]:
+        print_notes(comm, mesh)
+    res = register_mesh(mesh, reference, settings, comm=comm, log=log, on_phase_end=save, resume=resume)
+    hint_after_solver_failure(log, res)
+    res.write(folder, render=opts.render)
+    log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf and summary.json "
+        f"in {time.perf_counter() - res.started:.1f} s")
+    return res
+
+
+def run_image_registration(comm, opts):
+    """Registration with label images: mesh, reference surfaces, registration, ITK field,
+    warped images, carried landmarks, metrics and report."""
+    from ..imaging.pipeline import register_images
+
+    settings, folder, save, resume = registration_inputs(comm, opts)
+    meshing = opts.settings(MeshingSettings)
+    moving, reference = opts["moving_labels"], opts["reference_labels"]
+    moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
+    surfaces, report = opts["reference_surfaces"], opts["report"]
+    key = opts["region_key"] if mesh is not None else "auto"
+    log = progress(comm, opts)
+    opts.check_used()
+    if reference is None:
+        raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
+    res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
+                          landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
+                          comm=comm, log=log, on_phase_end=save, resume=resume)
+    hint_after_solver_failure(log, res)
+    res.write(folder, report=report, render=opts.render)
+    log(f"taoreg: wrote {folder}/: displacement.nii.gz, warped_labels.nii.gz"
+        f"{', warped_image.nii.gz' if moving_image is not None else ''}"
+        f"{', landmarks.csv' if landmarks is not None else ''}, result.h5, result.xdmf, "
+        f"moving_mesh.xdmf, {'report.png, ' if report else ''}summary.json "
+        f"({res.summary['time_s']:.1f} s in all)")
+    return res
+
+
+def hint_after_solver_failure(log, res):
+    if res.solver_failure:
+        log(f"taoreg: the elasticity solver failed: see the options it names, {SOLVER_HINT}")

@@ -1,0 +1,124 @@
+"""taoreg's options: every -taoreg_ option, its type, help and section.
+
+An option that sets a field of a settings dataclass takes its default from that field
+(sets=...), so these defaults are the library's.  The others are the command line's own:
+its inputs, its outputs and its console.
+"""
+from ..fem.forward import PARTITIONS, ModelSettings
+from ..imaging.result import ImageRegistration
+from ..inverse.optimizer import OptimizerSettings
+from ..inverse.settings import GRADIENTS, INITS, WEIGHTS, RegistrationSettings
+from ..mesh.io import read_mesh
+from ..mesh.labels import MeshingSettings
+from .options import Table
+
+PREFIX = "taoreg_"
+MODES = ("register", "forward")
+
+
+def taoreg_options():
+    """The table of -taoreg_ options, in the order -help lists them."""
+    t = Table(intro=[
+        "taoreg options (tuning of the PETSc objects follows, under their own prefixes:",
+        "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
+        "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):"])
+    M, O, R, G = ModelSettings, OptimizerSettings, RegistrationSettings, MeshingSettings
+
+    g = "general"
+    t.add(g, "mode", "choice", "what to run: a registration, or one forward simulation", MODES[0], MODES)
+    t.add(g, "output", "path", "output folder (created if missing)", "out")
+    t.add(g, "label_names", "namemap", "names of labels in messages and reports, e.g. 1:prostate,2:bladder",
+          sets=(R, "label_names"))
+    t.add(g, "debug", "bool", "show the traceback of an error", False)
+    t.add(g, "quiet", "bool", "print no progress lines", False)
+
+    m = "mesh"
+    t.add(m, "moving_mesh", "path", "tetrahedral mesh of the moving anatomy (.msh, .vtu, .xdmf; mm)")
+    t.add(m, "region_key", "string", "cell-data array with the region id of each tetrahedron "
+          "(auto: gmsh:physical, region, ...)", sets=(read_mesh, "region_key"))
+    t.add(m, "partition", "choice", "how nodes are split over ranks: PETSc MatPartitioning "
+          "(-part_mat_partitioning_type) or recursive coordinate bisection", choices=PARTITIONS,
+          sets=(M, "partition"))
+    t.add(m, "direct_max_tets", "int", "meshes up to this size are solved by a Cholesky factorization "
+          "by default, larger ones by CG + GAMG (-elast_ksp_type/-elast_pc_type override both)",
+          sets=(M, "direct_max_tets"))
+
+    p = "physics"
+    t.add(p, "E0", "labelmap", "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, "
+          "e.g. 10,3:30", sets=(M, "E0"))
+    t.add(p, "poisson", "labelmap", "Poisson ratio per region, same syntax as -taoreg_E0", sets=(M, "poisson"))
+    t.add(p, "fixed_labels", "labels", "regions whose nodes do not move (bone), e.g. 5,6", sets=(M, "fixed_labels"))
+    t.add(p, "fix_outer_boundary", "bool", "also fix the nodes of the outer boundary of the mesh",
+          sets=(M, "fix_outer_boundary"))
+
+    i = "images"
+    t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
+    t.add(i, "reference_labels", "path", "label image of the reference anatomy")
+    t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
+    t.add(i, "landmarks", "path", "CSV with header x,y,z: points in the moving image (mm) to carry over")
+    t.add(i, "organs", "labels", "labels matched and estimated", default_text="all labels except tissue and fixed",
+          sets=(R, "organs"))
+    t.add(i, "margin", "real", "margin of tissue meshed around the organs (mm)", sets=(G, "margin_mm"))
+    t.add(i, "mesh_size", "real", "largest tetrahedron (circumradius, mm) of the mesh made from the labels",
+          sets=(G, "size_mm"))
+    t.add(i, "mesh_facet_distance", "real", "largest distance of a mesh face from the label surface "
+          "(mm; 0: half the smallest voxel spacing)", default_text="half the smallest voxel spacing",
+          sets=(G, "facet_distance_mm"))
+    t.add(i, "mesh_exude_bound", "real", "smallest dihedral angle (degrees) CGAL's sliver exuder "
+          "aims at (0: improve for as long as it can, slower)", sets=(G, "exude_bound"))
+    t.add(i, "report", "bool", "write report.png (slices before and after, convergence)",
+          sets=(ImageRegistration.write, "report"))
+
+    r = "registration"
+    t.add(r, "reference_surfaces", "namemap", "closed reference surface of each organ, LABEL:FILE pairs, "
+          "e.g. 2:prostate.stl,3:bladder.stl", {})
+    t.add(r, "tissue_label", "int", "region whose E stays at E0 and so fixes the scale of E and F",
+          default_text="the largest region that is neither an organ nor fixed", sets=(R, "tissue_label"))
+    t.add(r, "estimate_labels", "labels", "regions whose E is estimated", default_text="all organs",
+          sets=(R, "estimate_labels"))
+    t.add(r, "force_labels", "labels", "organs whose surface nodes carry estimated forces", default_text="all organs",
+          sets=(R, "force_labels"))
+    t.add(r, "E_min", "labelmap", "lower bound of E in kPa per region (> 0)", sets=(R, "E_min"))
+    t.add(r, "E_max", "labelmap", "upper bound of E in kPa per region", sets=(R, "E_max"))
+    t.add(r, "weights", "choice", "weight of a surface node: 1 (the seed) or its share of the "
+          "organ's surface area", choices=WEIGHTS, sets=(R, "weights"))
+    t.add(r, "distance_spacing", "real", "grid spacing of the distance maps (mm)", sets=(R, "distance_spacing"))
+    t.add(r, "distance_margin", "real", "margin of the distance-map grids around each reference surface (mm)",
+          sets=(R, "distance_margin"))
+    t.add(r, "init", "choice", "initial forces: reactions to the closest-point displacements "
+          "(seed section 2.2), or zero", choices=INITS, sets=(R, "init"))
+    t.add(r, "gradient", "choice", "gradient by one adjoint solve, or by one solve per "
+          "parameter (the seed's Eq. 7-8, slow; for checks)", choices=GRADIENTS, sets=(R, "gradient"))
+    t.add(r, "alternate", "bool", "alternate force and elasticity phases (seed section 2.2); "
+          "0 optimizes all parameters jointly", sets=(O, "alternate"))
+    t.add(r, "alternate_its", "int", "TAO iterations per phase of the alternating scheme", sets=(O, "alternate_its"))
+    t.add(r, "alternate_cycles", "int", "maximum number of force+elasticity cycles", sets=(O, "alternate_cycles"))
+    t.add(r, "alternate_rtol", "real", "stop when a cycle improves the objective by less than this (relative)",
+          sets=(O, "alternate_rtol"))
+    t.add(r, "rms_tol", "real", "stop when the RMS surface distance falls below this (mm)", sets=(O, "rms_tol"))
+    t.add(r, "force_penalty", "real", "alpha of the force penalty alpha/2 sum |F_v|^2 (mm^2/mN^2; 0: none)",
+          sets=(R, "force_penalty"))
+    t.add(r, "energy_penalty", "real", "beta of the elastic-energy penalty beta/2 F.u (mm^2 per mN mm; "
+          "0: none): prefers the least-energy deformation that explains the shapes", sets=(R, "energy_penalty"))
+    t.add(r, "init_smoothing", "int", "smoothing iterations of the closest-point displacements of the "
+          "initial guess along the surfaces (0: none)", sets=(R, "init_smoothing"))
+    t.add(r, "restart", "path", "resume from this checkpoint.h5 (written after every phase in the "
+          "output folder) with the same inputs and options")
+    t.add(r, "E_gauss_newton", "bool", "start each E phase's BLMVM from the Gauss-Newton Hessian "
+          "of Phi in E (one sensitivity solve per estimated E; 0: BLMVM's own scaling)", sets=(O, "E_gauss_newton"))
+    t.add(r, "lag_pc", "bool", "through an E phase, precondition CG with the factor of an earlier E "
+          "(0: refactor at every new E)", sets=(O, "lag_pc"))
+    t.add(r, "lag_max_its", "int", "refactor when the lagged factor would need more CG iterations than "
+          "this (bounded from the E ratios)", sets=(O, "lag_max_its"))
+    t.add(r, "force_scale", "real", "force unit of the optimization variables in mN (0: the RMS "
+          "nodal force of the initial guess)", sets=(R, "force_scale"))
+
+    f = "forward"
+    t.add(f, "pressure", "labelmap", "forward: pressure in kPa on the boundary of a region, pushing it outwards "
+          "(inflating it), e.g. 2:1.5", {})
+    t.add(f, "nodal_forces", "path", "forward: CSV with header node,fx,fy,fz (node index in the mesh file, "
+          "force in mN)")
+    return t
+
+
+OPTIONS = taoreg_options()

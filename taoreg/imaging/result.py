@@ -1,0 +1,91 @@
+"""The result of a registration of label images, and the files other tools read back.
+
+The displacement field follows ITK's resampling convention: it lives on the reference image
+grid and maps each reference point y to the moving point y + D(y) (reference -> moving), so
+that SimpleITK, ITK, 3D Slicer and plastimatch resample the moving image onto the reference
+with it.  The nodal displacement of the mesh (result.h5) runs the other way, moving ->
+reference.  Coordinates are ITK's physical ones, in mm (LPS).
+
+Nothing here imports SimpleITK until something is written: the command line's option
+table reads the defaults of ImageRegistration.write.
+"""
+import os
+import time
+from dataclasses import dataclass
+
+from .. import output
+from ..errors import plain
+from ..inverse.result import Registration
+from ..parallel import on_root
+
+
+@dataclass
+class ImageRegistration(Registration):
+    """A finished registration of label images: the Registration of the mesh made from the
+    moving labels, and its images and points on rank 0 (None on the other ranks).
+
+    field: the ITK displacement field on the reference grid (sitkVectorFloat64);
+    warped_labels, warped_image: the moving labels (nearest) and image (linear, None without
+    a moving image) resampled through it; landmarks: the moving landmarks carried by the FE
+    map, x + u(x) ((k, 3), None without landmarks), landmark_rows: their other columns;
+    moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
+    moving labels on the reference grid (the "before" of the metrics); organs: the matched
+    labels; label_names: {label: name} for the report.  summary adds, per
+    organ, Dice and surface distances before and after, the map's smallest det(I + grad u)
+    and its inverted elements, and the mesh quality.
+    """
+
+    field: object = None
+    warped_labels: object = None
+    warped_image: object = None
+    landmarks: object = None
+    landmark_rows: list = None
+    moving_labels: object = None
+    reference_labels: object = None
+    moving_image: object = None
+    moving_on_reference: object = None
+    organs: tuple = ()
+    label_names: dict = None
+
+    def write(self, folder, report=True, render=plain):
+        """Write every result into folder (created if missing), all under temporary names and
+        renamed together at the end; returns the names written.  report: also report.png.
+
+        Collective: rank 0 writes; an error there is raised on every rank."""
+        return on_root(self.comm, self._write_images, folder, report, render)
+
+    def _write_images(self, folder, report, render):
+        from .io import write_image
+        from .landmarks import write_landmarks
+
+        t = time.perf_counter()
+        mesh = self.mesh
+        with output.Staging(folder) as st:
+            self.write_into(st, render)
+            write_image(self.field, st.path("displacement.nii.gz"))
+            write_image(self.warped_labels, st.path("warped_labels.nii.gz"))
+            output.write_result(st.path("moving_mesh.h5"), st.path("moving_mesh.xdmf"), mesh.points, mesh.tets,
+                                cell_data={"region": mesh.regions})
+            if self.warped_image is not None:
+                write_image(self.warped_image, st.path("warped_image.nii.gz"))
+            if self.landmarks is not None:
+                rows = self.landmark_rows or [{}] * len(self.landmarks)
+                names = [r.get("name") for r in rows] if any("name" in r for r in rows) else None
+                write_landmarks(st.path("landmarks.csv"), self.landmarks, names)
+            if report:
+                self._write_report(st.path("report.png"))
+            self.write_summary(st, render, t)
+            written = sorted(os.listdir(st.tmp))
+        return written
+
+    def _write_report(self, path):
+        import SimpleITK as sitk
+
+        from .report import shown_organ, write_report
+
+        names = self.label_names or {}
+        shown = self.moving_image if self.moving_image is not None else self.moving_labels
+        after = self.warped_image if self.warped_image is not None else self.warped_labels
+        write_report(path, sitk.Resample(shown, self.reference_labels, sitk.Transform()), after,
+                     self.reference_labels, self.moving_on_reference, self.warped_labels,
+                     shown_organ(self.organs, names), self.organs, self.history, names)

@@ -1,0 +1,105 @@
+"""The result of a registration, and the files it is written to.
+
+Units: mm, kPa, mN.  The displacement u is given at the nodes of the moving mesh and runs
+from the moving to the reference anatomy: the node x moves to x + u(x).
+"""
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import output
+from ..errors import plain
+from ..parallel import on_root
+
+
+@dataclass
+class Registration:
+    """A finished registration of a tetrahedral mesh to reference organ surfaces.
+
+    The mesh and the arrays over it (displacement and forces (n, 3) per node, E_cells per
+    tetrahedron) are on rank 0, None on the other ranks; the rest is on every rank.
+
+    E: {label: Young's modulus in kPa} of every region; estimated: the labels whose E was
+    estimated; history: one record per optimizer iteration (phase, cycle, iteration,
+    objective in mm^2, RMS surface distances, E, ...); summary: everything above that is
+    not an array, with the objective, the surface distances before and after, the solver's
+    counts and times (what summary.json holds); stop_reason: why the optimization stopped,
+    its parameter names marked as in taoreg.errors.
+    """
+
+    mesh: object
+    E: dict
+    estimated: tuple
+    displacement: np.ndarray
+    forces: np.ndarray
+    E_cells: np.ndarray
+    history: list
+    summary: dict
+    stop_reason: str
+    comm: object = field(repr=False, default=None)
+    started: float = field(repr=False, default_factory=time.perf_counter)
+
+    @property
+    def converged(self):
+        return self.summary["converged"]
+
+    @property
+    def solver_failure(self):
+        """True when a diverged solve ended the optimization (the best parameters are kept)."""
+        return self.summary["solver_failure"]
+
+    def write(self, folder, render=plain):
+        """Write result.h5, result.xdmf (ParaView) and summary.json into folder (created if
+        missing), all under temporary names and renamed together at the end.
+
+        Collective: rank 0 writes; an error there (a full disk, a folder that cannot be
+        made) is raised on every rank.  render(text): how the parameter names in the stop
+        reason are shown (the command line shows its option names)."""
+        return on_root(self.comm, self._write, folder, render)
+
+    def _write(self, folder, render):
+        t = time.perf_counter()
+        with output.Staging(folder) as st:
+            self.write_into(st, render)
+            self.write_summary(st, render, t)
+        return os.path.join(folder, "summary.json")
+
+    def write_into(self, staging, render=plain):
+        """result.h5 and result.xdmf into a staging folder (rank 0)."""
+        labels = np.array(sorted(self.E))
+        output.write_result(
+            staging.path("result.h5"), staging.path("result.xdmf"), self.mesh.points, self.mesh.tets,
+            point_data={"displacement": self.displacement, "force": self.forces},
+            cell_data={"region": self.mesh.regions, "E": self.E_cells},
+            groups={"parameters": {"labels": labels, "E": np.array([self.E[l] for l in labels]),
+                                   "estimated": np.asarray(self.estimated)},
+                    "history": history_arrays(self.history)},
+            attrs={"objective": self.summary["objective"], "stop_reason": render(self.stop_reason)})
+
+    def write_summary(self, staging, render, started_output):
+        """summary.json, last, with the time of the output and of the whole run (rank 0)."""
+        s = self.summary
+        s["stop_reason"] = render(self.stop_reason)
+        s["timing"]["output_s"] = time.perf_counter() - started_output
+        s["time_s"] = time.perf_counter() - self.started
+        output.write_json(staging.path("summary.json"), s)
+
+
+def history_arrays(history):
+    """The optimizer's history as columns (for result.h5)."""
+    if not history:
+        return {}
+    h = history
+    out = {k: np.array([e[k] for e in h]) for k in ("cycle", "iteration", "objective", "rms_mm",
+                                                     "gradient_norm", "forward_solves",
+                                                     "adjoint_solves", "time_s")}
+    out["phase"] = np.array([e["phase"] for e in h], dtype="S5")
+    labels = sorted(h[0]["E"])
+    out["E_labels"] = np.array(labels)
+    out["E"] = np.array([[e["E"][l] for l in labels] for e in h])
+    organs = sorted(h[0]["rms_by_organ"])
+    out["organ_labels"] = np.array(organs)
+    out["rms_by_organ_mm"] = np.array([[e["rms_by_organ"][l] for l in organs] for e in h])
+    return out

@@ -1,0 +1,109 @@
+"""The settings of a registration, in one frozen dataclass with its defaults.
+
+These dataclasses are the one source of taoreg's defaults: the command line's option table
+(taoreg.app.options) takes each option's default from the field it sets.  A field of a
+nested settings object is set by name through replace():
+
+    RegistrationSettings().replace(fixed_labels=(5,), alternate_cycles=10, energy_penalty=0.1)
+
+Checks run when an object is made, and raise InputError naming the parameter.  They
+depend on the values alone, so on every rank alike (collective).
+"""
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+
+from ..errors import InputError
+from ..fem.forward import ModelSettings
+from .optimizer import OptimizerSettings
+
+WEIGHTS = ("unit", "area")
+INITS = ("distance", "zero")
+GRADIENTS = ("adjoint", "jacobian")
+
+
+@dataclass(frozen=True)
+class RegistrationSettings:
+    """Everything a registration of organ surfaces needs besides its inputs.
+
+    model: the elastic model (E0, poisson, fixed_labels, ...); optimizer: how the parameters
+    are optimized (alternate, rms_tol, ...).  The registration itself:
+
+    - organs: the labels matched and estimated (None: every reference surface given, or
+      for label images every label but the tissue and the fixed ones);
+    - tissue_label: the region whose E stays at E0, which fixes the scale of E and F (None:
+      the largest region that is neither an organ nor fixed);
+    - estimate_labels, force_labels: regions whose E is estimated, organs whose surface
+      nodes carry forces (None: all organs; an organ without forces is passive);
+    - E_min, E_max: labelmaps of the bounds of E (kPa), E_min > 0;
+    - weights: "unit" (w_v = 1, the seed) or "area" (the node's share of its organ's area);
+    - distance_spacing, distance_margin: the grid of the distance maps (mm);
+    - init: "distance" (the seed's initial forces, section 2.2) or "zero"; init_smoothing:
+      smoothing iterations of the closest-point displacements behind them;
+    - gradient: "adjoint" or "jacobian" (the seed's Eqs. 7-8, one solve per parameter);
+    - force_penalty alpha, energy_penalty beta: Phi += alpha/2 sum |F_v|^2 + beta/2 F.u;
+    - force_scale: the force unit of the optimization variables (mN; 0: the RMS nodal force
+      of the initial guess);
+    - label_names: {label: name} for messages and reports.
+    """
+
+    model: ModelSettings = field(default_factory=ModelSettings)
+    optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
+    organs: tuple = None
+    tissue_label: int = None
+    estimate_labels: tuple = None
+    force_labels: tuple = None
+    E_min: dict = field(default_factory=lambda: {None: 0.1})
+    E_max: dict = field(default_factory=lambda: {None: 1e4})
+    weights: str = WEIGHTS[0]
+    distance_spacing: float = 1.0
+    distance_margin: float = 10.0
+    init: str = INITS[0]
+    init_smoothing: int = 5
+    gradient: str = GRADIENTS[0]
+    force_penalty: float = 0.0
+    energy_penalty: float = 0.0
+    force_scale: float = 0.0
+    label_names: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS)):
+            if getattr(self, name) not in allowed:
+                raise InputError(f"`{name}` must be one of {', '.join(allowed)} (got {getattr(self, name)!r})",
+                                 collective=True)
+        if self.distance_spacing <= 0 or self.distance_margin < 0:
+            raise InputError("`distance_spacing` must be > 0 and `distance_margin` >= 0", collective=True)
+        if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing) < 0:
+            raise InputError("`force_penalty`, `energy_penalty`, `force_scale` and `init_smoothing` must be >= 0",
+                             collective=True)
+        if self.tissue_label is not None and self.tissue_label < 0:
+            raise InputError(f"`tissue_label` must be a label (>= 0), or None for the largest region "
+                             f"(got {self.tissue_label})", collective=True)
+        for name in ("organs", "estimate_labels", "force_labels"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(int(l) for l in value))
+
+    def replace(self, **changes):
+        """A copy with the given fields changed, also fields of the nested settings (model,
+        optimizer) by their own names."""
+        return replace_nested(self, changes)
+
+
+def replace_nested(settings, changes):
+    """dataclasses.replace that also reaches the fields of nested settings dataclasses; an
+    unknown name is a TypeError, as for any unknown keyword argument."""
+    own, nested = {}, {}
+    names = {f.name: f for f in fields(settings)}
+    children = [f.name for f in fields(settings) if is_dataclass(getattr(settings, f.name))]
+    for key, value in changes.items():
+        if key in names:
+            own[key] = value
+            continue
+        for child in children:
+            if key in {f.name for f in fields(getattr(settings, child))}:
+                nested.setdefault(child, {})[key] = value
+                break
+        else:
+            raise TypeError(f"{type(settings).__name__} has no setting {key!r}")
+    for child, values in nested.items():
+        own[child] = replace_nested(own.get(child, getattr(settings, child)), values)
+    return replace(settings, **own) if own else settings
