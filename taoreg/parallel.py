@@ -1,5 +1,4 @@
-"""MPI helpers: rank-0 work whose errors reach every rank, gathers and scatters of numpy arrays."""
-import numpy as np
+"""MPI helpers: rank-0 work whose errors reach every rank, and printing from rank 0."""
 from petsc4py import PETSc
 
 from .errors import TaoregError, everywhere
@@ -32,23 +31,7 @@ def bcast_on_root(comm, fn, *args, **kwargs):
     return comm.bcast(on_root(comm, fn, *args, **kwargs), root=0)
 
 
-def any_error(comm, error):
-    """Collective: if any rank holds an error, raise the first one on every rank."""
-    errors = comm.allgather(error)
-    for e in errors:
-        if e is not None:
-            raise everywhere(e)
-
-
 def print0(comm, *args, **kwargs):
     """Print from rank 0 only, flushed so progress lines appear as they happen."""
     if comm.rank == 0:
         print(*args, **kwargs, flush=True)
-
-
-def gather_rows(comm, local, root=0):
-    """Concatenate the rows of a local array from every rank, in rank order, on root."""
-    parts = comm.gather(np.ascontiguousarray(local), root=root)
-    if comm.rank == root:
-        return np.concatenate(parts, axis=0)
-    return None

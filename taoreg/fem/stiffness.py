@@ -5,8 +5,8 @@ ratio, and summed per region into stored values aligned with the owned rows of K
 only adds (E_new,r - E_old,r) K_r for the regions whose E changed into the same
 preallocated matrix: no element matrix is recomputed and nothing is reallocated, and
 dK/dE_r = K_r exactly.  In an E phase only the organs' moduli change, and the organs are
-small next to the tissue: on the 95k-tetrahedron phantom this took a new E from 62 ms to
-a few ms.  On one rank the matrix is made on the value array itself (no copy into PETSc).
+small next to the tissue, so a new E costs a fraction of a full assembly (README).  On one
+rank the matrix is made on the value array itself (no copy into PETSc).
 
 Each rank computes only its own elements.  Their contributions to rows owned by other
 ranks are sent to the owners once, during set-up.
@@ -60,7 +60,7 @@ class Stiffness:
         self.lm = lm
         self.labels = lm.labels
         self.nreg = len(self.labels)
-        N, lo, hi = lm.n_nodes, lm.lo, lm.hi
+        N = lm.n_nodes
         indptr, indices = lm.pattern_indptr, lm.pattern_indices
         self.nnzb = len(indices)
         self.block_row = np.repeat(np.arange(lm.n_owned), np.diff(indptr))  # local owned row
@@ -73,19 +73,35 @@ class Stiffness:
         nu = np.asarray(poisson, dtype=np.float64)[rid]
         lam, mu = element.lame(1.0, nu)
         received = self._exchange(gl, rid, lam, mu)
+        self._dirichlet_masks(fixed)
+        self.region_pos, self.region_vals = self._region_blocks(gl, rid, lam, mu, received)
+        self.mat = self._matrix(indptr, indices, prefix)
+        self.E = None
+        self._spos = {}  # scalar positions of the regions whose E has changed (kept for the next change)
+        self._col_scatter = None
+        self._region_mats = {}  # r -> BSR view of K_r (products with dK/dE_r), made on first use
 
-        # Dirichlet mask: blocks coupling a fixed node to another node, and the
-        # off-diagonal entries inside the diagonal block of a fixed node.
-        rows_g = self.block_row + lo
-        frow, fcol = fixed[rows_g], fixed[indices]
-        diag = rows_g == indices
+    # ---------------------------------------------------------------- set-up helpers
+    def _dirichlet_masks(self, fixed):
+        """Which stored blocks a fixed node zeroes: the blocks coupling it to another node
+        (_zero_block), and the off-diagonal entries of its diagonal block (_fixed_diag)."""
+        lm = self.lm
+        rows_g = self.block_row + lm.lo
+        frow, fcol = fixed[rows_g], fixed[lm.pattern_indices]
+        diag = rows_g == lm.pattern_indices
         self._zero_block = (frow | fcol) & ~diag
         self._fixed_diag = frow & diag
-        self.fixed_owned = fixed[lo:hi].copy()
+        self.fixed_owned = fixed[lm.lo:lm.hi].copy()
 
-        self.region_pos, self.region_vals = [], []
+    def _region_blocks(self, gl, rid, lam, mu, received):
+        """For each region r: the positions in the block pattern of the blocks its elements
+        touch, and their summed values of K_r (unit E, the Dirichlet rows and columns zeroed)."""
+        lm = self.lm
+        N, lo, hi = lm.n_nodes, lm.lo, lm.hi
+        positions, values = [], []
         acc = np.zeros((self.nnzb, 9))
         touched = np.zeros(self.nnzb, dtype=bool)
+        rk, rv = received
         for r in range(self.nreg):
             acc[:] = 0.0
             touched[:] = False
@@ -97,7 +113,6 @@ class Stiffness:
                 upos, sums = _sum_by_key(pos, blocks[own])
                 acc[upos] += sums
                 touched[upos] = True
-            rk, rv = received
             here = (rk % self.nreg) == r
             if here.any():
                 rc = rk[here] // self.nreg
@@ -107,34 +122,31 @@ class Stiffness:
             acc[self._zero_block] = 0.0
             acc[np.ix_(self._fixed_diag, [1, 2, 3, 5, 6, 7])] = 0.0
             pos = np.flatnonzero(touched)
-            self.region_pos.append(pos)
-            self.region_vals.append(acc[pos].copy())
-        del acc, touched
+            positions.append(pos)
+            values.append(acc[pos].copy())
+        return positions, values
 
-        # Scalar CSR of the owned rows, and the matrix preallocated with it exactly.
+    def _matrix(self, indptr, indices, prefix):
+        """The PETSc matrix, preallocated exactly with the scalar CSR of the owned rows."""
+        lm = self.lm
         self.indptr, self.indices = self._scalar_pattern(indptr, indices)
         self.values = np.zeros(len(self.indices))
         n = 3 * lm.n_owned
-        sizes = ((n, 3 * N), (n, 3 * N))
+        sizes = ((n, 3 * lm.n_nodes), (n, 3 * lm.n_nodes))
         self._shared = lm.comm.size == 1
         if self._shared:
             # PETSc's SeqAIJ uses these arrays as they are: writing self.values writes K
-            self.mat = PETSc.Mat().createAIJWithArrays(sizes, csr=(self.indptr, self.indices, self.values),
-                                                       comm=PETSc.COMM_WORLD)
-            self.mat.setBlockSize(3)  # petsc4py 3.18 does not pass bsize on for arrays
+            mat = PETSc.Mat().createAIJWithArrays(sizes, csr=(self.indptr, self.indices, self.values),
+                                                  comm=PETSc.COMM_WORLD)
+            mat.setBlockSize(3)  # petsc4py 3.18 does not pass bsize on for arrays
         else:
-            self.mat = PETSc.Mat().createAIJ(size=sizes, bsize=3, csr=(self.indptr, self.indices),
-                                             comm=PETSc.COMM_WORLD)
-        self.mat.setOptionsPrefix(prefix)
+            mat = PETSc.Mat().createAIJ(size=sizes, bsize=3, csr=(self.indptr, self.indices), comm=PETSc.COMM_WORLD)
+        mat.setOptionsPrefix(prefix)
         for opt in ("NEW_NONZERO_ALLOCATION_ERR", "NO_OFF_PROC_ENTRIES", "SYMMETRIC",
                     "SYMMETRY_ETERNAL", "SPD"):
-            self.mat.setOption(getattr(PETSc.Mat.Option, opt), True)
-        self.E = None
-        self._spos = {}  # scalar positions of the regions whose E has changed (kept for the next change)
-        self._col_scatter = None
-        self._region_mats = {}  # r -> BSR view of K_r (products with dK/dE_r), made on first use
+            mat.setOption(getattr(PETSc.Mat.Option, opt), True)
+        return mat
 
-    # ---------------------------------------------------------------- set-up helpers
     def _exchange(self, gl, rid, lam, mu):
         """Send the contributions of local elements to rows owned by other ranks; receive ours."""
         lm, comm = self.lm, self.lm.comm
@@ -241,8 +253,8 @@ class Stiffness:
         """K_r's owned rows against the scattered columns, as a scipy BSR matrix made on first
         use.  Its blocks are region_vals[r] itself, not a copy: a region's stored positions
         are in the block-CSR order of the pattern (rows ascending, columns sorted), so they
-        are already BSR data.  scipy's block products are compiled loops, where gathering
-        the columns per block in numpy took 2.4 ms of an evaluation at 107k tetrahedra."""
+        are already BSR data.  scipy's block products are compiled loops, several times
+        faster than gathering the columns per block in numpy (README)."""
         A = self._region_mats.get(r)
         if A is None:
             self._columns()

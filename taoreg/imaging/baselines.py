@@ -31,6 +31,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError
+from .grid import check_image, check_same_grid
 
 __all__ = ["identity", "demons", "bspline", "replace_label_by_mean", "prepare_images", "DEFAULTS",
            "settings"]
@@ -113,26 +114,6 @@ def settings(method, **overrides):
 
 # --- helpers ------------------------------------------------------------------------------
 
-def _check_image(image, what):
-    if not isinstance(image, sitk.Image):
-        raise InputError(f"{what} must be a SimpleITK image, not {type(image).__name__}")
-    if image.GetDimension() != 3:
-        raise InputError(f"{what} must be a 3-D image, got {image.GetDimension()}-D")
-    if image.GetNumberOfComponentsPerPixel() != 1:
-        raise InputError(f"{what} must be a scalar image, got "
-                         f"{image.GetNumberOfComponentsPerPixel()} components per pixel")
-
-
-def _check_same_grid(a, b, what_a, what_b):
-    if (a.GetSize() != b.GetSize()
-            or not np.allclose(a.GetSpacing(), b.GetSpacing(), rtol=1e-5, atol=0)
-            or not np.allclose(a.GetOrigin(), b.GetOrigin(), rtol=0,
-                               atol=1e-4 * min(a.GetSpacing()))
-            or not np.allclose(a.GetDirection(), b.GetDirection(), rtol=0, atol=1e-5)):
-        raise InputError(f"{what_a} and {what_b} must be on the same grid (size, spacing, origin, "
-                         f"direction); got sizes {a.GetSize()} and {b.GetSize()}")
-
-
 def _check_levels(levels, iterations=None):
     levels = tuple(int(f) for f in levels)
     if not levels or min(levels) < 1:
@@ -162,9 +143,9 @@ def _threads(obj, n):
 
 def replace_label_by_mean(image, labels, label):
     """A copy of image (float32) whose voxels of `label` hold the mean intensity inside it."""
-    _check_image(image, "image")
-    _check_image(labels, "labels")
-    _check_same_grid(image, labels, "the image", "its label map")
+    check_image(image, "image", scalar=True)
+    check_image(labels, "labels", scalar=True)
+    check_same_grid(image, labels, "the image", "its label map")
     img = sitk.Cast(image, sitk.sitkFloat32)
     a = sitk.GetArrayFromImage(img)
     m = sitk.GetArrayViewFromImage(labels) == label
@@ -183,8 +164,8 @@ def prepare_images(reference_image, moving_image, reference_labels=None, moving_
     on its image's grid); with histogram_match, the moving image's intensities mapped onto the
     reference's (sitk.HistogramMatching, thresholded at the mean to leave out the background).
     Returns (reference, moving)."""
-    _check_image(reference_image, "reference_image")
-    _check_image(moving_image, "moving_image")
+    check_image(reference_image, "reference_image", scalar=True)
+    check_image(moving_image, "moving_image", scalar=True)
     fixed = sitk.Cast(reference_image, sitk.sitkFloat32)
     moving = sitk.Cast(moving_image, sitk.sitkFloat32)
     if replace_label is not None:
@@ -244,7 +225,7 @@ def identity(reference):
     """The zero displacement field on the reference grid: the "rigid" baseline (bones already
     aligned by the preprocessing, soft tissue left where it is)."""
     t0 = time.perf_counter()
-    _check_image(reference, "reference")
+    check_image(reference, "reference", scalar=True)
     return _zero_field(reference), time.perf_counter() - t0
 
 
@@ -264,15 +245,8 @@ def demons(reference_image, moving_image, moving_labels=None, replace_label=None
     t0 = time.perf_counter()
     given = {k: v for k, v in dict(levels=levels, iterations=iterations,
                                    smoothing_sigma=smoothing_sigma).items() if v is not None}
-    s = settings("demons", **given, **options)
-    lv, its = _check_levels(s["levels"], s["iterations"])
-    s["levels"], s["iterations"] = lv, its
-    if s["variant"] not in ("diffeomorphic", "fast_symmetric"):
-        raise InputError(f"Demons variant must be 'diffeomorphic' or 'fast_symmetric', got "
-                         f"{s['variant']!r}")
-    if not s["smoothing_sigma"] > 0:
-        raise InputError(f"smoothing_sigma must be > 0 (mm), got {s['smoothing_sigma']}")
-    s["replace_label"] = replace_label
+    s = _demons_settings(given, options, replace_label)
+    lv, its = s["levels"], s["iterations"]
     fixed, moving = prepare_images(reference_image, moving_image, reference_labels, moving_labels,
                                    replace_label, s["histogram_match"], s["histogram_levels"],
                                    s["match_points"])
@@ -283,38 +257,54 @@ def demons(reference_image, moving_image, moving_labels=None, replace_label=None
     levels_report = []
     field = None
     for factor, n_iter in zip(lv, its):
-        t_level = time.perf_counter()
-        f = _level_factors(fixed, factor)
-        fixed_l, moving_l = _pyramid_image(fixed, f), _pyramid_image(moving, f)
-        init = (_zero_field(fixed_l) if field is None
-                else _resample_field(field, fixed_l, s["threads"]))
-        if s["variant"] == "diffeomorphic":
-            flt = sitk.DiffeomorphicDemonsRegistrationFilter()
-            # symmetric (ESM) forces: the average of fixed and warped-moving gradients, which
-            # converges faster and more evenly than either alone
-            flt.SetUseGradientType(flt.Symmetric)
-        else:
-            flt = sitk.FastSymmetricForcesDemonsRegistrationFilter()
-        _threads(flt, s["threads"])
-        flt.SetNumberOfIterations(n_iter)
-        flt.SetUseImageSpacing(True)  # sd and steps in mm, not voxels
-        flt.SetSmoothDisplacementField(True)
-        flt.SetStandardDeviations([float(s["smoothing_sigma"] * factor)] * 3)
-        flt.SetMaximumRMSError(float(s["max_rms_error"]))
-        flt.SetMaximumUpdateStepLength(float(s["max_step_length"]))
-        field = flt.Execute(fixed_l, moving_l, init) if n_iter > 0 else init
-        levels_report.append({"factor": factor, "shrink": tuple(int(x) for x in f),
-                              "size": fixed_l.GetSize(),
-                              "iterations": int(flt.GetElapsedIterations()),
-                              "metric": float(flt.GetMetric()),
-                              "rms_change": float(flt.GetRMSChange()),
-                              "seconds": time.perf_counter() - t_level})
+        field, level = _demons_level(fixed, moving, field, factor, n_iter, s)
+        levels_report.append(level)
     field = sitk.Cast(_resample_field(field, fixed, s["threads"]), sitk.sitkVectorFloat64)
     field.CopyInformation(reference_image)  # exactly the reference's header, not a rounded one
     seconds = time.perf_counter() - t0
     if report is not None:
         report.update(method="demons", settings=s, levels=levels_report, seconds=seconds)
     return field, seconds
+
+
+def _demons_settings(given, options, replace_label):
+    """The settings of a Demons run, checked (see DEFAULTS["demons"])."""
+    s = settings("demons", **given, **options)
+    s["levels"], s["iterations"] = _check_levels(s["levels"], s["iterations"])
+    if s["variant"] not in ("diffeomorphic", "fast_symmetric"):
+        raise InputError(f"Demons variant must be 'diffeomorphic' or 'fast_symmetric', got "
+                         f"{s['variant']!r}")
+    if not s["smoothing_sigma"] > 0:
+        raise InputError(f"smoothing_sigma must be > 0 (mm), got {s['smoothing_sigma']}")
+    s["replace_label"] = replace_label
+    return s
+
+
+def _demons_level(fixed, moving, field, factor, n_iter, s):
+    """One level of the Demons pyramid, from the field of the previous level (None: zero):
+    (its field, its record)."""
+    t_level = time.perf_counter()
+    f = _level_factors(fixed, factor)
+    fixed_l, moving_l = _pyramid_image(fixed, f), _pyramid_image(moving, f)
+    init = _zero_field(fixed_l) if field is None else _resample_field(field, fixed_l, s["threads"])
+    if s["variant"] == "diffeomorphic":
+        flt = sitk.DiffeomorphicDemonsRegistrationFilter()
+        # symmetric (ESM) forces: the average of fixed and warped-moving gradients, which
+        # converges faster and more evenly than either alone
+        flt.SetUseGradientType(flt.Symmetric)
+    else:
+        flt = sitk.FastSymmetricForcesDemonsRegistrationFilter()
+    _threads(flt, s["threads"])
+    flt.SetNumberOfIterations(n_iter)
+    flt.SetUseImageSpacing(True)  # sd and steps in mm, not voxels
+    flt.SetSmoothDisplacementField(True)
+    flt.SetStandardDeviations([float(s["smoothing_sigma"] * factor)] * 3)
+    flt.SetMaximumRMSError(float(s["max_rms_error"]))
+    flt.SetMaximumUpdateStepLength(float(s["max_step_length"]))
+    field = flt.Execute(fixed_l, moving_l, init) if n_iter > 0 else init
+    return field, {"factor": factor, "shrink": tuple(int(x) for x in f), "size": fixed_l.GetSize(),
+                   "iterations": int(flt.GetElapsedIterations()), "metric": float(flt.GetMetric()),
+                   "rms_change": float(flt.GetRMSChange()), "seconds": time.perf_counter() - t_level}
 
 
 def bspline(reference_image, moving_image, mesh_size_mm=None, levels=None, iterations=None,
@@ -334,6 +324,43 @@ def bspline(reference_image, moving_image, mesh_size_mm=None, levels=None, itera
     t0 = time.perf_counter()
     given = {k: v for k, v in dict(mesh_size_mm=mesh_size_mm, levels=levels,
                                    iterations=iterations).items() if v is not None}
+    s = _bspline_settings(given, options, replace_label)
+    fixed, moving = prepare_images(reference_image, moving_image, reference_labels, moving_labels,
+                                   replace_label, s["histogram_match"], s["histogram_levels"],
+                                   s["match_points"])
+    extent = np.asarray(fixed.GetSize()) * np.asarray(fixed.GetSpacing())
+    mesh = [int(m) for m in np.maximum(1, np.round(extent / s["mesh_size_mm"]))]
+    s["mesh"] = tuple(mesh)
+    tx = sitk.BSplineTransformInitializer(fixed, mesh, 3)
+    reg = _bspline_method(fixed, tx, s)
+
+    # per-level record: metric values from the iteration events, times from the level events
+    values, starts = [], []
+    reg.AddCommand(sitk.sitkIterationEvent,
+                   lambda: values.append((reg.GetCurrentLevel(), reg.GetOptimizerIteration(),
+                                          reg.GetMetricValue())))
+    reg.AddCommand(sitk.sitkMultiResolutionIterationEvent,
+                   lambda: starts.append(time.perf_counter()))
+    try:
+        reg.Execute(fixed, moving)
+    except RuntimeError as e:
+        last = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        raise InputError(f"B-spline registration failed: {last}") from e
+    starts.append(time.perf_counter())
+    field = sitk.TransformToDisplacementField(tx, sitk.sitkVectorFloat64, fixed.GetSize(),
+                                              fixed.GetOrigin(), fixed.GetSpacing(),
+                                              fixed.GetDirection())
+    field.CopyInformation(reference_image)
+    seconds = time.perf_counter() - t0
+    if report is not None:
+        report.update(method="bspline", settings=s, levels=_bspline_levels(s["levels"], values, starts),
+                      seconds=seconds, stop=reg.GetOptimizerStopConditionDescription(),
+                      final_metric=float(reg.GetMetricValue()))
+    return field, seconds
+
+
+def _bspline_settings(given, options, replace_label):
+    """The settings of a B-spline run, checked, with the smoothing per level filled in."""
     s = settings("bspline", **given, **options)
     lv, _ = _check_levels(s["levels"])
     s["levels"] = lv
@@ -349,15 +376,13 @@ def bspline(reference_image, moving_image, mesh_size_mm=None, levels=None, itera
     if s["max_samples"] is not None and not s["max_samples"] >= 1:
         raise InputError(f"max_samples must be >= 1 or None, got {s['max_samples']}")
     s["replace_label"] = replace_label
-    fixed, moving = prepare_images(reference_image, moving_image, reference_labels, moving_labels,
-                                   replace_label, s["histogram_match"], s["histogram_levels"],
-                                   s["match_points"])
+    return s
 
-    extent = np.asarray(fixed.GetSize()) * np.asarray(fixed.GetSpacing())
-    mesh = [int(m) for m in np.maximum(1, np.round(extent / s["mesh_size_mm"]))]
-    s["mesh"] = tuple(mesh)
-    tx = sitk.BSplineTransformInitializer(fixed, mesh, 3)
 
+def _bspline_method(fixed, tx, s):
+    """SimpleITK's registration method of the B-spline transform tx: metric, sampling,
+    optimizer and pyramid as the settings say (records the sampling fractions in s)."""
+    lv, sigmas = s["levels"], s["smoothing_sigmas"]
     reg = sitk.ImageRegistrationMethod()
     _threads(reg, s["threads"])
     if s["metric"] == "mean_squares":
@@ -402,37 +427,19 @@ def bspline(reference_image, moving_image, mesh_size_mm=None, levels=None, itera
     reg.SetSmoothingSigmasPerLevel(list(sigmas))
     reg.SmoothingSigmasAreSpecifiedInPhysicalUnitsOff()
     reg.SetInitialTransform(tx, inPlace=True)
+    return reg
 
-    # per-level record: metric values from the iteration events, times from the level events
-    values, starts = [], []
-    reg.AddCommand(sitk.sitkIterationEvent,
-                   lambda: values.append((reg.GetCurrentLevel(), reg.GetOptimizerIteration(),
-                                          reg.GetMetricValue())))
-    reg.AddCommand(sitk.sitkMultiResolutionIterationEvent,
-                   lambda: starts.append(time.perf_counter()))
-    try:
-        reg.Execute(fixed, moving)
-    except RuntimeError as e:
-        last = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
-        raise InputError(f"B-spline registration failed: {last}") from e
-    starts.append(time.perf_counter())
-    levels_report = []
-    for level, factor in enumerate(lv):
+
+def _bspline_levels(levels, values, starts):
+    """The per-level record of a B-spline run from its iteration events (level, iteration,
+    metric) and the start times of its levels."""
+    out = []
+    for level, factor in enumerate(levels):
         v = [(it, m) for lev, it, m in values if lev == level]
         # LBFGSB fires the event at every function evaluation, line-search ones included
-        levels_report.append({"factor": factor, "evaluations": len(v),
-                              "iterations": max(it for it, _ in v) + 1 if v else 0,
-                              "metric_first": v[0][1] if v else None,
-                              "metric_last": v[-1][1] if v else None,
-                              "seconds": (starts[level + 1] - starts[level]
-                                          if level + 1 < len(starts) else None)})
-    field = sitk.TransformToDisplacementField(tx, sitk.sitkVectorFloat64, fixed.GetSize(),
-                                              fixed.GetOrigin(), fixed.GetSpacing(),
-                                              fixed.GetDirection())
-    field.CopyInformation(reference_image)
-    seconds = time.perf_counter() - t0
-    if report is not None:
-        report.update(method="bspline", settings=s, levels=levels_report, seconds=seconds,
-                      stop=reg.GetOptimizerStopConditionDescription(),
-                      final_metric=float(reg.GetMetricValue()))
-    return field, seconds
+        out.append({"factor": factor, "evaluations": len(v),
+                    "iterations": max(it for it, _ in v) + 1 if v else 0,
+                    "metric_first": v[0][1] if v else None,
+                    "metric_last": v[-1][1] if v else None,
+                    "seconds": starts[level + 1] - starts[level] if level + 1 < len(starts) else None})
+    return out

@@ -6,7 +6,7 @@ buffer order, x fastest; numpy arrays from SimpleITK are indexed [z, y, x].
 
 Only the methods of the image objects are used here, and SimpleITK is imported where a
 function needs it: the simulation modules (meshing among them) use these helpers and must
-not load SimpleITK's libraries (about 95 MB in every process).
+not load SimpleITK's libraries (tens of MB in every process that loads them).
 """
 import numpy as np
 
@@ -91,3 +91,35 @@ def bounding_box(mask):
         lo.append(any_[0])
         hi.append(any_[-1])
     return np.array(lo, dtype=np.int64), np.array(hi, dtype=np.int64)
+
+
+def check_image(image, what, scalar=False):
+    """Refuse what is not a 3-D SimpleITK image (with scalar=True: of one component per voxel)."""
+    import SimpleITK as sitk
+
+    if not isinstance(image, sitk.Image):
+        raise InputError(f"{what} must be a SimpleITK image, not {type(image).__name__}")
+    if image.GetDimension() != 3:
+        raise InputError(f"{what} must be a 3-D image, got {image.GetDimension()}-D")
+    if scalar and image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError(f"{what} must be a scalar image, got "
+                         f"{image.GetNumberOfComponentsPerPixel()} components per pixel")
+
+
+def check_same_grid(a, b, what_a, what_b):
+    """Voxel-wise comparisons need the same voxels: same size, spacing, origin, direction.
+
+    The tolerances are those of a grid written to and read back from a file (float32 headers),
+    relative to the voxel size, not exact equality."""
+    sa, sb = np.asarray(a.GetSpacing()), np.asarray(b.GetSpacing())
+    problems = []
+    if a.GetSize() != b.GetSize():
+        problems.append(f"size {a.GetSize()} vs {b.GetSize()}")
+    if not np.allclose(sa, sb, rtol=1e-5, atol=0):
+        problems.append(f"spacing {tuple(sa)} vs {tuple(sb)}")
+    if not np.allclose(a.GetOrigin(), b.GetOrigin(), rtol=0, atol=1e-4 * sa.min()):
+        problems.append(f"origin {a.GetOrigin()} vs {b.GetOrigin()}")
+    if not np.allclose(a.GetDirection(), b.GetDirection(), rtol=0, atol=1e-5):
+        problems.append("direction differs")
+    if problems:
+        raise InputError(f"{what_a} and {what_b} are not on the same grid: " + "; ".join(problems))

@@ -17,7 +17,7 @@ import SimpleITK as sitk
 
 from ..errors import InputError
 from .fields import warp
-from .grid import direction_matrix
+from .grid import check_image, check_same_grid, direction_matrix
 
 __all__ = ["transform_points", "landmark_errors", "dense_error", "dice", "surface_distances",
            "organ_overlaps", "warp_labels", "jacobian_determinant", "jacobian_stats"]
@@ -25,15 +25,8 @@ __all__ = ["transform_points", "landmark_errors", "dense_error", "dice", "surfac
 
 # --- checks -------------------------------------------------------------------------------
 
-def _check_image(image, what):
-    if not isinstance(image, sitk.Image):
-        raise InputError(f"{what} must be a SimpleITK image, not {type(image).__name__}")
-    if image.GetDimension() != 3:
-        raise InputError(f"{what} must be a 3-D image, got {image.GetDimension()}-D")
-
-
 def _check_field(field, what="displacement field"):
-    _check_image(field, what)
+    check_image(field, what)
     if field.GetPixelID() != sitk.sitkVectorFloat64 or field.GetNumberOfComponentsPerPixel() != 3:
         raise InputError(f"{what} must have 3-component sitkVectorFloat64 pixels, got "
                          f"{field.GetPixelIDTypeAsString()} with "
@@ -41,29 +34,10 @@ def _check_field(field, what="displacement field"):
 
 
 def _check_labels(labels, what):
-    _check_image(labels, what)
+    check_image(labels, what)
     if labels.GetNumberOfComponentsPerPixel() != 1 or "float" in labels.GetPixelIDTypeAsString():
         raise InputError(f"{what} must be a scalar integer label image, got "
                          f"{labels.GetPixelIDTypeAsString()}")
-
-
-def _check_same_grid(a, b, what_a, what_b):
-    """Voxel-wise comparisons need the same voxels: same size, spacing, origin, direction.
-
-    The tolerances are those of a grid written to and read back from a file (float32 headers),
-    relative to the voxel size, not exact equality."""
-    sa, sb = np.asarray(a.GetSpacing()), np.asarray(b.GetSpacing())
-    problems = []
-    if a.GetSize() != b.GetSize():
-        problems.append(f"size {a.GetSize()} vs {b.GetSize()}")
-    if not np.allclose(sa, sb, rtol=1e-5, atol=0):
-        problems.append(f"spacing {tuple(sa)} vs {tuple(sb)}")
-    if not np.allclose(a.GetOrigin(), b.GetOrigin(), rtol=0, atol=1e-4 * sa.min()):
-        problems.append(f"origin {a.GetOrigin()} vs {b.GetOrigin()}")
-    if not np.allclose(a.GetDirection(), b.GetDirection(), rtol=0, atol=1e-5):
-        problems.append("direction differs")
-    if problems:
-        raise InputError(f"{what_a} and {what_b} are not on the same grid: " + "; ".join(problems))
 
 
 def _points(points, what):
@@ -132,9 +106,9 @@ def dense_error(field, true_field, mask_image):
     """
     _check_field(field)
     _check_field(true_field, "true displacement field")
-    _check_image(mask_image, "mask")
-    _check_same_grid(field, true_field, "displacement field", "true displacement field")
-    _check_same_grid(field, mask_image, "displacement field", "mask")
+    check_image(mask_image, "mask")
+    check_same_grid(field, true_field, "displacement field", "true displacement field")
+    check_same_grid(field, mask_image, "displacement field", "mask")
     m = sitk.GetArrayViewFromImage(mask_image) != 0
     if not m.any():
         raise InputError("the mask is empty: no voxel to measure the dense error on")
@@ -149,7 +123,7 @@ def dense_error(field, true_field, mask_image):
 def _label_masks(a_labels, b_labels, label):
     _check_labels(a_labels, "a_labels")
     _check_labels(b_labels, "b_labels")
-    _check_same_grid(a_labels, b_labels, "a_labels", "b_labels")
+    check_same_grid(a_labels, b_labels, "a_labels", "b_labels")
     a = sitk.GetArrayViewFromImage(a_labels) == label
     b = sitk.GetArrayViewFromImage(b_labels) == label
     return a, b
@@ -252,8 +226,8 @@ def jacobian_stats(field, mask=None):
     (the map folds there).  Over the mask's non-zero voxels if a mask is given (same grid)."""
     det = sitk.GetArrayFromImage(jacobian_determinant(field))  # a copy: the image is temporary
     if mask is not None:
-        _check_image(mask, "mask")
-        _check_same_grid(field, mask, "displacement field", "mask")
+        check_image(mask, "mask")
+        check_same_grid(field, mask, "displacement field", "mask")
         m = sitk.GetArrayViewFromImage(mask) != 0
         if not m.any():
             raise InputError("the mask is empty: no voxel for the Jacobian statistics")

@@ -1,1 +1,15 @@
-"""inverse"""
+"""The inverse problem: which E and F make the simulated organ surfaces land on the reference ones.
+
+- surfaces: organ surface nodes of a mesh, reference surfaces (closed triangle surfaces);
+- distance: signed distance maps of the reference surfaces with a smooth B-spline interpolant;
+- misfit: Phi(u) = 1/2 sum_v w_v d(v + u_v)^2 per organ, and its derivative;
+- parameters: the scaled optimization variables x = [E; F], bounds, index sets;
+- problem: Phi(x) and its adjoint gradient (and the seed's Jacobian route), the
+  Gauss-Newton Hessian in E;
+- initial: the seed's initial forces (section 2.2);
+- optimizer: TAO BLMVM in the seed's alternating phases (OptimizerSettings);
+- gradcheck: Taylor tests and finite differences;
+- roles, settings, state, result: which region plays which part, RegistrationSettings, the
+  state a checkpoint holds, the Registration a run returns;
+- register: register_mesh(), the library call.
+"""

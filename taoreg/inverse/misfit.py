@@ -11,6 +11,9 @@ import numpy as np
 
 @dataclass
 class OrganSurface:
+    """One organ's surface nodes owned by this rank, with their weights and the distance map
+    of the organ's reference surface."""
+
     label: int
     local: np.ndarray  # owned-node indices (node - lo) of this rank's surface nodes
     X: np.ndarray  # (k, 3) their coordinates
@@ -19,6 +22,9 @@ class OrganSurface:
 
 
 class SurfaceMisfit:
+    """Phi(u) of the organ surfaces and its derivative in u, evaluated by each rank on its own
+    surface nodes; `last` keeps each organ's sums of the last evaluation (for the RMS)."""
+
     def __init__(self, lm, organs, maps):
         """organs: {label: (global node numbers in the distributed numbering, weights)} (all ranks);
         maps: {label: DistanceMap}."""

@@ -16,6 +16,9 @@ from petsc4py import PETSc
 
 
 class ParameterSpace:
+    """The scaled optimization variables x of a registration, their bounds, index sets and
+    conversions to E per label and forces per node (and of gradients back to x)."""
+
     def __init__(self, lm, labels, E0, estimate, E_min, E_max, force_nodes, force_scale=1.0):
         """labels: all region labels; E0, E_min, E_max: arrays over labels; estimate: labels whose E
         is estimated; force_nodes: sorted global node numbers (distributed numbering) bearing forces."""

@@ -15,6 +15,12 @@ import numpy as np
 
 
 class RegistrationProblem:
+    """Phi(x) and its gradient for the optimizer: the forward model, the surface misfit and the
+    parameters wired together, with the counts of the solves and the best point evaluated.
+
+    u, f, lam, dphi are the work Vecs of the last evaluation (state, forces, adjoint, dPhi/du).
+    """
+
     def __init__(self, forward, misfit, params, force_penalty=0.0, gradient="adjoint", energy_penalty=0.0):
         self.forward = forward
         self.misfit = misfit
@@ -27,7 +33,6 @@ class RegistrationProblem:
         self.forward_solves = 0
         self.adjoint_solves = 0
         self.sensitivity_solves = 0
-        self.evaluations = 0
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
         self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
 
@@ -153,7 +158,6 @@ class RegistrationProblem:
         return H
 
     def _remember(self, x, phi, E):
-        self.evaluations += 1
         self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())
         if self.best is None or phi < self.best[0]:
             self.best = (phi, self.last[0])  # last's copy of x: nothing writes into it

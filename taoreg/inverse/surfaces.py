@@ -16,6 +16,8 @@ from ..mesh.tetmesh import boundary_faces, face_area_normals
 
 @dataclass
 class Surface:
+    """A closed triangle surface in mm (a reference organ surface)."""
+
     vertices: np.ndarray  # (n, 3) mm
     triangles: np.ndarray  # (k, 3)
     source: str = "surface"

@@ -1,1 +1,10 @@
-"""mesh"""
+"""Tetrahedral meshes: arrays, files, meshing, distribution over ranks, point location.
+
+- tetmesh: TetMesh (points, tets, regions in mm), validation, orientation, boundary faces;
+- io: reading the meshes of other tools with meshio;
+- labels: conforming multi-material meshes of label images with CGAL (MeshingSettings);
+- quality: dihedral angles, slivers, radius ratios;
+- cad: meshes of CAD shapes with gmsh (the phantom, verification geometries);
+- partition, distribute: splitting the node graph over ranks and sending each rank its part;
+- locate: which tetrahedron holds a point, with its barycentric coordinates.
+"""

@@ -14,6 +14,9 @@ from . import partition
 
 @dataclass
 class LocalMesh:
+    """One rank's part of a distributed mesh: the nodes it owns (a contiguous block of the
+    new numbering) and their ghosts, its elements, and its rows' block-sparsity pattern."""
+
     comm: object  # mpi4py communicator
     n_nodes: int  # global number of nodes
     starts: np.ndarray  # (size + 1,) ownership ranges of nodes

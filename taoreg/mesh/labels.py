@@ -105,7 +105,7 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     Returns a LabelMesh in physical coordinates (mm) with positively oriented tetrahedra and
     regions = image labels, nodes sorted by coordinates.
     """
-    import SimpleITK as sitk  # here: SimpleITK costs every process ~95 MB
+    import SimpleITK as sitk  # here: its libraries cost every process that loads them tens of MB
 
     settings = replace(settings or MeshingSettings(), **changes)
     if not isinstance(label_image, sitk.Image):

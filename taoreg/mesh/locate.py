@@ -58,7 +58,8 @@ def _barycentric(a, p, out, tmp):
 
 
 class TetLocator:
-    """Locate points in the tetrahedra `tets` (m, 4) over the nodes `points` (n, 3)."""
+    """Locate points in the tetrahedra `tets` (m, 4) over the nodes `points` (n, 3): a uniform
+    grid of buckets listing the tetrahedra that may hold a point of it, built once."""
 
     def __init__(self, points, tets):
         self.points = np.ascontiguousarray(points, dtype=np.float64)
@@ -71,118 +72,20 @@ class TetLocator:
         self._build()
 
     def _build(self):
+        """The bucket grid and each bucket's list of tetrahedra (start, bucket_tets: CSR)."""
         m = len(self.tets)
         if m == 0:
             self.origin, self.h, self.shape = np.zeros(3), 1.0, np.ones(3, dtype=np.int64)
             self.start = np.zeros(2, dtype=np.int64)
             self.bucket_tets = np.zeros(0, dtype=np.int64)
             return
-        x = self.points[self.tets]
-        lo, hi = x.min(axis=1), x.max(axis=1)
-        del x
-        # A point with barycentric coordinates >= -eps is within 3 eps of the extent of the box.
-        pad = 4 * MAX_EPS * (hi - lo).max(axis=1, keepdims=True)
-        lo -= pad
-        hi += pad
-        self.origin = lo.min(axis=0)
-        span = np.maximum(hi.max(axis=0) - self.origin, 1e-300)
-        # Buckets of a fraction of the typical tetrahedron size: after the plane test each
-        # holds a few tetrahedra.  Grown when a mesh of very uneven sizes would need too many
-        # buckets or rows.
-        h = float(np.median((hi - lo).max(axis=1))) / BUCKETS_PER_TET
-        h = max(h, float(span.max()) * 1e-6)
-        while True:
-            shape = np.floor(span / h).astype(np.int64) + 1
-            ilo = np.minimum(((lo - self.origin) / h).astype(np.int64), shape - 1)
-            dims = np.minimum(((hi - self.origin) / h).astype(np.int64), shape - 1) - ilo + 1
-            rows = dims[:, 1] * dims[:, 2]
-            if ((rows.sum() <= 40 * m and np.prod(dims, axis=1).sum() <= 200 * m
-                 and np.prod(shape) <= 8 * m + 1000) or np.all(shape == 1)):
-                break
-            h *= 1.25
-        self.h, self.shape = h, shape
-        del lo, hi
-
-        # Plane p of a tetrahedron, at the centre c of a bucket: l_p(c) = g_p . c + d_p, with
-        # g_0 = -(g_1 + g_2 + g_3), d_0 = 1 - (d_1 + d_2 + d_3).  Over the bucket l_p varies
-        # by at most h/2 |g_p|_1 about l_p(c); when l_p(c) + h/2 |g_p|_1 < 0 the bucket is
-        # clear of the tetrahedron.  The margin 2 MAX_EPS keeps every bucket holding a point
-        # with l_p >= -eps, whatever the rounding.
-        a = self._affine
-        g = np.empty((4, 3, m))
-        g[1:] = a[:9].reshape(3, 3, m).transpose(1, 0, 2)  # (plane c + 1, axis j, tet)
-        g[0] = -g[1:].sum(axis=0)
-        d = np.empty((4, m))
-        d[1:] = a[9:]
-        d[0] = 1.0 - a[9:].sum(axis=0)
-        d += 0.5 * h * np.abs(g).sum(axis=1) + 2 * MAX_EPS
-        # Each row of buckets (fixed j, k) of a tetrahedron's box is cut to the interval of i
-        # that passes all four tests.  With the bucket centre at origin + (i + 1/2, j + 1/2,
-        # k + 1/2) h, a test is alpha + beta i >= 0, alpha = D + GY j + GZ k: i >= -alpha/beta when
-        # beta > 0, i <= -alpha/beta when beta < 0.  A zero beta is sorted by its sign bit,
-        # and alpha / (-beta) is then +-inf, which bounds the row to nothing (alpha < 0) or
-        # not at all, or NaN for alpha = 0, which fmax/fmin ignore, as they ignore the NaN of
-        # a degenerate tetrahedron.
-        table = np.empty((21, m))
-        table[0] = ilo[:, 0]
-        table[1] = ilo[:, 0] + dims[:, 0] - 1
-        table[2] = ilo[:, 1]
-        table[3] = ilo[:, 2]
-        table[4] = dims[:, 1]
-        centre0 = self.origin + 0.5 * h
-        for p in range(4):
-            table[5 + 4 * p] = d[p] + g[p].T @ centre0
-            table[6 + 4 * p] = g[p, 1] * h
-            table[7 + 4 * p] = g[p, 2] * h
-            table[8 + 4 * p] = -(g[p, 0] * h)
-        del a, g, d
-        rsum = np.cumsum(rows)
-        size = max(min(int(rsum[-1]), PAIRS), int(rows.max()))
-        col, tmp = np.empty((21, size)), np.empty((3, size))
-        buckets, owners = [], []
-        t0 = 0
-        while t0 < m:
-            t1 = int(np.searchsorted(rsum, (rsum[t0 - 1] if t0 else 0) + size, side="right"))
-            t1 = min(max(t1, t0 + 1), m)
-            cnt = rows[t0:t1]
-            total = int(cnt.sum())
-            tet = np.repeat(np.arange(t0, t1, dtype=np.int64), cnt)
-            c = col[:, :total]
-            for q in range(21):
-                table[q].take(tet, out=c[q], mode="clip")
-            r = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            dy = c[4].astype(np.int64)
-            j = c[2].astype(np.int64) + r % dy
-            k = c[3].astype(np.int64) + r // dy
-            del r, dy
-            jf, kf, alpha = tmp[0, :total], tmp[1, :total], tmp[2, :total]
-            np.copyto(jf, j)
-            np.copyto(kf, k)
-            first, last = c[0], c[1]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                for p in range(4):
-                    np.multiply(c[6 + 4 * p], jf, out=alpha)
-                    alpha += c[5 + 4 * p]
-                    np.multiply(c[7 + 4 * p], kf, out=c[7 + 4 * p])
-                    alpha += c[7 + 4 * p]
-                    nbeta = c[8 + 4 * p]
-                    lower = np.signbit(nbeta)
-                    np.divide(alpha, nbeta, out=alpha)
-                    np.fmax(first, np.ceil(np.where(lower, alpha, -np.inf)), out=first)
-                    np.fmin(last, np.floor(np.where(lower, np.inf, alpha)), out=last)
-            n = np.maximum(last - first + 1, 0).astype(np.int64)
-            first[n == 0] = 0  # may be +inf
-            tot = int(n.sum())
-            off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
-            base = (k * shape[1] + j) * shape[0] + first.astype(np.int64)
-            buckets.append(np.repeat(base, n) + off)
-            owners.append(np.repeat(tet, n))
-            t0 = t1
-        bucket = np.concatenate(buckets)
+        self.origin, self.h, self.shape, ilo, dims = _bucket_grid(self.points, self.tets)
+        table = _row_tests(self._affine, ilo, dims, self.origin, self.h)
+        bucket, owner = _bucket_pairs(table, dims[:, 1] * dims[:, 2], self.shape)
         key = bucket * m
-        key += np.concatenate(owners)
-        del buckets, owners
-        nb = int(np.prod(shape))
+        key += owner
+        del owner
+        nb = int(np.prod(self.shape))
         self.start = np.zeros(nb + 1, dtype=np.int64)
         np.cumsum(np.bincount(bucket, minlength=nb), out=self.start[1:])
         del bucket
@@ -298,3 +201,120 @@ class TetLocator:
                 acc += w[:, a:a + 1] * v[nodes[:, a]]
             out[s + inside] = acc
         return out[:, 0] if flat else out
+
+
+def _bucket_grid(points, tets):
+    """The bucket grid over the tetrahedra's padded bounding boxes: (origin, bucket size h,
+    shape (3,), each box's first bucket index ilo (m, 3) and extent in buckets dims (m, 3))."""
+    m = len(tets)
+    x = points[tets]
+    lo, hi = x.min(axis=1), x.max(axis=1)
+    del x
+    # A point with barycentric coordinates >= -eps is within 3 eps of the extent of the box.
+    pad = 4 * MAX_EPS * (hi - lo).max(axis=1, keepdims=True)
+    lo -= pad
+    hi += pad
+    origin = lo.min(axis=0)
+    span = np.maximum(hi.max(axis=0) - origin, 1e-300)
+    # Buckets of a fraction of the typical tetrahedron size: after the plane test each
+    # holds a few tetrahedra.  Grown when a mesh of very uneven sizes would need too many
+    # buckets or rows.
+    h = float(np.median((hi - lo).max(axis=1))) / BUCKETS_PER_TET
+    h = max(h, float(span.max()) * 1e-6)
+    while True:
+        shape = np.floor(span / h).astype(np.int64) + 1
+        ilo = np.minimum(((lo - origin) / h).astype(np.int64), shape - 1)
+        dims = np.minimum(((hi - origin) / h).astype(np.int64), shape - 1) - ilo + 1
+        rows = dims[:, 1] * dims[:, 2]
+        if ((rows.sum() <= 40 * m and np.prod(dims, axis=1).sum() <= 200 * m
+             and np.prod(shape) <= 8 * m + 1000) or np.all(shape == 1)):
+            return origin, h, shape, ilo, dims
+        h *= 1.25
+
+
+def _row_tests(affine, ilo, dims, origin, h):
+    """(21, m) per tetrahedron: the first and last bucket index along x of its box, the first
+    y and z indices, the box's extent in y, and for each of its four planes the coefficients
+    of the test of a bucket row (alpha0, GY, GZ, -beta; see below)."""
+    m = affine.shape[1]
+    # Plane p of a tetrahedron, at the centre c of a bucket: l_p(c) = g_p . c + d_p, with
+    # g_0 = -(g_1 + g_2 + g_3), d_0 = 1 - (d_1 + d_2 + d_3).  Over the bucket l_p varies
+    # by at most h/2 |g_p|_1 about l_p(c); when l_p(c) + h/2 |g_p|_1 < 0 the bucket is
+    # clear of the tetrahedron.  The margin 2 MAX_EPS keeps every bucket holding a point
+    # with l_p >= -eps, whatever the rounding.
+    g = np.empty((4, 3, m))
+    g[1:] = affine[:9].reshape(3, 3, m).transpose(1, 0, 2)  # (plane c + 1, axis j, tet)
+    g[0] = -g[1:].sum(axis=0)
+    d = np.empty((4, m))
+    d[1:] = affine[9:]
+    d[0] = 1.0 - affine[9:].sum(axis=0)
+    d += 0.5 * h * np.abs(g).sum(axis=1) + 2 * MAX_EPS
+    # Each row of buckets (fixed j, k) of a tetrahedron's box is cut to the interval of i
+    # that passes all four tests.  With the bucket centre at origin + (i + 1/2, j + 1/2,
+    # k + 1/2) h, a test is alpha + beta i >= 0, alpha = D + GY j + GZ k: i >= -alpha/beta when
+    # beta > 0, i <= -alpha/beta when beta < 0.  A zero beta is sorted by its sign bit,
+    # and alpha / (-beta) is then +-inf, which bounds the row to nothing (alpha < 0) or
+    # not at all, or NaN for alpha = 0, which fmax/fmin ignore, as they ignore the NaN of
+    # a degenerate tetrahedron.
+    table = np.empty((21, m))
+    table[0] = ilo[:, 0]
+    table[1] = ilo[:, 0] + dims[:, 0] - 1
+    table[2] = ilo[:, 1]
+    table[3] = ilo[:, 2]
+    table[4] = dims[:, 1]
+    centre0 = origin + 0.5 * h
+    for p in range(4):
+        table[5 + 4 * p] = d[p] + g[p].T @ centre0
+        table[6 + 4 * p] = g[p, 1] * h
+        table[7 + 4 * p] = g[p, 2] * h
+        table[8 + 4 * p] = -(g[p, 0] * h)
+    return table
+
+
+def _bucket_pairs(table, rows, shape):
+    """Every (flat bucket, tetrahedron) pair that passes the row tests, in pieces of at most
+    PAIRS rows: (buckets, tetrahedra), both (pairs,) int64."""
+    m = table.shape[1]
+    rsum = np.cumsum(rows)
+    size = max(min(int(rsum[-1]), PAIRS), int(rows.max()))
+    col, tmp = np.empty((21, size)), np.empty((3, size))
+    buckets, owners = [], []
+    t0 = 0
+    while t0 < m:
+        t1 = int(np.searchsorted(rsum, (rsum[t0 - 1] if t0 else 0) + size, side="right"))
+        t1 = min(max(t1, t0 + 1), m)
+        cnt = rows[t0:t1]
+        total = int(cnt.sum())
+        tet = np.repeat(np.arange(t0, t1, dtype=np.int64), cnt)
+        c = col[:, :total]
+        for q in range(21):
+            table[q].take(tet, out=c[q], mode="clip")
+        r = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        dy = c[4].astype(np.int64)
+        j = c[2].astype(np.int64) + r % dy
+        k = c[3].astype(np.int64) + r // dy
+        del r, dy
+        jf, kf, alpha = tmp[0, :total], tmp[1, :total], tmp[2, :total]
+        np.copyto(jf, j)
+        np.copyto(kf, k)
+        first, last = c[0], c[1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for p in range(4):
+                np.multiply(c[6 + 4 * p], jf, out=alpha)
+                alpha += c[5 + 4 * p]
+                np.multiply(c[7 + 4 * p], kf, out=c[7 + 4 * p])
+                alpha += c[7 + 4 * p]
+                nbeta = c[8 + 4 * p]
+                lower = np.signbit(nbeta)
+                np.divide(alpha, nbeta, out=alpha)
+                np.fmax(first, np.ceil(np.where(lower, alpha, -np.inf)), out=first)
+                np.fmin(last, np.floor(np.where(lower, np.inf, alpha)), out=last)
+        n = np.maximum(last - first + 1, 0).astype(np.int64)
+        first[n == 0] = 0  # may be +inf
+        tot = int(n.sum())
+        off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
+        base = (k * shape[1] + j) * shape[0] + first.astype(np.int64)
+        buckets.append(np.repeat(base, n) + off)
+        owners.append(np.repeat(tet, n))
+        t0 = t1
+    return np.concatenate(buckets), np.concatenate(owners)

@@ -16,6 +16,10 @@ DEGENERATE = 1e-8
 
 @dataclass
 class TetMesh:
+    """A tetrahedral mesh on one process: points (n, 3) in mm, tets (m, 4) positively
+    oriented, regions (m,) integer ids, node_ids (n,) each node's index in the file it came
+    from, source (for messages), notes (what reading it changed)."""
+
     points: np.ndarray
     tets: np.ndarray
     regions: np.ndarray

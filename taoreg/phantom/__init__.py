@@ -17,6 +17,8 @@ NAMES = {TISSUE: "tissue", PROSTATE: "prostate", BLADDER: "bladder", RECTUM: "re
 
 @dataclass
 class Geometry:
+    """The phantom's anatomy (mm): sizes and positions of the tissue block, the organs and the bone."""
+
     block: tuple = (100.0, 90.0, 100.0)  # extent of the tissue block, centred at the origin
     prostate_radii: tuple = (20.0, 15.0, 16.0)
     prostate_center: tuple = (0.0, 0.0, 0.0)
