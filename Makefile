@@ -14,6 +14,9 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 MPIRUN  := mpirun --oversubscribe -n 2
 PYTEST  := $(PY) -m pytest -q -p no:cacheprovider
+# The serial suite runs in this many pytest workers (one per core of the CI machines), a test
+# file per worker at a time so that its module fixtures are made once.
+TEST_WORKERS ?= 2
 
 DEB_PACKAGES := python3-petsc4py python3-mpi4py openmpi-bin python3-numpy python3-scipy \
   python3-h5py python3-meshio python3-matplotlib python3-pytest python3-skimage \
@@ -47,11 +50,12 @@ demo: setup
 	$(PY) -m taoreg.phantom -options_file options/phantom.opts
 	$(PY) -m taoreg -options_file options/demo.opts
 
-# Serial run of the whole suite, then the tests marked `mpi` on 2 ranks; fails if either fails.
+# The whole suite (in TEST_WORKERS processes), then the tests marked `mpi` on 2 ranks; fails if
+# either fails.
 test: test-serial test-mpi
 
 test-serial: setup
-	$(PYTEST) tests
+	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile tests
 
 test-mpi: setup
 	$(MPIRUN) $(PYTEST) --color=no -m mpi tests

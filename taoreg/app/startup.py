@@ -72,3 +72,13 @@ def init_petsc(argv=None, program="taoreg"):
     kept = [a for a in argv if a not in HELP_FLAGS]
     petsc4py.init(kept)
     return len(kept) != len(argv)
+
+
+def tool_main(program, run, options):
+    """The entry point of a tool with its own options (taoreg.phantom, taoreg.compare): PETSc
+    started from the command line, then run(comm, opts) over the table options() under the
+    prefix -PROGRAM_; returns the exit status."""
+    want_help = init_petsc(sys.argv, program=program)
+    from .run import run_app  # imports PETSc: only now
+
+    return run_app(run, options(), f"{program}_", want_help=want_help)

@@ -56,7 +56,8 @@ def taoreg_options():
     t.add(i, "reference_labels", "path", "label image of the reference anatomy")
     t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
     t.add(i, "landmarks", "path", "CSV with header x,y,z: points in the moving image (mm) to carry over")
-    t.add(i, "organs", "labels", "labels matched and estimated", default_text="all labels except tissue and fixed",
+    t.add(i, "organs", "labels", "labels matched and estimated (with a mesh: which of the reference surfaces)",
+          default_text="all labels except tissue and fixed (with a mesh: every reference surface)",
           sets=(R, "organs"))
     t.add(i, "margin", "real", "margin of tissue meshed around the organs (mm)", sets=(G, "margin_mm"))
     t.add(i, "mesh_size", "real", "largest tetrahedron (circumradius, mm) of the mesh made from the labels",

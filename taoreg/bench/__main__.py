@@ -1,5 +1,16 @@
-"""python -m taoreg.bench [forward] [-bench_sizes 10000,100000,1000000] [-bench_ranks 1,2]"""
+"""python -m taoreg.bench [forward] [gradient] [registration] [-bench_* options]
+
+Each benchmark prints markdown tables; all of them go to -bench_output (default
+out/bench/bench.md) and each one also to NAME.md beside it, with the command that made it:
+`-bench_output docs/benchmarks/bench.md` regenerates the tables in docs/.
+"""
+import datetime
+import os
+import subprocess
 import sys
+
+TITLES = {"forward": "the forward model", "gradient": "the gradient",
+          "registration": "registration of the demo phantom"}
 
 
 def main():
@@ -23,19 +34,40 @@ def main():
               file=sys.stderr)
         return 2
     text = [f"Machine: {machine()}", ""]
+    folder = os.path.dirname(out) or "."
+    os.makedirs(folder, exist_ok=True)
     for name in names:
-        text.append(suites[name](opts))
-        text.append("")
+        tables = suites[name](opts)
+        text += [tables, ""]
+        write(os.path.join(folder, f"{name}.md"), provenance(name, args[k:]) + tables + "\n")
     report = "\n".join(text)
     print(report)
-    import os
-
-    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out + ".tmp", "w") as fh:
-        fh.write(report)
-    os.replace(out + ".tmp", out)
-    print(f"wrote {out}")
+    write(out, report)
+    print(f"wrote {out} and {', '.join(n + '.md' for n in names)} beside it")
     return 0
+
+
+def provenance(name, options):
+    """The heading of a benchmark's file: what it is, and the command, version and machine that made it."""
+    from .. import __version__
+    from . import machine
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=os.path.dirname(__file__)).stdout.strip()
+    except OSError:
+        rev = ""
+    command = " ".join(["python -m taoreg.bench", name, *options])
+    return (f"# Benchmark: {TITLES[name]}\n\n"
+            f"Made by `{command}` on {datetime.date.today().isoformat()} with taoreg {__version__}"
+            f"{f' ({rev})' if rev else ''}; machine: {machine()}.  Timings on shared machines drift by "
+            f"tens of percent between hours: compare rows of one run.\n\n")
+
+
+def write(path, text):
+    with open(path + ".tmp", "w") as fh:
+        fh.write(text)
+    os.replace(path + ".tmp", path)
 
 
 if __name__ == "__main__":

@@ -118,12 +118,21 @@ def case(h, counts, jacobian_max, solver="default"):
                               n_force_nodes=len(all_nodes), rows=rows)), flush=True)
 
 
+COLUMNS = """"in forward solves" divides an evaluation's time by the time of its objective alone at the
+same x (its forward solve from a zero initial guess and the misfit, with the factor or
+preconditioner already built); "in solves with the initial forces" by one bare KSP solve with
+the initial guess's forces, a smoother right-hand side.  The evaluation, its objective and the
+bare solve are timed in alternation, round by round, for as many rounds as fit in about 10 s
+(3 to 15), and the medians are shown.  A Jacobian-column gradient that would take longer than
+-bench_jacobian_budget is extrapolated from the time of one solve."""
+
+
 def main(opts):
     hs = [float(h) for h in opts.getString("gradient_h", "4").split(",")]
     counts = [int(c) for c in opts.getString("gradient_params", "100,1000,10000").split(",")]
     jmax = float(opts.getString("jacobian_budget", "120"))
     solvers = opts.getString("gradient_solvers", "default").split(",")
-    out = []
+    out = [COLUMNS, ""]
     scaling = []
     for solver in solvers:
         for h in hs:

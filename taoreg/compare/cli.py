@@ -1,15 +1,11 @@
 """python -m taoreg.compare -options_file options/compare.opts: the comparison's command line
 (the comparison itself: taoreg.compare)."""
-import sys
 
 
 def main():
-    from ..app.startup import init_petsc
+    from ..app.startup import tool_main
 
-    want_help = init_petsc(sys.argv, program="compare")  # before anything imports PETSc
-    from ..app.run import run_app
-
-    return run_app(run_compare, compare_options(), "compare_", want_help=want_help)
+    return tool_main("compare", run_compare, compare_options)
 
 
 def compare_options():

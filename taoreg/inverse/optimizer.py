@@ -205,23 +205,6 @@ class Optimizer:
     def _name(self, label):
         return label_name(label, self.names)
 
-    def history_arrays(self):
-        """The history as columns (for result.h5)."""
-        if not self.history:
-            return {}
-        h = self.history
-        out = {k: np.array([e[k] for e in h]) for k in ("cycle", "iteration", "objective", "rms_mm",
-                                                         "gradient_norm", "forward_solves",
-                                                         "adjoint_solves", "time_s")}
-        out["phase"] = np.array([e["phase"] for e in h], dtype="S5")
-        labels = sorted(h[0]["E"])
-        out["E_labels"] = np.array(labels)
-        out["E"] = np.array([[e["E"][l] for l in labels] for e in h])
-        organs = sorted(h[0]["rms_by_organ"])
-        out["organ_labels"] = np.array(organs)
-        out["rms_by_organ_mm"] = np.array([[e["rms_by_organ"][l] for l in organs] for e in h])
-        return out
-
 
 class _Phase:
     """A TAO BLMVM solver over one index set of x, with the scatters between x and its part."""

@@ -1,15 +1,11 @@
 """python -m taoreg.phantom -options_file options/phantom.opts: the phantom generator's command
 line (the case itself: taoreg.phantom.case)."""
-import sys
 
 
 def main():
-    from ..app.startup import init_petsc
+    from ..app.startup import tool_main
 
-    want_help = init_petsc(sys.argv, program="phantom")  # before anything imports PETSc
-    from ..app.run import run_app
-
-    return run_app(run_phantom, phantom_options(), "phantom_", want_help=want_help)
+    return tool_main("phantom", run_phantom, phantom_options)
 
 
 def phantom_options():

@@ -83,3 +83,49 @@ def test_unread_options_are_judged_alike_on_every_rank(db):
     assert e.value.collective
     o["margin"]
     o.check_used()
+
+
+def test_defaults_are_the_settings_defaults(db):
+    """One source of defaults: with no option given, the settings read from the options are
+    the library's own defaults (the drift this replaced: rms_tol 1e-3 as an option, 0 in the
+    optimizer)."""
+    from taoreg.fem.forward import ModelSettings
+    from taoreg.inverse.optimizer import OptimizerSettings
+    from taoreg.inverse.settings import RegistrationSettings
+    from taoreg.mesh.labels import MeshingSettings
+
+    o = AppOptions(OPTIONS, PREFIX, db)
+    assert o.settings(RegistrationSettings) == RegistrationSettings()
+    assert o.settings(MeshingSettings) == MeshingSettings()
+    assert o.settings(ModelSettings) == ModelSettings()
+    assert OPTIONS["rms_tol"].default == OptimizerSettings().rms_tol == 1e-3
+    assert OPTIONS["mesh_size"].default == MeshingSettings().size_mm
+    db.setValue("taoreg_alternate_cycles", "7")
+    db.setValue("taoreg_fixed_labels", "5")
+    db.setValue("taoreg_mesh_size", "3")
+    s = o.settings(RegistrationSettings)
+    assert s.optimizer.alternate_cycles == 7 and s.model.fixed_labels == (5,)
+    assert o.settings(MeshingSettings).size_mm == 3.0
+
+
+def test_parameter_names_are_shown_as_options():
+    from taoreg.errors import InputError as Error
+
+    o = AppOptions(OPTIONS, PREFIX, PETSc.Options())
+    assert o.render("`size_mm` must be a positive number") == "-taoreg_mesh_size must be a positive number"
+    assert o.render("`E0`: -1 for label 2") == "-taoreg_E0: -1 for label 2"
+    assert o.render("`reference_surfaces` has no surface") == "-taoreg_reference_surfaces has no surface"
+    assert o.render("`not_an_option` here") == "not_an_option here"
+    e = Error("`margin_mm` must be a non-negative number", collective=True)
+    assert str(e) == "margin_mm must be a non-negative number"
+    assert o.render(e.marked) == "-taoreg_margin must be a non-negative number"
+
+
+def test_errors_keep_their_marks_across_ranks():
+    """on_root sends rank 0's error to the others: it arrives with its parameter marks."""
+    import pickle
+
+    from taoreg.errors import InputError as Error
+
+    e = pickle.loads(pickle.dumps(Error("`E0`: -1 for label 2", collective=True)))
+    assert e.marked == "`E0`: -1 for label 2" and str(e) == "E0: -1 for label 2" and e.collective

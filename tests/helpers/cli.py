@@ -5,11 +5,17 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MPI_AS_ROOT = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+# OpenMPI settings a child keeps; the rest of OMPI_* and PMIX_* is the MPI job of this process
+# (a pytest worker started by a process that had initialized MPI inherits it), which would
+# make a child's mpirun take itself for a nested launch and fail
+KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "OMPI_MCA_btl_vader_single_copy_mechanism")
 
 
 def env(**extra):
-    """The environment of a child process: the checkout first on the path, mpirun allowed as root."""
-    e = dict(os.environ, **MPI_AS_ROOT)
+    """The environment of a child process: the checkout first on the path, mpirun allowed as
+    root, no MPI job of this process."""
+    e = {k: v for k, v in os.environ.items() if k in KEEP or not k.startswith(("OMPI_", "PMIX_"))}
+    e.update(MPI_AS_ROOT)
     e["PYTHONPATH"] = ROOT + os.pathsep + e.get("PYTHONPATH", "")
     e.update(extra)
     return e

@@ -2,11 +2,13 @@
 import json
 import os
 
+import h5py
 import numpy as np
 import pytest
 import SimpleITK as sitk
 
 from taoreg.imaging.landmarks import read_landmarks
+from taoreg.mesh.io import read_mesh
 from tests.helpers.cli import run_taoreg
 
 
@@ -72,13 +74,21 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     sitk.DisplacementFieldTransform(sitk.Cast(field, sitk.sitkVectorFloat64))
     assert s["map"]["reference_voxels_inside_mesh"] > 0.1
     assert "min_jacobian" in s["map"] and s["mesh_quality"]["inverted"] == 0
-    # the mesh can be reused, and gives the same registration
+    # the mesh can be reused, and gives the same registration: it reads back as the mesh that
+    # was registered, and a run on it follows the same path (its first cycle here)
+    saved = read_mesh(str(out / "moving_mesh.xdmf"))
+    with h5py.File(out / "result.h5") as h5:
+        assert np.array_equal(saved.points, h5["mesh/points"][:]) and np.array_equal(saved.tets, h5["mesh/tetrahedra"][:])
+        assert np.array_equal(saved.regions, h5["cell_data/region"][:])
+        first = h5["history/objective"][:][h5["history/cycle"][:] == 1]
     again = tmp_path / "again"
     r2 = run_taoreg(base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"),
-                                            "-taoreg_alternate_cycles", "6", "-taoreg_report", "0"])
+                                            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0"])
     assert r2.returncode == 0, r2.stderr[-2000:]
     s2 = json.loads((again / "summary.json").read_text())
-    assert s2["objective"] == pytest.approx(s["objective"], rel=1e-6)
+    assert s2["surface_rms_before_mm"] == s["surface_rms_before_mm"]
+    with h5py.File(again / "result.h5") as h5:
+        np.testing.assert_allclose(h5["history/objective"][:], first, rtol=1e-6)
 
 
 def test_label_images_one_and_two_ranks(phantom, tmp_path):

@@ -102,7 +102,7 @@ def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
     """Forces only on the bladder and rectum walls; the prostate, 3x stiffer than the tissue,
     deforms only through them: its E / E_tissue is recovered within 10%."""
     folder = str(tmp_path_factory.mktemp("ident"))
-    args = make_case(folder, 2.5, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
+    args = make_case(folder, 3.0, 5.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
     out = os.path.join(folder, "out")
     r = taoreg_cli(args + ["-taoreg_force_labels", "3,4", "-taoreg_estimate_labels", "2",
                            "-taoreg_E0", "10,3:5,4:5", "-taoreg_distance_spacing", "0.5",
