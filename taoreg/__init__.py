@@ -82,18 +82,20 @@ def register(moving, reference, settings=None, **kwargs):
     Collective: the inputs are read on rank 0.
     """
     from .mesh.tetmesh import TetMesh
+    from .parallel import on_root, world
 
-    is_mesh = isinstance(moving, TetMesh) or (isinstance(moving, (str, os.PathLike))
-                                              and os.fspath(moving).lower().endswith(MESH_FILES))
+    comm = kwargs.get("comm") or world()
+    # rank 0 holds the inputs (the other ranks may pass None): it chooses the route for all
+    is_mesh = comm.bcast(isinstance(moving, TetMesh) or (isinstance(moving, (str, os.PathLike))
+                                                         and os.fspath(moving).lower().endswith(MESH_FILES))
+                         if comm.rank == 0 else None, root=0)
     if is_mesh:
         from .inverse.register import register_mesh
         from .inverse.surfaces import surface_input
         from .mesh.io import read_mesh
-        from .parallel import on_root, world
 
-        comm = kwargs.get("comm") or world()
-        mesh = moving if isinstance(moving, TetMesh) else on_root(comm, read_mesh, os.fspath(moving),
-                                                                    kwargs.pop("region_key", "auto"))
+        key = {"region_key": kwargs.pop("region_key")} if "region_key" in kwargs else {}
+        mesh = on_root(comm, lambda: moving if isinstance(moving, TetMesh) else read_mesh(os.fspath(moving), **key))
         surfaces = on_root(comm, lambda: {int(l): surface_input(s) for l, s in reference.items()})
         return register_mesh(mesh, surfaces, settings, **kwargs)
     from .imaging.pipeline import register_images

@@ -8,8 +8,8 @@ command line first (startup.init_petsc)."""
 
 def main(want_help=False):
     """taoreg's command line; returns the exit status."""
-    from .modes import dispatch
+    from .modes import SOLVER_HINT, dispatch
     from .run import run_app
     from .table import OPTIONS, PREFIX
 
-    return run_app(dispatch, OPTIONS, PREFIX, want_help=want_help)
+    return run_app(dispatch, OPTIONS, PREFIX, want_help=want_help, solver_hint=SOLVER_HINT)

@@ -38,8 +38,8 @@ def progress(comm, opts):
     return lambda text: print0(comm, opts.render(text))
 
 
-def moving_mesh(comm, opts):
-    """Read the moving mesh on rank 0 (every rank gets the same error if it is bad)."""
+def moving_mesh(opts):
+    """The moving mesh's file and region key (the mode reads it on rank 0)."""
     if opts["moving_mesh"] is None:
         raise InputError("no moving anatomy: set -taoreg_moving_labels FILE (a label image) or "
                          "-taoreg_moving_mesh FILE (.msh, .vtu, .xdmf)", collective=True)
@@ -53,9 +53,35 @@ def print_notes(comm, mesh):
             print(f"taoreg: {mesh.source}: {note}", flush=True)
 
 
+def check_output(comm, folder):
+    """Refuse, before any work, an output folder that is a file or cannot be made (rank 0
+    checks; nothing is made here, so that a run refused early leaves nothing behind)."""
+    def check():
+        path = os.path.abspath(folder)
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise InputError(f"-taoreg_output {folder} is a file, not a folder")
+        parent = path
+        while not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
+            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent} is "
+                             f"{'not a folder' if not os.path.isdir(parent) else 'not writable'})")
+
+    on_root(comm, check)
+
+
+def stop_render(opts, res):
+    """How the results show the stop reason: with the options, and after a solver failure
+    with what to try."""
+    if not res.solver_failure:
+        return opts.render
+    return lambda text: f"{opts.render(text)} ({SOLVER_HINT})"
+
+
 def run_forward(comm, opts):
     """Forward simulation: given E and loads, solve K u = F and write the displacement."""
-    path, key = moving_mesh(comm, opts)
+    t0 = time.perf_counter()
+    path, key = moving_mesh(opts)
     settings = opts.settings(ModelSettings)
     pressure, nodal = opts["pressure"], opts["nodal_forces"]
     folder, names, quiet = opts["output"], opts["label_names"], opts["quiet"]
@@ -63,6 +89,7 @@ def run_forward(comm, opts):
     if not pressure and nodal is None:
         raise InputError("nothing to simulate: give -taoreg_pressure LABEL:kPa or -taoreg_nodal_forces FILE",
                          collective=True)
+    check_output(comm, folder)
     mesh = on_root(comm, read_mesh, path, key)
 
     def loads():
@@ -72,10 +99,9 @@ def run_forward(comm, opts):
         return f
 
     forces = on_root(comm, loads)
-    try:
-        sim = simulate(mesh, forces, settings, comm=comm)
-    except SolverError as exc:
-        raise SolverError(f"{exc.marked} ({SOLVER_HINT})", collective=exc.collective) from None
+    t = time.perf_counter()
+    sim = simulate(mesh, forces, settings, comm=comm)
+    sim.setup_s += t - t0  # with reading the mesh and the loads
     if not quiet and comm.rank == 0:
         print_notes(comm, mesh)
         regions = ", ".join(label_text(l, names) for l in sim.E)
@@ -103,7 +129,7 @@ def run_mesh_registration(comm, opts):
     from ..inverse.register import register_mesh
     from ..inverse.surfaces import read_surface
 
-    path, key = moving_mesh(comm, opts)
+    path, key = moving_mesh(opts)
     files = opts["reference_surfaces"]
     if not files:
         raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
@@ -111,13 +137,14 @@ def run_mesh_registration(comm, opts):
     settings, folder, save, resume = registration_inputs(comm, opts)
     log = progress(comm, opts)
     opts.check_used()
+    check_output(comm, folder)
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
         print_notes(comm, mesh)
     res = register_mesh(mesh, reference, settings, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
-    res.write(folder, render=opts.render)
+    res.write(folder, render=stop_render(opts, res))
     log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf and summary.json "
         f"in {time.perf_counter() - res.started:.1f} s")
     return res
@@ -133,16 +160,17 @@ def run_image_registration(comm, opts):
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
     surfaces, report = opts["reference_surfaces"], opts["report"]
-    key = opts["region_key"] if mesh is not None else "auto"
+    key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
+    check_output(comm, folder)
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
-    res.write(folder, report=report, render=opts.render)
+    res.write(folder, report=report, render=stop_render(opts, res))
     log(f"taoreg: wrote {folder}/: displacement.nii.gz, warped_labels.nii.gz"
         f"{', warped_image.nii.gz' if moving_image is not None else ''}"
         f"{', landmarks.csv' if landmarks is not None else ''}, result.h5, result.xdmf, "

@@ -6,27 +6,32 @@ import traceback
 
 from petsc4py import PETSc
 
-from ..errors import TaoregError
+from ..errors import SolverError, TaoregError
 from ..parallel import print0, world
 from .options import AppOptions, help_table
 
 
-def run_app(fn, table, prefix, want_help=False):
+def run_app(fn, table, prefix, want_help=False, solver_hint=None):
     """Run fn(comm, opts) with the errors a user should see turned into one clear line.
 
+    solver_hint: what to try when the elasticity solver fails, added to its errors.
     Returns the exit status: 0, or the error's (2 bad input, 3 solver trouble, 1 a bug)."""
     comm = world()
     opts = AppOptions(table, prefix)
+    debug = False
     try:
         opts.check_known()
+        debug = "debug" in table and opts["debug"]  # read: an option given is an option used
         if want_help:
             return print_help(comm, opts)
         return fn(comm, opts) or 0
     except TaoregError as exc:
-        if opts.db.hasName(prefix + "debug"):
+        if debug:
             traceback.print_exc()
         program = prefix.rstrip("_")
         message = opts.render(exc.marked)
+        if isinstance(exc, SolverError) and solver_hint:
+            message += f" ({solver_hint})"
         if exc.collective or comm.size == 1:
             # every rank raises the same error: rank 0 says it once, all exit
             print0(comm, f"{program}: error: {message}", file=sys.stderr)

@@ -105,12 +105,24 @@ class ElasticSolver:
         self.iterations += its
         reason = self.ksp.getConvergedReason()
         if reason < 0:
-            name = reason_name(PETSc.KSP.ConvergedReason, reason)
+            name = reason_name(PETSc.KSP.ConvergedReason, reason) + self._factor_failure()
             raise SolverError(
                 f"the elasticity solve ({what}) diverged: {name} after {its} iterations; "
                 f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
                 f"-{self.prefix}ksp_max_it", collective=True)  # PETSc's converged reason is the same on every rank
         return its
+
+    def _factor_failure(self):
+        """What MUMPS said when a factorization failed (its INFOG(1) and INFOG(2), the same
+        on every rank; see the MUMPS manual), '' otherwise."""
+        pc = self.ksp.getPC()
+        try:
+            if pc.getType() in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU) and pc.getFactorSolverType() == "mumps":
+                F = pc.getFactorMatrix()
+                return f" (MUMPS INFOG(1) = {F.getMumpsInfog(1)}, INFOG(2) = {F.getMumpsInfog(2)})"
+        except PETSc.Error:
+            pass
+        return ""
 
     def lag(self, on, max_its=None):
         """Keep the current preconditioner or factorization while K changes (through an E

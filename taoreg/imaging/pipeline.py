@@ -25,7 +25,7 @@ from ..mesh.io import read_mesh
 from ..mesh.labels import MeshingSettings, mesh_from_labels
 from ..mesh.quality import quality
 from ..mesh.tetmesh import TetMesh
-from ..parallel import on_root, print0, world
+from ..parallel import bcast_on_root, on_root, print0, world
 from . import fields as maps
 from . import grid, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
@@ -46,10 +46,11 @@ class Inputs:
     organs: list
     tissue: int
     made_mesh: bool
+    quality: dict
 
 
 def register_images(moving_labels, reference_labels, settings=None, *, meshing=None, moving_image=None,
-                    landmarks=None, moving_mesh=None, reference_surfaces=None, region_key="auto", comm=None,
+                    landmarks=None, moving_mesh=None, reference_surfaces=None, region_key=None, comm=None,
                     log=None, on_phase_end=None, resume=None, **changes):
     """Register the moving label image to the reference one (each a file name or a SimpleITK
     image, on rank 0).
@@ -57,8 +58,8 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     settings: RegistrationSettings; meshing: MeshingSettings; `changes` set fields of either
     by name (e.g. fixed_labels=(5,), size_mm=3.0).  moving_image: intensities to warp;
     landmarks: points of the moving image (a CSV file with columns x, y, z, or a (k, 3)
-    array, mm); moving_mesh: a tetrahedral mesh (TetMesh or file, with region_key) to use
-    instead of meshing the moving labels; reference_surfaces: {label: Surface or file} to
+    array, mm); moving_mesh: a tetrahedral mesh (TetMesh or file; region_key as for read_mesh)
+    to use instead of meshing the moving labels; reference_surfaces: {label: Surface or file} to
     use instead of the surfaces of the reference labels.  log, on_phase_end, resume: as for
     register_mesh.  Returns an ImageRegistration.
     """
@@ -70,7 +71,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     inputs = on_root(comm, read_inputs, moving_labels, reference_labels, settings, meshing, moving_image,
                      landmarks, moving_mesh, reference_surfaces, region_key)
-    organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, quality(inputs.mesh), inputs.made_mesh)
+    organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, inputs.quality, inputs.made_mesh)
                                          if comm.rank == 0 else None, root=0)
     log(f"taoreg: {'meshed the moving labels' if made else 'read the moving mesh'}: "
         f"{q['tetrahedra']} tetrahedra, {q['nodes']} nodes, min dihedral angle {q['min_dihedral_deg']:.1f} deg, "
@@ -85,7 +86,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
                                label_names=settings.label_names, **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
-    summary.update(comm.bcast(image_summary(result, where, q) if comm.rank == 0 else None, root=0))
+    summary.update(bcast_on_root(comm, image_summary, result, where, q))
     log_outcome(log, summary, settings.label_names)
     return result
 
@@ -114,7 +115,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     elif isinstance(moving_mesh, TetMesh):
         mesh = moving_mesh
     else:
-        mesh = read_mesh(moving_mesh, region_key)
+        mesh = read_mesh(moving_mesh) if region_key is None else read_mesh(moving_mesh, region_key)
     if reference_surfaces:
         reference = {int(l): surface_input(s) for l, s in reference_surfaces.items()}
     else:
@@ -123,7 +124,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
     return Inputs(ml_img, rl_img, image, points, rows, mesh, {l: reference[l] for l in organs}, organs, tissue,
-                  moving_mesh is None)
+                  moving_mesh is None, quality(mesh))
 
 
 def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):

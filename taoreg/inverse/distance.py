@@ -260,7 +260,7 @@ class DistanceMap:
         return -(phi / norm)[:, None] * (g / norm[:, None])
 
 
-def distance_map(vertices, triangles, spacing=1.0, margin=10.0):
+def distance_map(vertices, triangles, spacing, margin):
     """The signed distance map of a closed surface on a grid covering it plus a margin (mm)."""
     h = np.broadcast_to(np.asarray(spacing, dtype=float), (3,)).copy()
     vertices = np.asarray(vertices, dtype=np.float64)

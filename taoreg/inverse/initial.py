@@ -13,6 +13,9 @@ import numpy as np
 
 from .surfaces import organ_faces, vertex_adjacency
 
+# The initial forces: the reactions to the smoothed closest-point displacements, or zero.
+INITS = ("distance", "zero")
+
 
 def closest_point_field(mesh, organ_nodes, maps, smoothing):
     """(n, 3) vectors to the closest reference points at the organs' surface nodes (zero elsewhere),

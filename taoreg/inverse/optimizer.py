@@ -163,7 +163,8 @@ class Optimizer:
         try:
             ph.solve(x)
         except SolverError as exc:
-            raise SolverError(f"{exc} (during the {name} phase, cycle {cycle})") from None
+            raise SolverError(f"{exc.marked} (during the {name} phase, cycle {cycle})",
+                              collective=exc.collective) from None
         finally:
             solver.lag(False)
         reason = reason_name(PETSc.TAO.Reason, ph.tao.getConvergedReason())

@@ -13,6 +13,9 @@ The seed's route (Eqs. 7-8), one solve per parameter, is kept for checking and b
 """
 import numpy as np
 
+# How the gradient is computed: one adjoint solve, or one solve per parameter (the seed's).
+GRADIENTS = ("adjoint", "jacobian")
+
 
 class RegistrationProblem:
     """Phi(x) and its gradient for the optimizer: the forward model, the surface misfit and the
@@ -21,7 +24,8 @@ class RegistrationProblem:
     u, f, lam, dphi are the work Vecs of the last evaluation (state, forces, adjoint, dPhi/du).
     """
 
-    def __init__(self, forward, misfit, params, force_penalty=0.0, gradient="adjoint", energy_penalty=0.0):
+    def __init__(self, forward, misfit, params, force_penalty=0.0, gradient=GRADIENTS[0], energy_penalty=0.0):
+        """force_penalty alpha and energy_penalty beta of Phi (0: none); gradient: one of GRADIENTS."""
         self.forward = forward
         self.misfit = misfit
         self.params = params

@@ -161,7 +161,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     log_start(log, comm, s, settings.label_names)
     t = time.perf_counter()
     x = s.x0
-    start = resumed(comm, s, mesh, x, resume, log)
+    start = resumed(comm, s, x, resume, log)
     opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
                     resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective))
     if on_phase_end is not None:
@@ -199,7 +199,7 @@ def log_start(log, comm, s, names):
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()))
 
 
-def resumed(comm, s, mesh, x, resume, log):
+def resumed(comm, s, x, resume, log):
     """Collective: put a saved state (rank 0) into x; returns it on every rank (None: a fresh run)."""
     if comm.bcast(resume is not None if comm.rank == 0 else None, root=0) is False:
         return None

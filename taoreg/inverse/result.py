@@ -52,7 +52,8 @@ class Registration:
 
     def write(self, folder, render=plain):
         """Write result.h5, result.xdmf (ParaView) and summary.json into folder (created if
-        missing), all under temporary names and renamed together at the end.
+        missing), all under temporary names and renamed together at the end; returns the
+        names written.
 
         Collective: rank 0 writes; an error there (a full disk, a folder that cannot be
         made) is raised on every rank.  render(text): how the parameter names in the stop
@@ -64,11 +65,12 @@ class Registration:
         with output.Staging(folder) as st:
             self.write_into(st, render)
             self.write_summary(st, render, t)
-        return os.path.join(folder, "summary.json")
+            written = sorted(os.listdir(st.tmp))
+        return written
 
     def write_into(self, staging, render=plain):
         """result.h5 and result.xdmf into a staging folder (rank 0)."""
-        labels = np.array(sorted(self.E))
+        labels = np.array(sorted(self.E), dtype=self.mesh.regions.dtype)
         output.write_result(
             staging.path("result.h5"), staging.path("result.xdmf"), self.mesh.points, self.mesh.tets,
             point_data={"displacement": self.displacement, "force": self.forces},

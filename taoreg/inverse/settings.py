@@ -1,7 +1,7 @@
 """The settings of a registration, in one frozen dataclass with its defaults.
 
 These dataclasses are the one source of taoreg's defaults: the command line's option table
-(taoreg.app.options) takes each option's default from the field it sets.  A field of a
+(taoreg.app.table) takes each option's default from the field it sets.  A field of a
 nested settings object is set by name through replace():
 
     RegistrationSettings().replace(fixed_labels=(5,), alternate_cycles=10, energy_penalty=0.1)
@@ -13,11 +13,10 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from ..errors import InputError
 from ..fem.forward import ModelSettings
+from .initial import INITS
 from .optimizer import OptimizerSettings
-
-WEIGHTS = ("unit", "area")
-INITS = ("distance", "zero")
-GRADIENTS = ("adjoint", "jacobian")
+from .problem import GRADIENTS
+from .surfaces import WEIGHTS
 
 
 @dataclass(frozen=True)
@@ -75,8 +74,8 @@ class RegistrationSettings:
             raise InputError("`force_penalty`, `energy_penalty`, `force_scale` and `init_smoothing` must be >= 0",
                              collective=True)
         if self.tissue_label is not None and self.tissue_label < 0:
-            raise InputError(f"`tissue_label` must be a label (>= 0), or None for the largest region "
-                             f"(got {self.tissue_label})", collective=True)
+            raise InputError(f"`tissue_label` must be a label (>= 0), got {self.tissue_label}; without it the "
+                             f"tissue is the largest region that is neither an organ nor fixed", collective=True)
         for name in ("organs", "estimate_labels", "force_labels"):
             value = getattr(self, name)
             if value is not None:

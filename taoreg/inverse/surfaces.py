@@ -14,6 +14,10 @@ from ..errors import InputError
 from ..mesh.tetmesh import boundary_faces, face_area_normals
 
 
+# How a surface node is weighted in the misfit: 1 (the seed), or its share of the organ's area.
+WEIGHTS = ("unit", "area")
+
+
 @dataclass
 class Surface:
     """A closed triangle surface in mm (a reference organ surface)."""
@@ -42,7 +46,7 @@ def organ_faces(mesh, label):
     return faces[inner == label]
 
 
-def organ_surface_nodes(mesh, label, weights="unit"):
+def organ_surface_nodes(mesh, label, weights=WEIGHTS[0]):
     """Surface nodes of an organ (indices into mesh.points) and their weights.
 
     weights: 'unit' (w_v = 1, the seed's choice) or 'area' (the node's share of the organ's

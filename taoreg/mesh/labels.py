@@ -66,8 +66,8 @@ class MeshingSettings:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         set_("margin_mm", _number(self.margin_mm, "margin_mm", positive=False))
         set_("size_mm", _number(self.size_mm, "size_mm"))
-        if self.facet_distance_mm is not None and self.facet_distance_mm != 0:
-            set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm"))
+        if self.facet_distance_mm is not None:  # 0 (or None): from the voxel spacing
+            set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm", positive=False) or None)
         set_("min_facet_angle", _number(self.min_facet_angle, "min_facet_angle"))
         set_("max_radius_edge_ratio", _number(self.max_radius_edge_ratio, "max_radius_edge_ratio"))
         set_("exude_bound", _number(self.exude_bound, "exude_bound", positive=False))

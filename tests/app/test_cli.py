@@ -120,3 +120,20 @@ def test_simulation_modules_do_not_load_simpleitk():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def test_unusable_output_folder_is_refused_before_any_work(tmp_path, taoreg_cli):
+    taken = tmp_path / "taken"
+    taken.write_text("a file, not a folder")
+    for out, message in ((taken, "is a file, not a folder"), (taken / "sub", "cannot make or write into it")):
+        r = taoreg_cli(BASE + ["-taoreg_output", str(out)])
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "-taoreg_output" in lines[0] and message in lines[0], r.stderr
+    assert taken.read_text() == "a file, not a folder"
+
+
+def test_debug_shows_the_traceback(tmp_path, taoreg_cli):
+    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-taoreg_E0", "10,2:-1", "-taoreg_debug"])
+    assert r.returncode == 2
+    assert "Traceback" in r.stderr and r.stderr.strip().splitlines()[-1].startswith("taoreg: error: -taoreg_E0")

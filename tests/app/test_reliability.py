@@ -79,6 +79,7 @@ def test_diverged_solve_keeps_the_best_result(case, tmp_path):
     assert "stopped early, keeping the best parameters" in r.stdout and "DIVERGED" in r.stdout
     s = summary(out)
     assert s["converged"] is False and s["solver_failure"] is True
+    assert "DIVERGED" in s["stop_reason"] and "options/direct.opts" in s["stop_reason"]  # what to try
     for organ, rms in s["surface_rms_mm"].items():
         assert rms < s["surface_rms_before_mm"][organ]  # the progress made before the failure is kept
     with h5py.File(out / "result.h5") as h5:

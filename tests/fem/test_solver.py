@@ -129,3 +129,19 @@ def test_a_chosen_galerkin_product_is_kept(comm):
         assert db.getString("matptap_via") == "scalable"
     finally:
         db.delValue("matptap_via")
+
+
+def test_a_failed_factorization_says_what_mumps_said(comm, petsc_options):
+    from taoreg.errors import SolverError
+    from tests.helpers.meshes import box_mesh
+
+    # MUMPS's working memory capped at 1 MB per process: the factorization fails
+    petsc_options(elast_pc_factor_mat_solver_type="mumps", elast_mat_mumps_icntl_23="1")
+    m = model(comm, on_rank0(comm, box_mesh, (10, 10, 10)), fixed=lambda ms: ms.points[:, 2] < 1e-9)
+    m.set_E([1.0])
+    f, u = m.vec(), m.vec()
+    f.set(1.0)
+    with pytest.raises(SolverError, match=r"DIVERGED_PCSETUP_FAILED \(MUMPS INFOG\(1\) = -\d+, INFOG\(2\) = \d+\)") as e:
+        m.solve(f, u)
+    assert e.value.collective
+    m.destroy()
