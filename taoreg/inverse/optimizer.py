@@ -211,23 +211,32 @@ class _Phase:
     """A TAO BLMVM solver over one index set of x, with the scatters between x and its part."""
 
     def __init__(self, opt, x, iset, name, max_it, joint):
-        comm = PETSc.COMM_WORLD
         self.opt, self.name, self.cycle = opt, name, 0
-        problem = opt.problem
+        self.x = x
+        self._part(x, iset)
+        self.tao = self._tao(max_it, joint)
+
+    def _part(self, x, iset):
+        """The phase's part of x (xp), its bounds, and the scatter between x and it (None:
+        the phase optimizes all of x)."""
         self.G = x.duplicate()
-        lb, ub = opt.params.bounds()
+        lb, ub = self.opt.params.bounds()
         if iset is None:
             self.xp, self.scatter = x.duplicate(), None
             self.lb, self.ub = lb, ub
         else:
-            self.xp = PETSc.Vec().createMPI((iset.getLocalSize(), PETSc.DECIDE), comm=comm)
+            self.xp = PETSc.Vec().createMPI((iset.getLocalSize(), PETSc.DECIDE), comm=PETSc.COMM_WORLD)
             self.scatter = PETSc.Scatter().create(x, iset, self.xp, None)
             self.lb, self.ub = self.xp.duplicate(), self.xp.duplicate()
             self._forward(lb, self.lb)
             self._forward(ub, self.ub)
             lb.destroy()
             ub.destroy()
-        self.x = x
+
+    def _tao(self, max_it, joint):
+        """TAO BLMVM over the part: its objective and gradient, monitor, bounds, the
+        Gauss-Newton H0 of an E phase, and the phase's tolerances before -tao_* options."""
+        opt, problem = self.opt, self.opt.problem
 
         def objgrad(tao, xs, g):
             if self.scatter is None:
@@ -244,10 +253,10 @@ class _Phase:
             self._to_x(tao.getSolution())
             opt._record(self.x, self.name, self.cycle, its, gnorm)
 
-        tao = PETSc.TAO().create(comm=comm)
+        tao = PETSc.TAO().create(comm=PETSc.COMM_WORLD)
         tao.setType(PETSc.TAO.Type.BLMVM)
         self.H0 = None
-        if name == "E" and opt.settings.E_gauss_newton:  # set before the first solve: TAO's set-up reads it
+        if self.name == "E" and opt.settings.E_gauss_newton:  # set before the first solve: TAO's set-up reads it
             self.H0 = _SmallMatrix(self.xp)
             tao.setLMVMH0(self.H0.mat)
         tao.setObjectiveGradient(objgrad, self.xp.duplicate())
@@ -265,7 +274,7 @@ class _Phase:
             tao.setFromOptions()
         if not joint:
             tao.setMaximumIterations(max_it)
-        self.tao = tao
+        return tao
 
     def _forward(self, full, part):
         self.scatter.scatter(full, part, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)

@@ -13,7 +13,6 @@ from scipy import sparse
 from ..errors import InputError
 from ..mesh.tetmesh import boundary_faces, face_area_normals
 
-
 # How a surface node is weighted in the misfit: 1 (the seed), or its share of the organ's area.
 WEIGHTS = ("unit", "area")
 
