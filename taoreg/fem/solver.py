@@ -25,6 +25,8 @@ LAG_MAX_ITS = 15
 # grows as N^(4/3) and needs several times the memory of GAMG (README, Performance).
 DIRECT_MAX_TETS = 300000
 
+MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14), see _mumps_workspace
+
 
 def reason_name(kind, value):
     """The name of a PETSc enumeration value, e.g. reason_name(PETSc.KSP.ConvergedReason, -3)
@@ -75,6 +77,7 @@ class ElasticSolver:
         ksp.setFromOptions()
         if ksp.getType() == PETSc.KSP.Type.PREONLY:
             ksp.setInitialGuessNonzero(False)  # PETSc refuses a guess for a direct solve
+        _mumps_workspace(ksp.getPC(), prefix)
         self.ksp = ksp
         self._lagging = None
         self._built_for = None  # the coefficients (E) the current preconditioner was built for
@@ -176,6 +179,22 @@ class ElasticSolver:
     def destroy(self):
         self.ksp.destroy()
         self.nullspace.destroy()
+
+
+def _mumps_workspace(pc, prefix):
+    """Give a MUMPS factorization more working space than its analysis estimates, unless
+    -{prefix}mat_mumps_icntl_14 says otherwise.
+
+    In parallel, the symmetric indefinite pivoting delays pivots that the analysis did not
+    foresee, and MUMPS's default 20% extra (ICNTL(14)) was seen to run out on 2 ranks
+    (INFOG(1) = -9) on meshes of a few thousand nodes; 100% costs memory only in the
+    factor's work array."""
+    if pc.getType() not in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU) or pc.getFactorSolverType() != "mumps":
+        return
+    if PETSc.Options().hasName(f"-{prefix}mat_mumps_icntl_14"):
+        return
+    pc.setFactorSetUpSolverType()
+    pc.getFactorMatrix().setMumpsIcntl(14, MUMPS_WORKSPACE_PERCENT)
 
 
 def _memory_lean_galerkin_products():
