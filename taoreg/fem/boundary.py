@@ -46,11 +46,15 @@ def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
     return fixed
 
 
-def pressure_forces(mesh, pressure, against=None):
+def pressure_forces(mesh, pressure, against=None, profile=None):
     """Nodal forces (n, 3) of a pressure (kPa) on the boundary of each given region, pointing out of it.
 
-    Each boundary face carries p * area along its outer normal, a third on each of its nodes.
-    against: if given, only the faces between the region and these regions (-1: the outside).
+    The consistent loads of a pressure p(x) n on each face: f_i = n_T A_T (2 p_i + p_j + p_k) / 12
+    at its nodes (the integral of p n phi_i over the face, exact for p linear on it), so a
+    constant pressure puts p A / 3 on each node.  against: if given, only the faces between
+    the region and these regions (-1: the outside).  profile(label, points) -> (k,): the
+    pressure's variation over the region's wall, a factor of its value at the given node
+    positions (default: uniform).
     """
     forces = np.zeros_like(mesh.points)
     if not pressure:
@@ -66,9 +70,25 @@ def pressure_forces(mesh, pressure, against=None):
         sel = inner == label
         if not sel.any():
             raise InputError(f"`pressure`: region {label} is not in the mesh {mesh.source}")
-        for k in range(3):
-            np.add.at(forces, faces[sel, k], p * an[sel] / 3.0)
+        f = faces[sel]
+        if profile is None:
+            for k in range(3):
+                np.add.at(forces, f[:, k], p * an[sel] / 3.0)
+            continue
+        w = np.asarray(profile(label, mesh.points[f.ravel()]), dtype=np.float64).reshape(-1, 3)
+        forces += p * face_loads(len(forces), f, an[sel], w)
     return forces
+
+
+def face_loads(n, faces, area_normals, w):
+    """Consistent nodal loads (n, 3) of a pressure given by its values w (k, 3) at the nodes
+    of each face: f_i = n_T A_T (2 w_i + w_j + w_k) / 12, the integral of p n phi_i over the
+    face, exact for p linear on it.  area_normals: A_T n_T of each face (k, 3)."""
+    out = np.zeros((n, 3))
+    for k in range(3):
+        share = (w.sum(axis=1) + w[:, k]) / 12.0  # (2 w_k + w_others) / 12
+        np.add.at(out, faces[:, k], share[:, None] * area_normals)
+    return out
 
 
 def read_nodal_forces(path, mesh):
