@@ -2,60 +2,125 @@
 CT-like images, the landmarks (calcifications in the prostate) with their true positions, the
 true displacement field (ITK convention, reference -> moving) and truth.json.
 
-The reference is our forward model on a fine mesh (another mesh than any registration
-uses), with pressure on the bladder and rectum walls and the given stiffnesses.
+The reference is our forward model on a fine gmsh mesh (another mesh than any registration
+uses): pressure on the bladder and rectum walls where they face the tissue, the prostate
+passive, the bone fixed and the body's outer surface free, with the given stiffnesses.  The
+prostate moves by 3-7 mm and turns a little; the tissue's texture moves with it.
+
+Variants make the case hard in the ways real images are (Variant, VARIANTS): a prostate of
+two stiffnesses, another Poisson ratio in the tissue than in the organs, a load on part of
+the rectal wall only (a balloon's: a segment of the rectum, off-centre of the prostate),
+label maps whose contours are perturbed independently on both images.
 """
 import json
 import os
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import output
 from ..errors import InputError
-from . import BONE, NAMES, Geometry, pelvis_mesh, simulate
+from . import (
+    BONE,
+    CENTRAL,
+    NAMES,
+    PROSTATE,
+    RECTUM,
+    TISSUE,
+    Geometry,
+    pelvis_mesh,
+    simulate,
+)
 
 # The truth's Young's moduli (kPa) and wall pressures (kPa) of the nominal case (seed 0).
-TRUE_E = {None: 10.0, 2: 30.0, 3: 5.0, 4: 5.0, 5: 1e3}
-PRESSURE = {3: 20.0, 4: 15.0}
+TRUE_E = {None: 5.0, 2: 15.0, 3: 3.0, 4: 3.0, 5: 1e3}
+PRESSURE = {3: 10.0, 4: 10.0}
 
 
-def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0, E=None, poisson=0.45,
-                 pressure=None, n_landmarks=4, noise=8.0, log=print):
+@dataclass(frozen=True)
+class Variant:
+    """How a phantom case departs from the model a registration fits.
+
+    central_zone: size of the prostate's central zone relative to the prostate, and
+    central_ratio its E over the rest of the prostate's (a prostate of two stiffnesses);
+    poisson: the truth's Poisson ratios (a labelmap); rectal_segment: the part (z0, z1) of
+    the rectum the rectal pressure acts on, in mm along its axis from the prostate's centre,
+    with smooth ends (None: all of it), and rectal_scale a factor of the rectal pressure;
+    contour_noise: RMS (mm, per component) of the
+    independent perturbation of each image's label contours (0: the labels are the anatomy's).
+    """
+
+    central_zone: float = 0.0
+    central_ratio: float = 1.0
+    poisson: dict = field(default_factory=lambda: {None: 0.45})
+    rectal_segment: tuple = None
+    rectal_scale: float = 1.0
+    contour_noise: float = 0.0
+
+
+VARIANTS = {
+    "clean": Variant(),
+    "heterogeneous": Variant(central_zone=0.6, central_ratio=3.0),
+    "poisson": Variant(poisson={None: 0.3, 2: 0.45, 3: 0.45, 4: 0.45, 5: 0.3}),
+    "partial": Variant(rectal_segment=(-10.0, 30.0), rectal_scale=0.6),
+    "noisy": Variant(contour_noise=0.5),
+    "hard": Variant(central_zone=0.6, central_ratio=3.0, poisson={None: 0.3, 2: 0.45, 3: 0.45, 4: 0.45, 5: 0.3},
+                    rectal_segment=(-10.0, 30.0), rectal_scale=0.6, contour_noise=0.5),
+}
+
+
+def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0, E=None, poisson=None,
+                 pressure=None, n_landmarks=4, noise=8.0, variant="clean", log=print):
     """Collective: write a phantom case into `folder`; returns its truth (a dict) on every rank.
 
     seed: 0 the nominal anatomy, others vary sizes, positions, the prostate's stiffness and
     the loads; scale: of the anatomy; spacing: of the images (mm); h: element size of the
-    truth mesh (mm); E, pressure: labelmaps (kPa; default TRUE_E, PRESSURE); poisson: of the
-    truth; n_landmarks: calcifications in the prostate; noise: image noise (HU).
+    truth mesh (mm); E, pressure: labelmaps (kPa; default TRUE_E, PRESSURE); poisson: the
+    truth's Poisson ratio, one or a labelmap (default: the variant's); n_landmarks:
+    calcifications in the prostate; noise: image noise (HU); variant: a name of VARIANTS.
+    The truth must not fold: a case whose true map inverts an element is refused.
     """
     if scale <= 0 or h <= 0 or len(spacing) != 3 or min(spacing) <= 0 or noise < 0 or n_landmarks < 0:
         raise InputError("`scale`, `h`, `spacing` (3 values) must be > 0, `noise` and `n_landmarks` >= 0",
                          collective=True)
+    if variant not in VARIANTS:
+        raise InputError(f"`variant`: {variant!r} is not one of {', '.join(VARIANTS)}", collective=True)
+    var = VARIANTS[variant]
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    geo, E, pressure = patient(rng, seed, scale, E, pressure)
+    geo, E, pressure = patient(rng, seed, scale, E, pressure, var)
+    poisson = var.poisson if poisson is None else poisson
     mesh = pelvis_mesh(h, geo) if comm.rank == 0 else None
-    log(f"phantom: seed {seed}: truth mesh {len(mesh.tets) if mesh else ''} tetrahedra (h = {h:g} mm)")
-    U = simulate(comm, mesh, E, pressure, fixed_labels=(BONE,), fix_outer_boundary=True, poisson=poisson)
+    log(f"phantom: seed {seed}, variant {variant}: truth mesh {len(mesh.tets) if mesh else ''} tetrahedra "
+        f"(h = {h:g} mm)")
+    U = simulate(comm, mesh, E, pressure, fixed_labels=(BONE,), fix_outer_boundary=False, poisson=poisson,
+                 profile=rectal_profile(geo, var.rectal_segment))
     truth = None
     if comm.rank == 0:
-        files, marks, marks_r, size = render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale)
-        truth = dict(seed=seed, scale=scale, E={("default" if k is None else str(k)): v for k, v in E.items()},
-                     pressure={str(k): v for k, v in pressure.items()}, poisson=poisson,
+        motion = prostate_motion(mesh, U)
+        files, marks, marks_r, size = render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale,
+                                                  var.contour_noise)
+        truth = dict(seed=seed, variant=variant, scale=scale,
+                     E={("default" if k is None else str(k)): v for k, v in E.items()},
+                     pressure={str(k): v for k, v in pressure.items()},
+                     poisson=poisson if not isinstance(poisson, dict) else
+                     {("default" if k is None else str(k)): v for k, v in poisson.items()},
+                     rectal_segment_mm=var.rectal_segment, contour_noise_mm=var.contour_noise,
                      labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
-                     max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__,
+                     max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__, prostate=motion,
                      landmark_displacement_mm=np.linalg.norm(marks_r - marks, axis=1).tolist())
         write_case(folder, files, marks, marks_r, truth)
-        log(f"phantom: wrote {folder}/ (images {size} at {tuple(spacing)} mm, "
-            f"{len(marks)} landmarks, max displacement {truth['max_displacement_mm']:.2f} mm) "
+        log(f"phantom: wrote {folder}/ (images {size} at {tuple(spacing)} mm, {len(marks)} landmarks, the "
+            f"prostate moved {motion['displacement_min_mm']:.1f}-{motion['displacement_max_mm']:.1f} mm and turned "
+            f"{motion['rotation_deg']:.1f} deg, max displacement {truth['max_displacement_mm']:.2f} mm) "
             f"in {time.perf_counter() - t0:.1f} s")
     comm.Barrier()
     return comm.bcast(truth, root=0)
 
 
-def patient(rng, seed, scale, E, pressure):
-    """The anatomy, the moduli and the pressures of the case of this seed."""
+def patient(rng, seed, scale, E, pressure, variant):
+    """The anatomy, the moduli and the pressures of the case of this seed and variant."""
     E = dict(E or TRUE_E)
     pressure = dict(pressure or PRESSURE)
     geo = (Geometry() if seed == 0 else Geometry().jittered(rng)).scaled(scale)
@@ -63,20 +128,67 @@ def patient(rng, seed, scale, E, pressure):
         # another patient: other stiffness ratio and loads too
         E[2] = E.get(2, E.get(None)) * rng.uniform(0.6, 1.6)
         pressure = {k: v * rng.uniform(0.6, 1.4) for k, v in pressure.items()}
+    if RECTUM in pressure:
+        pressure[RECTUM] *= variant.rectal_scale
+    if variant.central_zone > 0:
+        geo.central_zone = variant.central_zone
+        E[CENTRAL] = variant.central_ratio * E.get(PROSTATE, E.get(None))
     return geo, E, pressure
 
 
-def render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale):
+def rectal_profile(geo, segment, edge=8.0):
+    """The rectal pressure's variation over the rectal wall: 1 on the segment (z0, z1) (mm
+    along the axis from the prostate's centre), falling smoothly (cos^2 over `edge` mm) to 0
+    beyond its ends; None (uniform) when segment is None."""
+    if segment is None:
+        return None
+    z0, z1 = np.asarray(segment) + geo.prostate_center[2]
+
+    def profile(label, points):
+        if label != RECTUM:
+            return np.ones(len(points))
+        beyond = np.maximum(z0 - points[:, 2], points[:, 2] - z1)
+        t = np.clip(beyond / edge, 0.0, 1.0)
+        return np.cos(0.5 * np.pi * t) ** 2
+
+    return profile
+
+
+def prostate_motion(mesh, U):
+    """How the prostate moved: its nodes' displacements (min, mean, max), the rigid motion
+    that fits them best (translation, rotation angle) and what that leaves (RMS); and the
+    true map's smallest det(I + grad u), which must be positive."""
+    from ..fem.element import deformation_jacobians
+
+    det = deformation_jacobians(mesh.points, mesh.tets, U)
+    if det.min() <= 0:
+        raise InputError(f"the truth folds ({int(np.sum(det <= 0))} tetrahedra with det(I + grad u) <= 0): "
+                         f"lower the pressures or stiffen the tissue")
+    nodes = np.unique(mesh.tets[np.isin(mesh.regions, (PROSTATE, CENTRAL))])
+    X, Y = mesh.points[nodes], mesh.points[nodes] + U[nodes]
+    cx, cy = X.mean(axis=0), Y.mean(axis=0)
+    W, _, Vt = np.linalg.svd((X - cx).T @ (Y - cy))
+    R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ W.T))]) @ W.T
+    fit = (X - cx) @ R.T + cy
+    u = np.linalg.norm(U[nodes], axis=1)
+    return dict(displacement_min_mm=float(u.min()), displacement_mean_mm=float(u.mean()),
+                displacement_max_mm=float(u.max()), translation_mm=float(np.linalg.norm(cy - cx)),
+                rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))),
+                nonrigid_rms_mm=float(np.sqrt(np.mean(np.sum((Y - fit) ** 2, axis=1)))),
+                truth_min_jacobian=float(det.min()), tissue_min_jacobian=float(det[mesh.regions == TISSUE].min()))
+
+
+def render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale, contour_noise=0.0):
     """Rank 0: the case's images {name: image}, its landmarks before and after, and the size
-    of the images."""
+    of the images; contour_noise: of the label maps (see synth.render)."""
     from ..imaging.fields import transport_points
     from .synth import grid, place_landmarks, render
 
     half = np.array(geo.block) / 2 - 2.0 * scale
-    template = grid(-half, half, spacing)
+    template = grid(np.array(geo.block_center) - half, np.array(geo.block_center) + half, spacing)
     marks = place_landmarks(mesh, n_landmarks, rng) if n_landmarks else np.zeros((0, 3))
-    labels_m, image_m, _ = render(template, mesh, np.zeros_like(U), marks, seed, noise, deformed=False)
-    labels_r, image_r, field = render(template, mesh, U, marks, seed, noise, deformed=True)
+    labels_m, image_m, _ = render(template, mesh, np.zeros_like(U), marks, seed, noise, False, contour_noise)
+    labels_r, image_r, field = render(template, mesh, U, marks, seed, noise, True, contour_noise)
     marks_r, _ = transport_points(marks, mesh.points, mesh.tets, U)
     files = dict(moving_labels=labels_m, moving_image=image_m, reference_labels=labels_r,
                  reference_image=image_r, true_displacement=field)

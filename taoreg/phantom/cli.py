@@ -11,7 +11,7 @@ def main():
 def phantom_options():
     """The -phantom_ options; their defaults are make_phantom's."""
     from ..app.options import Table
-    from .case import PRESSURE, TRUE_E, make_phantom
+    from .case import PRESSURE, TRUE_E, VARIANTS, make_phantom
 
     t = Table(intro=["taoreg.phantom options (the truth simulation's solver: -elast_*):"])
     s = "phantom"
@@ -25,7 +25,10 @@ def phantom_options():
           sets=(make_phantom, "h"))
     t.add(s, "E", "labelmap", "Young's modulus (kPa) of the truth, default and LABEL:VALUE (1 tissue, "
           "2 prostate, 3 bladder, 4 rectum, 5 bone)", dict(TRUE_E))
-    t.add(s, "poisson", "real", "Poisson ratio of the truth", sets=(make_phantom, "poisson"))
+    t.add(s, "poisson", "real", "Poisson ratio of the truth", default_text="the variant's",
+          sets=(make_phantom, "poisson"))
+    t.add(s, "variant", "choice", "how the case departs from the model a registration fits: " + ", ".join(VARIANTS),
+          choices=tuple(VARIANTS), sets=(make_phantom, "variant"))
     t.add(s, "pressure", "labelmap", "pressure (kPa) on the bladder and rectum walls", dict(PRESSURE))
     t.add(s, "landmarks", "int", "number of calcifications (landmarks) in the prostate",
           sets=(make_phantom, "n_landmarks"))
@@ -42,7 +45,8 @@ def run_phantom(comm, opts):
     spacing, h = opts["spacing"], opts["truth_mesh_size"]
     E, nu, pressure = opts["E"], opts["poisson"], opts["pressure"]
     n_landmarks, noise, quiet = opts["landmarks"], opts["noise"], opts["quiet"]
+    variant = opts["variant"]
     opts.check_used()
     log = (lambda s: None) if quiet else (lambda s: print0(comm, s))
     make_phantom(comm, folder, seed=seed, scale=scale, spacing=spacing, h=h, E=E, poisson=nu,
-                 pressure=pressure, n_landmarks=n_landmarks, noise=noise, log=log)
+                 pressure=pressure, n_landmarks=n_landmarks, noise=noise, variant=variant, log=log)

@@ -3,16 +3,26 @@
 Every voxel centre is located in the fine simulation mesh: in the undeformed mesh for the
 moving images, in the deformed one for the reference images, where the barycentric
 pre-image x of the voxel centre y is the material point that moved there.  Intensities are
-an analytic function of the material point (label intensity, a smooth texture in the
-tissue, bright calcifications in the prostate), so the two images correspond exactly
-through the true map, and the true displacement field D(y) = x - y comes out on the way.
+an analytic function of the material point (label intensity, a texture in the tissue that
+moves with it, bright calcifications in the prostate), so the two images correspond
+exactly through the true map, and the true displacement field D(y) = x - y comes out on the
+way.  The label maps are drawn either from the same anatomy, or, as segmentations are, with
+their contours perturbed (contour_noise: each image's labels are looked up at y + delta(y),
+delta a smooth random field of its own).
 """
 import numpy as np
 import SimpleITK as sitk
+from scipy import ndimage
 
-from . import BLADDER, BONE, PROSTATE, RECTUM, TISSUE
+from . import BLADDER, BONE, CENTRAL, IMAGE_LABEL, PROSTATE, RECTUM, TISSUE
 
-HU = {TISSUE: 40.0, PROSTATE: 45.0, BLADDER: 10.0, RECTUM: -120.0, BONE: 700.0}
+HU = {TISSUE: 40.0, PROSTATE: 45.0, BLADDER: 10.0, RECTUM: -120.0, BONE: 700.0, CENTRAL: 45.0}
+# The tissue's texture: plane waves of these wavelengths (mm) and this RMS (HU) in all
+TEXTURE_WAVELENGTHS = (8.0, 30.0)
+TEXTURE_HU = 25.0
+TEXTURE_WAVES = 24
+# Correlation length (mm) of the random field that perturbs a label map's contours
+CONTOUR_NOISE_LENGTH = 6.0
 CALCIFICATION_HU = 600.0
 CALCIFICATION_RADIUS = 1.5  # mm (Gaussian sigma of the bright spot)
 CHUNK = 500000
@@ -30,11 +40,14 @@ def grid(extent_lo, extent_hi, spacing):
 
 
 def texture(x, seed):
-    """A smooth texture (HU) of material position: the structure intensity methods can follow."""
+    """A texture (HU) of material position, of features from 8 to 30 mm: the structure
+    intensity methods can follow."""
     rng = np.random.default_rng(1000 + seed)
-    k = rng.normal(size=(6, 3)) * (2 * np.pi / 35.0)
-    phase = rng.uniform(0, 2 * np.pi, 6)
-    return 12.0 * np.sin(x @ k.T + phase).mean(axis=1) * np.sqrt(6)
+    direction = rng.normal(size=(TEXTURE_WAVES, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    k = direction * (2 * np.pi / rng.uniform(*TEXTURE_WAVELENGTHS, size=(TEXTURE_WAVES, 1)))
+    phase = rng.uniform(0, 2 * np.pi, TEXTURE_WAVES)
+    return TEXTURE_HU * np.sqrt(2.0 / TEXTURE_WAVES) * np.sin(x @ k.T + phase).sum(axis=1)
 
 
 def intensity(x, region, landmarks, seed):
@@ -47,11 +60,25 @@ def intensity(x, region, landmarks, seed):
     return hu
 
 
-def render(template, mesh, U, landmarks, seed, noise, deformed):
+def contour_field(template, sigma, seed):
+    """A smooth random displacement field on the template's grid, each component of RMS
+    sigma (mm) and correlation length CONTOUR_NOISE_LENGTH: delta(y) at flat voxel indices."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(reversed(template.GetSize()))
+    sd = CONTOUR_NOISE_LENGTH / np.asarray(template.GetSpacing())[::-1]
+    out = np.empty((int(np.prod(shape)), 3))
+    for c in range(3):
+        f = ndimage.gaussian_filter(rng.normal(size=shape), sd, mode="wrap")
+        out[:, c] = (f * (sigma / f.std())).ravel()
+    return out
+
+
+def render(template, mesh, U, landmarks, seed, noise, deformed, contour_noise=0.0):
     """(labels, intensities, true displacement or None) on the template's grid.
 
     deformed=False: the moving images (the undeformed mesh); True: the reference images and
     the true ITK displacement field (reference point y -> moving point y + D(y)).
+    contour_noise: RMS (mm, per component) of the perturbation of the label map's contours.
     """
     from ..imaging.grid import voxel_centres
     from ..mesh.locate import TetLocator
@@ -62,6 +89,8 @@ def render(template, mesh, U, landmarks, seed, noise, deformed):
     labels = np.zeros(n, dtype=np.uint8)
     hu = np.full(n, -1000.0, dtype=np.float32)  # air outside the body
     field = np.zeros((n, 3)) if deformed else None
+    delta = contour_field(template, contour_noise, 7919 * seed + (1 if deformed else 0)) if contour_noise else None
+    drawn = np.vectorize(lambda r: IMAGE_LABEL.get(r, r), otypes=[np.int64])
     for s in range(0, n, CHUNK):
         y = voxel_centres(template, s, min(n, s + CHUNK))
         cell, bary = loc.locate(y)
@@ -69,7 +98,11 @@ def render(template, mesh, U, landmarks, seed, noise, deformed):
         x = np.einsum("ka,kai->ki", bary[inside], mesh.points[mesh.tets[cell[inside]]])
         region = mesh.regions[cell[inside]]
         idx = np.flatnonzero(inside) + s
-        labels[idx] = region
+        if delta is None:
+            labels[idx] = drawn(region)
+        else:  # the segmentation's contours, not the anatomy's
+            seg, _ = loc.locate(y + delta[s:s + len(y)])
+            labels[s + np.flatnonzero(seg >= 0)] = drawn(mesh.regions[seg[seg >= 0]])
         hu[idx] = intensity(x, region, landmarks, seed)
         if deformed:
             field[idx] = x - y[inside]
@@ -94,11 +127,13 @@ def place_landmarks(mesh, count, rng, clearance=4.0):
     """Calcification centres inside the prostate, at least `clearance` mm from its surface."""
     from scipy.spatial import cKDTree
 
-    from ..inverse.surfaces import boundary_surface
+    from ..mesh.tetmesh import boundary_faces
 
-    surf = boundary_surface(mesh, PROSTATE)
-    tree = cKDTree(surf.vertices)
-    lo, hi = surf.vertices.min(axis=0), surf.vertices.max(axis=0)
+    # the prostate's outer surface: its central zone is prostate too
+    faces, inner, _ = boundary_faces(mesh.tets, np.where(mesh.regions == CENTRAL, PROSTATE, mesh.regions))
+    vertices = mesh.points[np.unique(faces[inner == PROSTATE])]
+    tree = cKDTree(vertices)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     from ..mesh.locate import TetLocator
 
     loc = TetLocator(mesh.points, mesh.tets)
@@ -107,7 +142,7 @@ def place_landmarks(mesh, count, rng, clearance=4.0):
         p = rng.uniform(lo, hi, size=(256, 3))
         cell, _ = loc.locate(p)
         ok = (cell >= 0)
-        ok[ok] = mesh.regions[cell[ok]] == PROSTATE
+        ok[ok] = np.isin(mesh.regions[cell[ok]], (PROSTATE, CENTRAL))
         d, _ = tree.query(p)
         for q in p[ok & (d > clearance)]:
             if all(np.linalg.norm(q - c) > 2 * clearance for c in chosen):
