@@ -61,20 +61,35 @@ def load_case(folder):
 
 
 # ---------------------------------------------------------------- methods
-def run_method(method, case, taoreg_options, log):
-    """(field, seconds) of one method on one case."""
+def run_method(method, case, taoreg_options, log, **settings):
+    """(field, seconds) of one method on one case; settings: a baseline's, over its DEFAULTS."""
     from ..imaging import baselines
 
     if method == "identity":
         return baselines.identity(case["reference_image"])
     if method == "demons":
         return baselines.demons(case["reference_image"], case["moving_image"], case["moving_labels"],
-                                replace_label=PROSTATE, reference_labels=case["reference_labels"])
+                                replace_label=PROSTATE, reference_labels=case["reference_labels"], **settings)
     if method == "bspline":
-        return baselines.bspline(case["reference_image"], case["moving_image"])
+        return baselines.bspline(case["reference_image"], case["moving_image"], **settings)
     if method == "taoreg":
         return run_taoreg(case["folder"], taoreg_options, log)
     raise ValueError(method)
+
+
+def taoreg_extras(folder, case_dir):
+    """What a taoreg run says of itself beyond its field: the FE map's inverted elements and
+    smallest det(I + grad u), the estimated E ratio of the prostate to the tissue, the RMS
+    surface distance reached, its stop reason."""
+    with open(os.path.join(folder, "summary.json")) as fh:
+        s = json.load(fh)
+    with open(os.path.join(case_dir, "truth.json")) as fh:
+        truth = json.load(fh)
+    true_E = truth["E"]
+    E = s["E"]
+    return dict(inverted_elements=s["map"]["inverted_elements"], fe_min_jacobian=s["map"]["min_jacobian"],
+                E_ratio=E["2"] / E["1"], true_E_ratio=true_E.get("2", true_E["default"]) / true_E["default"],
+                surface_rms_mm=max(s["surface_rms_mm"].values()), stop_reason=s["stop_reason"])
 
 
 def run_taoreg(folder, options_file, log):
@@ -105,53 +120,117 @@ def run_taoreg(folder, options_file, log):
 # ---------------------------------------------------------------- driver
 def compare_cases(comm, folder, seeds=(1, 2, 3), scale=1.0, spacing=(1.0, 1.0, 2.0), truth_mesh_size=3.0,
                   landmarks=4, methods=METHODS, taoreg_options="options/compare_taoreg.opts", reuse=True,
-                  log=print):
-    """Make the phantom cases (one per seed) in folder, run every method on each, score them,
-    and write compare.csv, compare.md and compare.png; returns the markdown tables.
+                  variants=("clean",), log=print):
+    """Make the phantom cases (one per variant and seed) in folder, run every method on each,
+    score them, and write compare.csv, compare.md and compare.png; returns the markdown tables.
 
-    Serial.  taoreg_options: the options file of the taoreg runs; reuse: keep cases and
-    fields already in the folder."""
-    import SimpleITK as sitk
-
+    Serial.  variants: names of taoreg.phantom.case.VARIANTS; taoreg_options: the options
+    file of the taoreg runs; reuse: keep cases and fields already in the folder."""
     from ..errors import InputError
-    from ..imaging.io import write_image
-    from ..phantom.case import make_phantom
 
-    bad = [m for m in methods if m not in METHODS]
-    if bad:
-        raise InputError(f"`methods`: unknown method(s) {', '.join(bad)} (choose from {', '.join(METHODS)})",
-                         collective=True)
+    check_request(comm, methods, variants)
     if taoreg_options and not os.path.isfile(taoreg_options):
         raise InputError(f"`taoreg_options`: {taoreg_options} does not exist", collective=True)
+    rows = []
+    for variant in variants:
+        for seed in seeds:
+            rows += compare_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, landmarks,
+                                 methods, taoreg_options, reuse, log)
+    return write_outputs(folder, rows, methods, seeds, variants)
+
+
+def check_request(comm, methods, variants, allowed=METHODS):
+    """Refuse unknown methods or variants, and more than one rank."""
+    from ..errors import InputError
+    from ..phantom.case import VARIANTS
+
+    bad = [m for m in methods if m not in allowed]
+    if bad:
+        raise InputError(f"`methods`: unknown method(s) {', '.join(bad)} (choose from {', '.join(allowed)})",
+                         collective=True)
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise InputError(f"`variants`: unknown variant(s) {', '.join(bad)} (choose from {', '.join(VARIANTS)})",
+                         collective=True)
     if comm.size > 1:
         raise InputError("taoreg.compare runs serially (taoreg itself can run on more ranks)", collective=True)
+
+
+def case_folder(folder, variant, seed):
+    """The folder of one case: caseSEED for the clean variant, VARIANTSEED for the others."""
+    return os.path.join(folder, f"case{seed}" if variant == "clean" else f"{variant}{seed}")
+
+
+def make_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, landmarks, reuse, log):
+    """One phantom case made in its folder (or the one there reused), loaded."""
+    from ..phantom.case import make_phantom
+
+    case_dir = case_folder(folder, variant, seed)
+    if not (reuse and os.path.exists(os.path.join(case_dir, "truth.json"))):
+        make_phantom(comm, case_dir, seed=seed, scale=scale, spacing=spacing, h=truth_mesh_size,
+                     n_landmarks=landmarks, variant=variant, log=log)
+    return load_case(case_dir)
+
+
+def compare_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, landmarks, methods,
+                 taoreg_options, reuse, log):
+    """The rows of one case: the case made (or reused), each method run (or its field reused) and scored."""
+    import SimpleITK as sitk
+
+    from ..imaging.io import write_image
+
+    case = make_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, landmarks, reuse, log)
+    case_dir = case["folder"]
     rows = []
-    for seed in seeds:
-        case_dir = os.path.join(folder, f"case{seed}")
-        if not (reuse and os.path.exists(os.path.join(case_dir, "truth.json"))):
-            make_phantom(comm, case_dir, seed=seed, scale=scale, spacing=spacing, h=truth_mesh_size,
-                         n_landmarks=landmarks, log=log)
-        case = load_case(case_dir)
-        for method in methods:
-            field_path = os.path.join(case_dir, f"field_{method}.nii.gz")
-            time_path = os.path.join(case_dir, f"field_{method}.json")
-            if reuse and os.path.exists(field_path) and os.path.exists(time_path):
-                field = sitk.Cast(sitk.ReadImage(field_path), sitk.sitkVectorFloat64)
-                with open(time_path) as fh:
-                    seconds = json.load(fh)["seconds"]
-            else:
-                log(f"compare: case {seed}: {method} ...")
-                field, seconds = run_method(method, case, taoreg_options, log)
-                write_image(field, field_path)
-                with open(time_path, "w") as fh:
-                    json.dump({"seconds": seconds}, fh)
-            m = evaluate(field, case)
-            m.update(case=seed, method=method, seconds=seconds)
-            rows.append(m)
-            log(f"compare: case {seed}: {method:8s} landmarks {np.mean(m['landmark_errors_mm']):.3f} mm, "
-                f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
-                f"folded {m['folded_fraction']:.4f}, {seconds:.1f} s")
-    return write_outputs(folder, rows, methods, seeds)
+    for method in methods:
+        field_path = os.path.join(case_dir, f"field_{method}.nii.gz")
+        time_path = os.path.join(case_dir, f"field_{method}.json")
+        if reuse and os.path.exists(field_path) and os.path.exists(time_path):
+            field = sitk.Cast(sitk.ReadImage(field_path), sitk.sitkVectorFloat64)
+            with open(time_path) as fh:
+                seconds = json.load(fh)["seconds"]
+        else:
+            log(f"compare: {variant} case {seed}: {method} ...")
+            field, seconds = run_method(method, case, taoreg_options, log)
+            write_image(field, field_path)
+            with open(time_path, "w") as fh:
+                json.dump({"seconds": seconds}, fh)
+        m = evaluate(field, case)
+        m.update(case=seed, variant=variant, method=method, seconds=seconds)
+        if method == "taoreg":
+            m.update(taoreg_extras(os.path.join(case_dir, "taoreg"), case_dir))
+        rows.append(m)
+        log(f"compare: {variant} case {seed}: {method:8s} landmarks {np.mean(m['landmark_errors_mm']):.3f} mm, "
+            f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
+            f"folded {m['folded_fraction']:.4f}, {seconds:.1f} s")
+    return rows
+
+
+def variant_table(rows, methods, variants):
+    """One row per variant: each method's mean landmark and dense errors inside the prostate,
+    and taoreg's against the better of the two intensity-based baselines, with its inverted
+    elements and estimated E ratio."""
+    baselines = [m for m in ("demons", "bspline") if m in methods]
+    head = ["variant"] + [f"{m} landmarks / dense (mm)" for m in methods]
+    if "taoreg" in methods and baselines:
+        head += ["taoreg / best baseline, landmarks", "taoreg / best baseline, dense"]
+    if "taoreg" in methods:
+        head += ["taoreg inverted elements (max)", "E_prostate/E_tissue estimated (truth)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for v in variants:
+        sel = {m: [r for r in rows if r["variant"] == v and r["method"] == m] for m in methods}
+        lm = {m: float(np.mean([e for r in sel[m] for e in r["landmark_errors_mm"]])) for m in methods}
+        de = {m: float(np.mean([r["dense_prostate_mean_mm"] for r in sel[m]])) for m in methods}
+        cells = [v] + [f"{lm[m]:.2f} / {de[m]:.2f}" for m in methods]
+        if "taoreg" in methods and baselines:
+            cells += [f"{lm['taoreg'] / min(lm[b] for b in baselines):.2f}",
+                      f"{de['taoreg'] / min(de[b] for b in baselines):.2f}"]
+        if "taoreg" in methods:
+            t = [r for r in sel["taoreg"] if "inverted_elements" in r]  # a field given without its run has no extras
+            cells += [str(max(r["inverted_elements"] for r in t)) if t else "-",
+                      ", ".join(f"{r['E_ratio']:.2f} ({r['true_E_ratio']:.2f})" for r in t) or "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def seed_table(rows, methods, seeds):
@@ -192,7 +271,7 @@ def summary_table(rows, methods):
     return "\n".join(lines)
 
 
-def write_outputs(folder, rows, methods, seeds):
+def write_outputs(folder, rows, methods, seeds, variants=("clean",)):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -202,17 +281,26 @@ def write_outputs(folder, rows, methods, seeds):
     flat = []
     for r in rows:
         for k, e in enumerate(r["landmark_errors_mm"]):
-            flat.append(dict(case=r["case"], method=r["method"], landmark=k + 1, landmark_error_mm=e,
-                             **{k2: v for k2, v in r.items() if k2 not in ("landmark_errors_mm", "case", "method")}))
+            flat.append(dict(variant=r.get("variant", "clean"), case=r["case"], method=r["method"], landmark=k + 1,
+                             landmark_error_mm=e, **{k2: v for k2, v in r.items()
+                                                     if k2 not in ("landmark_errors_mm", "case", "method", "variant")}))
     tmp = os.path.join(folder, ".compare.csv.tmp")
+    fieldnames = list(dict.fromkeys(k for f in flat for k in f))
     with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(flat[0]))
+        w = csv.DictWriter(fh, fieldnames=fieldnames)
         w.writeheader()
         w.writerows(flat)
     os.replace(tmp, os.path.join(folder, "compare.csv"))
-    text = ("### Landmark error inside the prostate (mm), the seed's Table 1 layout\n\n" + seed_table(rows, methods, seeds)
-            + "\n\n### Other metrics (averages over the cases; min Jacobian: the smallest)\n\n"
-            + summary_table(rows, methods) + "\n")
+    for r in rows:
+        r.setdefault("variant", "clean")
+    text = ("### Inside the prostate, per variant (means over the cases)\n\n" + variant_table(rows, methods, variants)
+            + "\n")
+    for v in variants:
+        sel = [r for r in rows if r["variant"] == v]
+        text += (f"\n### {v}: landmark error inside the prostate (mm), the seed's Table 1 layout\n\n"
+                 + seed_table(sel, methods, seeds)
+                 + f"\n\n### {v}: other metrics (averages over the cases; min Jacobian: the smallest)\n\n"
+                 + summary_table(sel, methods) + "\n")
     tmp = os.path.join(folder, ".compare.md.tmp")
     with open(tmp, "w") as fh:
         fh.write(text)
@@ -224,7 +312,7 @@ def write_outputs(folder, rows, methods, seeds):
     dense = [[r["dense_prostate_mean_mm"] for r in rows if r["method"] == m] for m in methods]
     axes[1].boxplot(dense, labels=methods)
     axes[1].set_ylabel("mean dense error in the prostate (mm)")
-    fig.suptitle(f"{len(seeds)} phantom cases")
+    fig.suptitle(f"{len(variants)} variants x {len(seeds)} phantom cases")
     fig.tight_layout()
     fig.savefig(os.path.join(folder, ".compare.png.tmp.png"), dpi=90)
     plt.close(fig)

@@ -11,6 +11,7 @@ def main():
 def compare_options():
     """The -compare_ options; their defaults are compare_cases'."""
     from ..app.options import Table
+    from ..phantom.case import VARIANTS
     from . import METHODS, compare_cases
 
     t = Table(intro=["taoreg.compare options (the taoreg runs read -compare_taoreg_options):"])
@@ -22,9 +23,12 @@ def compare_options():
     t.add(s, "truth_mesh_size", "real", "element size of the truth simulation (mm)",
           sets=(compare_cases, "truth_mesh_size"))
     t.add(s, "landmarks", "int", "landmarks (calcifications) in each prostate", sets=(compare_cases, "landmarks"))
+    t.add(s, "variants", "string", "phantom variants, among " + ", ".join(VARIANTS), ",".join(VARIANTS))
     t.add(s, "methods", "string", "methods to run, among " + ", ".join(METHODS), ",".join(METHODS))
     t.add(s, "taoreg_options", "path", "options file of the taoreg runs", sets=(compare_cases, "taoreg_options"))
     t.add(s, "reuse", "bool", "reuse cases and fields already in the output folder", sets=(compare_cases, "reuse"))
+    t.add(s, "tune", "bool", "run the baselines' tuning sweep (taoreg.compare.tune) on these seeds and "
+          "variants instead of the comparison (methods among demons, bspline)", False)
     t.add(s, "quiet", "bool", "print only the table", False)
     return t
 
@@ -35,8 +39,15 @@ def run_compare(comm, opts):
     folder, seeds, scale = opts["output"], opts["seeds"], opts["scale"]
     spacing, h, n_marks = opts["spacing"], opts["truth_mesh_size"], opts["landmarks"]
     methods = [m.strip() for m in opts["methods"].split(",") if m.strip()]
-    taoreg_options, reuse, quiet = opts["taoreg_options"], opts["reuse"], opts["quiet"]
+    variants = [v.strip() for v in opts["variants"].split(",") if v.strip()]
+    taoreg_options, reuse, quiet, tune = opts["taoreg_options"], opts["reuse"], opts["quiet"], opts["tune"]
     opts.check_used()
     log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
-    table = compare_cases(comm, folder, seeds, scale, spacing, h, n_marks, methods, taoreg_options, reuse, log)
+    if tune:
+        from .tune import tune_cases
+
+        print(tune_cases(comm, folder, seeds, scale, spacing, h, n_marks, methods, reuse, variants, log), flush=True)
+        return
+    table = compare_cases(comm, folder, seeds, scale, spacing, h, n_marks, methods, taoreg_options, reuse, variants,
+                          log)
     print(table, flush=True)
