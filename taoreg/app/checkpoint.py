@@ -19,8 +19,10 @@ VERSION = 1
 NAME = "checkpoint.h5"
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
-         "adjoint_solves")
-ARRAYS = ("labels", "E", "force_nodes", "forces")
+         "adjoint_solves", "load_model")
+ARRAYS = ("labels", "E", "force_nodes", "forces", "coefficients")
+# what a checkpoint of an earlier version, of nodal loads only, lacks
+DEFAULTS = {"load_model": "nodal"}
 
 
 def saver(comm, folder):
@@ -61,8 +63,8 @@ def read(path):
         with h5py.File(path, "r") as h5:
             if h5.attrs.get("version") != VERSION:
                 raise InputError(f"{path} is not a taoreg checkpoint (or of another version)")
-            values = {k: h5.attrs[k] for k in ATTRS}
-            values.update({k: h5[k][()] for k in ARRAYS})
+            values = {k: h5.attrs[k] if k in h5.attrs else DEFAULTS[k] for k in ATTRS}
+            values.update({k: h5[k][()] for k in ARRAYS if k in h5})
             # JSON keys are strings: the labels of the history's E and RMS become ints again
             values["history"] = [dict(e, E={int(k): v for k, v in e["E"].items()},
                                       rms_by_organ={int(k): v for k, v in e["rms_by_organ"].items()})
@@ -74,6 +76,7 @@ def read(path):
         raise InputError(f"cannot read checkpoint {path}: {str(exc).splitlines()[0] if str(exc) else 'corrupt'}") from None
     for k in ("cycle", "n_nodes", "n_tets", "forward_solves", "adjoint_solves"):
         values[k] = int(values[k])
-    values.update(phase=str(values["phase"]), cycle_start_objective=float(values["cycle_start_objective"]),
+    values.update(phase=str(values["phase"]), load_model=str(values["load_model"]),
+                  cycle_start_objective=float(values["cycle_start_objective"]),
                   force_scale=float(values["force_scale"]))
     return RegistrationState(**values, source=f"checkpoint {path}")

@@ -6,6 +6,7 @@ its inputs, its outputs and its console.
 """
 from ..fem.forward import PARTITIONS, ModelSettings
 from ..imaging.result import ImageRegistration
+from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings
 from ..inverse.settings import GRADIENTS, INITS, WEIGHTS, RegistrationSettings
 from ..mesh.io import read_mesh
@@ -62,6 +63,8 @@ def taoreg_options():
     t.add(i, "margin", "real", "margin of tissue meshed around the organs (mm)", sets=(G, "margin_mm"))
     t.add(i, "mesh_size", "real", "largest tetrahedron (circumradius, mm) of the mesh made from the labels",
           sets=(G, "size_mm"))
+    t.add(i, "mesh_size_tissue", "real", "largest tetrahedron (circumradius, mm) of the tissue between and "
+          "around the organs", default_text="the mesh size", sets=(G, "tissue_size_mm"))
     t.add(i, "mesh_facet_distance", "real", "largest distance of a mesh face from the label surface "
           "(mm; 0: half the smallest voxel spacing)", default_text="half the smallest voxel spacing",
           sets=(G, "facet_distance_mm"))
@@ -77,8 +80,16 @@ def taoreg_options():
           default_text="the largest region that is neither an organ nor fixed", sets=(R, "tissue_label"))
     t.add(r, "estimate_labels", "labels", "regions whose E is estimated", default_text="all organs",
           sets=(R, "estimate_labels"))
-    t.add(r, "force_labels", "labels", "organs whose surface nodes carry estimated forces", default_text="all organs",
-          sets=(R, "force_labels"))
+    t.add(r, "force_labels", "labels", "organs that carry estimated loads (the others are passive)",
+          default_text="all organs", sets=(R, "force_labels"))
+    t.add(r, "loads", "choice", "load model: nodal forces at every surface node of the loaded organs (the seed), "
+          "a pressure on each loaded organ's wall (a few parameters per organ), or a smooth traction field on the "
+          "walls", choices=LOADS, sets=(R, "loads"))
+    t.add(r, "pressure_modes", "int", "pressure loads: how many of each wall's smoothest pressure distributions "
+          "are estimated (1: a uniform pressure per organ; more: its variation over the wall)",
+          sets=(R, "pressure_modes"))
+    t.add(r, "traction_smoothing", "real", "traction loads: gamma of the smoothness prior gamma/2 int |grad t|^2 "
+          "over the walls (mm^2/kPa^2)", sets=(R, "traction_smoothing"))
     t.add(r, "E_min", "labelmap", "lower bound of E in kPa per region (> 0)", sets=(R, "E_min"))
     t.add(r, "E_max", "labelmap", "upper bound of E in kPa per region", sets=(R, "E_max"))
     t.add(r, "weights", "choice", "weight of a surface node: 1 (the seed) or its share of the "
@@ -90,13 +101,18 @@ def taoreg_options():
           "(seed section 2.2), or zero", choices=INITS, sets=(R, "init"))
     t.add(r, "gradient", "choice", "gradient by one adjoint solve, or by one solve per "
           "parameter (the seed's Eq. 7-8, slow; for checks)", choices=GRADIENTS, sets=(R, "gradient"))
-    t.add(r, "alternate", "bool", "alternate force and elasticity phases (seed section 2.2); "
-          "0 optimizes all parameters jointly", sets=(O, "alternate"))
+    t.add(r, "alternate", "bool", "alternate load and elasticity phases (seed section 2.2); "
+          "0 optimizes all parameters jointly", default_text="1 with nodal loads, 0 with pressures",
+          sets=(O, "alternate"))
     t.add(r, "alternate_its", "int", "TAO iterations per phase of the alternating scheme", sets=(O, "alternate_its"))
     t.add(r, "alternate_cycles", "int", "maximum number of force+elasticity cycles", sets=(O, "alternate_cycles"))
     t.add(r, "alternate_rtol", "real", "stop when a cycle improves the objective by less than this (relative)",
           sets=(O, "alternate_rtol"))
     t.add(r, "rms_tol", "real", "stop when the RMS surface distance falls below this (mm)", sets=(O, "rms_tol"))
+    t.add(r, "contour_uncertainty", "real", "how well the organ contours are known (mm): the fit stops "
+          "once the RMS surface distance is that small (the discrepancy principle; 0: fit to rms_tol), and the "
+          "uncertainty of E is scaled by it at least", default_text="half the smallest voxel spacing of the "
+          "reference labels; 0 with reference surfaces", sets=(R, "contour_uncertainty"))
     t.add(r, "force_penalty", "real", "alpha of the force penalty alpha/2 sum |F_v|^2 (mm^2/mN^2; 0: none)",
           sets=(R, "force_penalty"))
     t.add(r, "energy_penalty", "real", "beta of the elastic-energy penalty beta/2 F.u (mm^2 per mN mm; "
@@ -111,8 +127,8 @@ def taoreg_options():
           "(0: refactor at every new E)", sets=(O, "lag_pc"))
     t.add(r, "lag_max_its", "int", "refactor when the lagged factor would need more CG iterations than "
           "this (bounded from the E ratios)", sets=(O, "lag_max_its"))
-    t.add(r, "force_scale", "real", "force unit of the optimization variables in mN (0: the RMS "
-          "nodal force of the initial guess)", sets=(R, "force_scale"))
+    t.add(r, "force_scale", "real", "unit of the load parameters in the optimization variables, mN for "
+          "nodal forces, kPa for pressures (0: the RMS of the initial guess's)", sets=(R, "force_scale"))
 
     f = "forward"
     t.add(f, "pressure", "labelmap", "forward: pressure in kPa on the boundary of a region, pushing it outwards "

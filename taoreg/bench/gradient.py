@@ -44,6 +44,7 @@ def case(h, counts, jacobian_max, solver="default"):
                 PETSc.Options().setValue(prefix + k, v)
     from .. import phantom as P
     from ..inverse import surfaces
+    from ..inverse.loads import NodalLoads
     from ..inverse.parameters import ParameterSpace
     from ..inverse.problem import RegistrationProblem
     from ..inverse.register import build
@@ -78,7 +79,7 @@ def case(h, counts, jacobian_max, solver="default"):
         # a spread-out subset of the force nodes, the same on every rank
         nodes = all_nodes[np.linspace(0, len(all_nodes) - 1, k).round().astype(int)]
         p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles.estimate, p0.E_min, p0.E_max,
-                           np.unique(nodes), p0.force_scale)
+                           NodalLoads(model.lm, np.unique(nodes)), p0.force_scale)
         problem = RegistrationProblem(model, s.misfit, p)
         x, g = p.initial(), p.vec()
         xa = x.getArray()

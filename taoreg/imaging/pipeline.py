@@ -15,7 +15,6 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError, plain
-from ..fem.element import deformation_jacobians
 from ..inverse.register import register_mesh
 from ..inverse.roles import largest_label
 from ..inverse.settings import RegistrationSettings
@@ -78,6 +77,9 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
         f"{q['slivers']} slivers (< {q['sliver_threshold_deg']:g} deg), {q['inverted']} inverted "
         f"({time.perf_counter() - t:.1f} s)")
     t_input = time.perf_counter() - t
+    if settings.contour_uncertainty is None:  # half a voxel of the reference segmentation
+        sigma = comm.bcast(0.5 * min(inputs.reference_labels.GetSpacing()) if comm.rank == 0 else None, root=0)
+        settings = settings.replace(contour_uncertainty=sigma)
     settings = settings.replace(tissue_label=tissue, organs=tuple(organs))
     reg = register_mesh(inputs.mesh if inputs else None, inputs.reference_surfaces if inputs else None, settings,
                         comm=comm, log=log, on_phase_end=on_phase_end, resume=resume)
@@ -189,12 +191,11 @@ def resample(inputs, U):
 
 def image_summary(result, where, mesh_quality):
     """Rank 0: the summary's entries of the images: per-organ overlaps, the map's quality."""
-    mesh = result.mesh
-    dets = deformation_jacobians(mesh.points, mesh.tets, result.displacement)
+    s = result.summary
     out = dict(organs=metrics.organ_overlaps(result.organs, result.moving_on_reference, result.warped_labels,
                                              result.reference_labels),
                organ_labels=list(result.organs),
-               map=dict(min_jacobian=float(dets.min()), inverted_elements=int(np.sum(dets <= 0)),
+               map=dict(min_jacobian=s["min_jacobian"], inverted_elements=s["inverted_elements"],
                         reference_voxels_inside_mesh=where["inside"],
                         outside_mesh="identity (zero displacement) for reference voxels outside the deformed mesh"),
                mesh_quality=mesh_quality)

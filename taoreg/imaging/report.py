@@ -53,8 +53,9 @@ def _slice_panel(ax, img, labels, ref, centre, plane, label, organs, prostate):
     ax.set_yticks([])
 
 
-def _convergence_panels(ax, ax_E, history, organs, names):
-    """Phi and the RMS surface distance per iteration, and E of the estimated organs."""
+def _convergence_panels(ax, ax_E, history, organs, names, E_sd):
+    """Phi and the RMS surface distance per iteration, and E of the estimated organs (the
+    final value with its standard deviation in the legend)."""
     its = np.arange(len(history))
     ax.semilogy(its, [max(h["objective"], 1e-12) for h in history], "k-")
     ax.set_ylabel("objective Φ (mm²)")
@@ -65,15 +66,18 @@ def _convergence_panels(ax, ax_E, history, organs, names):
     for label in history[0]["E"]:
         values = [h["E"][label] for h in history]
         if max(values) != min(values) or int(label) in organs:
-            ax_E.plot(its, values, label=label_name(label, names))
+            sd = E_sd.get(int(label))
+            final = f" {values[-1]:.3g} ± {sd:.2g} kPa" if sd is not None else ""
+            ax_E.plot(its, values, label=label_name(label, names) + final)
     ax_E.set_xlabel("iteration")
     ax_E.set_ylabel("E (kPa)")
     ax_E.legend(fontsize=8)
 
 
 def write_report(path, moving_image, warped_image, reference_labels, moving_labels, warped_labels,
-                 prostate, organs, history, names=None, title=""):
-    """Write the figure.  history: the optimizer's list of iteration records."""
+                 prostate, organs, history, names=None, title="", E_sd=None):
+    """Write the figure.  history: the optimizer's list of iteration records; E_sd: {label:
+    standard deviation (kPa)} of the estimated moduli, shown with their final values."""
     import matplotlib
 
     matplotlib.use("Agg")  # no screen on the machines that make reports
@@ -92,7 +96,8 @@ def write_report(path, moving_image, warped_image, reference_labels, moving_labe
         for row, plane in enumerate(("axial", "sagittal")):
             _slice_panel(fig.add_subplot(grid[row, col]), img, labels, ref, centre, plane, label, organs, prostate)
     if history:
-        _convergence_panels(fig.add_subplot(grid[0, 2]), fig.add_subplot(grid[1, 2]), history, organs, names)
+        _convergence_panels(fig.add_subplot(grid[0, 2]), fig.add_subplot(grid[1, 2]), history, organs, names,
+                            E_sd or {})
     fig.suptitle(title or "taoreg: red = reference organs, blue = moving prostate", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=90)

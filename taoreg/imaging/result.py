@@ -88,4 +88,4 @@ class ImageRegistration(Registration):
         after = self.warped_image if self.warped_image is not None else self.warped_labels
         write_report(path, sitk.Resample(shown, self.reference_labels, sitk.Transform()), after,
                      self.reference_labels, self.moving_on_reference, self.warped_labels,
-                     shown_organ(self.organs, names), self.organs, self.history, names)
+                     shown_organ(self.organs, names), self.organs, self.history, names, E_sd=self.E_sd)

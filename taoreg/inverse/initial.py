@@ -37,7 +37,9 @@ def closest_point_field(mesh, organ_nodes, maps, smoothing):
 
 
 def initial_forces(forward, params, E0, force_mask, d):
-    """F0 at this rank's force nodes ((n_force_local, 3), mN) and the displacement u0 (a Vec).
+    """The initial load parameters (this rank's entries, in the load model's unit) and the
+    displacement u0 (a Vec): the reaction forces at the force nodes, or for a pressure load
+    model the pressures whose loads come closest to them.
 
     force_mask: bool per global node (distributed numbering), True at force nodes;
     d: Vec of the prescribed displacements (used at the force nodes only).
@@ -45,12 +47,12 @@ def initial_forces(forward, params, E0, force_mask, d):
     forward.set_E(E0)
     u0 = forward.vec()
     reaction = forward.solve_prescribed(force_mask, d, forward.vec(), u0)
-    F0 = reaction.getArray(readonly=True).reshape(-1, 3)[params.force_local].copy()
+    F0 = params.loads.entries_of(reaction)
     reaction.destroy()
     return F0, u0
 
 
-def rms_force(comm, F_owned, n_force_nodes):
-    """RMS of the force components over all force nodes (collective)."""
-    total = comm.allreduce(float(np.sum(np.asarray(F_owned) ** 2)))
-    return float(np.sqrt(total / max(3 * n_force_nodes, 1)))
+def rms_force(comm, values, count):
+    """RMS of `count` load parameters, this rank's `values` among them (collective)."""
+    total = comm.allreduce(float(np.sum(np.asarray(values) ** 2)))
+    return float(np.sqrt(total / max(count, 1)))

@@ -74,6 +74,31 @@ class SurfaceMisfit:
             G += P.T @ (o.w[:, None] * P)
         return self.comm.allreduce(G)
 
+    def patch_scores(self, u, directions, patch_mm):
+        """The residuals' scores per surface patch, S[p, a] = sum_{v in p} w_v phi_v (grad phi .
+        a_v), for the displacement Vecs `directions` at u: the terms of the misfit's gradient
+        that come from each patch.  Patches are the cells of a grid of spacing patch_mm laid
+        over each organ's surface nodes.  (collective; the same rows on every rank.)"""
+        ua = u.getArray(readonly=True).reshape(-1, 3)
+        dirs = [d.getArray(readonly=True).reshape(-1, 3) for d in directions]
+        keys, rows = [], []
+        for k, o in enumerate(self.organs):
+            if len(o.local) == 0:
+                continue
+            phi, dphi = o.dmap(o.X + ua[o.local])
+            P = np.stack([np.einsum("vi,vi->v", dphi, d[o.local]) for d in dirs], axis=1)
+            cell = np.floor(o.X / patch_mm).astype(np.int64)
+            keys.append(np.column_stack([np.full(len(cell), k), cell]))
+            rows.append((o.w * phi)[:, None] * P)
+        parts = self.comm.allgather((np.concatenate(keys) if keys else np.zeros((0, 4), np.int64),
+                                     np.concatenate(rows) if rows else np.zeros((0, len(dirs)))))
+        key = np.concatenate([a for a, _ in parts])
+        val = np.concatenate([b for _, b in parts])
+        _, patch = np.unique(key, axis=0, return_inverse=True)
+        S = np.zeros((patch.max() + 1 if len(patch) else 0, len(dirs)))
+        np.add.at(S, patch.ravel(), val)
+        return S
+
     def rms(self, sums=None):
         """RMS surface distance (mm) per organ label, from the last evaluation."""
         s = self.last if sums is None else sums

@@ -2,14 +2,15 @@
 
 The seed's alternating scheme (section 2.2): n iterations on the forces with E fixed, then
 n on E with the forces fixed, repeated until a cycle improves Phi by less than a relative
-tolerance.  Each phase is a TAO solve restricted to an index set of x (the force entries or
-the E entries).  Any PETSc -tao_* option applies to every phase; in alternating mode the
-length of a phase is alternate_its, in joint mode TAO's maximum iterations (JOINT_MAX_IT
-unless -tao_max_it is given).  A phase also ends when its projected gradient has fallen
+tolerance.  Each phase is a TAO solve restricted to an index set of x (the load entries or
+the E entries).  In joint mode each cycle is one TAO solve over all of x: a restart, from a
+fresh Gauss-Newton H0 with a few load parameters.  Any PETSc -tao_* option applies to every
+phase; the length of a phase is alternate_its (in joint mode -tao_max_it overrides it).  A phase also ends when its projected gradient has fallen
 below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol overrides).
 
 An E phase starts BLMVM from the Gauss-Newton Hessian of Phi in E (its initial Hessian H0,
-recomputed at every E phase; E_gauss_newton).  Without it, the first step of an E phase
+recomputed at every E phase; E_gauss_newton); so does a load phase of a load model with few
+parameters (pressure), and a joint optimization of those.  Without it, the first step of an E phase
 comes from the quasi-Newton memory of the previous E phase, learnt under other forces, or
 from a scaled gradient, and such steps can send E to its bounds, each costing a
 refactorization before the line search comes back (README, How it works).
@@ -28,8 +29,6 @@ from ..labels import label_name
 # gttol): the E phases (a few moduli) get there in a few iterations, after which further
 # iterations no longer move Phi while each still costs two solves.
 PHASE_GTTOL = 1e-3
-# TAO's iteration limit of a joint optimization (all parameters at once), unless -tao_max_it.
-JOINT_MAX_IT = 200
 
 
 @dataclass(frozen=True)
@@ -37,7 +36,9 @@ class OptimizerSettings:
     """How the parameters are optimized.
 
     alternate: the seed's alternating force and elasticity phases (False: all parameters
-    jointly); alternate_its: TAO iterations per phase; alternate_cycles: at most this many
+    jointly; None: alternate with many load parameters (nodal loads), jointly with a few
+    (pressures), where E and the loads trade off against each other and phases that hold
+    one of them still converge slowly); alternate_its: TAO iterations per phase; alternate_cycles: at most this many
     force+elasticity cycles; alternate_rtol: stop when a cycle improves Phi by less than this
     (relative); rms_tol: stop when the RMS surface distance is below it (mm); lag_pc: through
     an E phase, precondition CG with the factor of an earlier E, refactored when more than
@@ -45,7 +46,7 @@ class OptimizerSettings:
     Gauss-Newton Hessian of Phi in E.
     """
 
-    alternate: bool = True
+    alternate: bool = None
     alternate_its: int = 5
     alternate_cycles: int = 20
     alternate_rtol: float = 1e-3
@@ -65,19 +66,27 @@ class Optimizer:
     """TAO BLMVM over the parameters of a RegistrationProblem, in alternating phases or jointly,
     keeping the history of every iteration and the reason each phase and the whole run stopped."""
 
-    def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None):
+    def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None,
+                 contour_uncertainty=0.0):
         """settings: OptimizerSettings; log(text): progress lines (parameter names marked, see
         taoreg.errors); names: {label: name} for them; on_phase_end(x, cycle, phase,
         cycle_start_objective): called after every phase (the checkpoint); resume: (cycle,
-        phase, cycle_start_objective) of a checkpoint to go on from."""
+        phase, cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm):
+        with many load parameters, the optimization also stops once the RMS surface distance
+        is below it (the discrepancy principle: a closer fit would fit the contours' errors)."""
         self.problem = problem
         self.params = problem.params
         self.settings = s = settings or OptimizerSettings()
         self.log = log
-        self.alternate = s.alternate and self.params.n_E > 0
+        alternate = not self.params.loads.small if s.alternate is None else s.alternate
+        self.alternate = alternate and self.params.n_E > 0
         self.names = names or {}
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
+        # the discrepancy stop regularizes many load parameters (nodal loads) by stopping
+        # before they fit the contours' errors; a few (pressures) cannot fit those, and their
+        # least-squares optimum, not an earlier point, is the estimate of E
+        self.contour_uncertainty = 0.0 if problem.params.loads.small else float(contour_uncertainty or 0.0)
         self.history = []
         self.reasons = []
         self.t0 = time.perf_counter()
@@ -110,27 +119,34 @@ class Optimizer:
     def _run(self, x):
         p = self.params
         s = self.settings
-        if not self.alternate:
-            name = "joint" if p.n_E else "F"
-            reason = self._phase(x, None, name, 0, JOINT_MAX_IT, joint=True)
-            self.on_phase_end(x, 0, name, None)
-            self.converged = reason.startswith("CONVERGED")
-            self.stop_reason = f"TAO: {reason}"
-            return self.stop_reason
+        if self.alternate:
+            phases = (("F", p.is_F), ("E", p.is_E))
+        else:
+            phases = (("joint" if p.n_E else "F", None),)
+        names = [name for name, _ in phases]
         first, done, resumed_start = (1, None, None) if self.resume is None else self.resume
         reason = "none"
         for cycle in range(first, s.alternate_cycles + 1):
             start = resumed_start if cycle == first and resumed_start is not None else self.problem.state_at(x)[0]
-            for name, iset in (("F", p.is_F), ("E", p.is_E)):
-                if cycle == first and done is not None and ("F", "E").index(name) <= ("F", "E").index(done):
+            for name, iset in phases:
+                if cycle == first and done in names and names.index(name) <= names.index(done):
                     continue  # done before the checkpoint
-                reason = self._phase(x, iset, name, cycle, s.alternate_its)
+                reason = self._phase(x, iset, name, cycle, s.alternate_its, joint=not self.alternate)
                 self.on_phase_end(x, cycle, name, start)
                 if self._converged_rms():
                     self.converged = True
-                    self.stop_reason = f"RMS distance below `rms_tol` ({s.rms_tol} mm)"
+                    self.stop_reason = (f"RMS distance below `rms_tol` ({s.rms_tol} mm)"
+                                        if s.rms_tol >= self.contour_uncertainty else
+                                        f"RMS distance below the contour uncertainty `contour_uncertainty` "
+                                        f"({self.contour_uncertainty:.3g} mm)")
                     return self.stop_reason
             end = self.problem.state_at(x)[0]
+            if not self.alternate and reason.startswith("CONVERGED"):
+                # a joint phase that met TAO's own tolerances before its iteration limit has
+                # nothing left for a restart to do
+                self.converged = True
+                self.stop_reason = f"TAO: {reason} (cycle {cycle})"
+                return self.stop_reason
             if start - end <= s.alternate_rtol * start:
                 self.converged = not reason.startswith("DIVERGED_LS")
                 self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
@@ -142,7 +158,7 @@ class Optimizer:
         return self.stop_reason
 
     def _converged_rms(self):
-        tol = self.settings.rms_tol
+        tol = max(self.settings.rms_tol, self.contour_uncertainty)
         return tol > 0 and self.history and self.history[-1]["rms_mm"] <= tol
 
     def _phase(self, x, iset, name, cycle, max_it, joint=False):
@@ -157,9 +173,9 @@ class Optimizer:
         ph = self._phases[name]
         ph.cycle = cycle
         solver = self.problem.forward.solver
-        # E changes at every evaluation of an E phase: keep the factor or preconditioner of an
-        # earlier E instead of rebuilding it each time (lag_pc, lag_max_its)
-        solver.lag(self.settings.lag_pc and name == "E", self.settings.lag_max_its)
+        # E changes at every evaluation of an E phase or a joint one: keep the factor or
+        # preconditioner of an earlier E instead of rebuilding it each time (lag_pc, lag_max_its)
+        solver.lag(self.settings.lag_pc and name in ("E", "joint"), self.settings.lag_max_its)
         try:
             ph.solve(x)
         except SolverError as exc:
@@ -256,7 +272,8 @@ class _Phase:
         tao = PETSc.TAO().create(comm=PETSc.COMM_WORLD)
         tao.setType(PETSc.TAO.Type.BLMVM)
         self.H0 = None
-        if self.name == "E" and opt.settings.E_gauss_newton:  # set before the first solve: TAO's set-up reads it
+        self.block = self._gauss_newton_block()
+        if self.block is not None:  # set before the first solve: TAO's set-up reads it
             self.H0 = _SmallMatrix(self.xp)
             tao.setLMVMH0(self.H0.mat)
         tao.setObjectiveGradient(objgrad, self.xp.duplicate())
@@ -276,6 +293,19 @@ class _Phase:
             tao.setMaximumIterations(max_it)
         return tao
 
+    def _gauss_newton_block(self):
+        """Which Gauss-Newton matrix starts this phase's BLMVM ("E", "loads", "all"), if any:
+        the E phases' (E_gauss_newton), and with a load model of few parameters the load
+        phases' and a joint optimization's."""
+        small = self.opt.params.loads.small
+        if self.name == "E":
+            return "E" if self.opt.settings.E_gauss_newton else None
+        if self.name == "F":
+            return "loads" if small else None
+        if self.name == "joint":
+            return "all" if small else None
+        return None
+
     def _forward(self, full, part):
         self.scatter.scatter(full, part, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
 
@@ -291,7 +321,7 @@ class _Phase:
     def solve(self, x):
         self.x = x
         if self.H0 is not None:
-            self.H0.set(self.opt.problem.gauss_newton_E(x))
+            self.H0.set(self.opt.problem.gauss_newton(x, self.block))
         if self.scatter is None:
             x.copy(self.xp)
         else:

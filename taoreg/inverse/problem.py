@@ -1,15 +1,17 @@
 """The inverse problem: objective and gradient of the registration as functions of x.
 
-    Phi(x) = misfit(u(x)) + alpha/2 sum_v |F_v|^2 + beta/2 F.u,   K(E) u = F
+    Phi(x) = misfit(u(x)) + alpha/2 sum_v |F_v|^2 + beta/2 F.u + prior(c),   K(E) u = F = B c
 
 (beta/2 F.u = beta/2 u^T K u is the elastic energy: among the deformations that explain the
-shapes it prefers the one that costs least energy, and so smooth loads to point loads.)
+shapes it prefers the one that costs least energy, and so smooth loads to point loads.  B
+and the prior (a traction's smoothness, zero for the others) are the load model's,
+taoreg.inverse.loads.)
 
 Gradient by the adjoint method: one forward and one adjoint solve per evaluation,
-    K lambda = dPhi/du,  dPhi/dF = lambda at the force dofs (+ alpha F),
-    dPhi/dE_r = -lambda^T K_r u.
+    K lambda = dPhi/du,  dPhi/dc = B^T (lambda + beta u + alpha F) + dprior/dc,
+    dPhi/dE_r = -(lambda + beta/2 u)^T K_r u.
 The seed's route (Eqs. 7-8), one solve per parameter, is kept for checking and benchmarks:
-    K J_j = e_j (forces),  K J_j = -K_r u (E),  dPhi/dx_j = J_j^T dPhi/du.
+    K J_j = B e_j (loads),  K J_j = -K_r u (E),  dPhi/dx_j = J_j^T dPhi/du.
 """
 import numpy as np
 
@@ -51,10 +53,9 @@ class RegistrationProblem:
 
     def _penalty(self, x):
         """The force and energy penalties at x (after the forward solve)."""
-        out = 0.0
+        out = self.params.loads.prior(self.params.load_values(x))
         if self.alpha:
-            F = self.params.forces_owned(x)
-            out += 0.5 * self.alpha * self.forward.comm.allreduce(float(np.sum(F * F)))
+            out += 0.5 * self.alpha * self.params.loads.squared_norm(self.params.load_values(x), self.f)
         if self.beta:
             out += 0.5 * self.beta * self.f.dot(self.u)
         return out
@@ -86,12 +87,8 @@ class RegistrationProblem:
             # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
             self.lam.axpy(0.5 * self.beta, self.u)
         dE = -self.forward.stiffness.region_products(self.lam, self.u, p.est)
-        dF = self.lam.getArray(readonly=True).reshape(-1, 3)[p.force_local]
-        if self.beta:
-            dF = dF + 0.5 * self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
-        if self.alpha:
-            dF = dF + self.alpha * p.forces_owned(x)
-        p.gradient(g, dE, dF)
+        dc = p.loads.gradient(self.lam, self.u, 0.5 * self.beta, self.alpha, p.load_values(x))
+        p.gradient(g, dE, dc + p.loads.prior_gradient(p.load_values(x)))
 
     def _gradient_jacobian(self, x, g):
         """The seed's sensitivity route: one solve per parameter (collective, slow)."""
@@ -102,28 +99,22 @@ class RegistrationProblem:
             self._sensitivity_E(r, 1.0, rhs, J)
             dE[k] = J.dot(self.dphi)
         self.adjoint_solves += p.n_E  # counted as sensitivity solves
-        # force parameters: J_j = K^-1 e_j, in the global order of the force dofs
-        counts = fw.comm.allgather(len(p.force_local))
-        dF_all = []
-        lm = fw.lm
-        owned_nodes = np.concatenate(fw.comm.allgather(p.force_local + lm.lo))
-        for node in owned_nodes:
-            for i in range(3):
-                rhs.set(0.0)
-                if lm.lo <= node < lm.hi:
-                    rhs.getArray()[3 * (node - lm.lo) + i] = 1.0
-                J.set(0.0)
-                fw.solve(rhs, J, "sensitivity")
-                dF_all.append(J.dot(self.dphi))
-        self.adjoint_solves += 3 * len(owned_nodes)
-        start = 3 * sum(counts[:fw.comm.rank])
-        dF = np.array(dF_all[start:start + 3 * counts[fw.comm.rank]]).reshape(-1, 3)
-        if self.alpha:
-            dF = dF + self.alpha * p.forces_owned(x)
+        # load parameters: J_j = K^-1 B e_j, in the global order of x's load entries
+        dc_all = []
+        for _ in p.loads.columns(rhs):
+            J.set(0.0)
+            fw.solve(rhs, J, "sensitivity")
+            dc_all.append(J.dot(self.dphi))
+        self.adjoint_solves += len(dc_all)
+        counts = fw.comm.allgather(p.loads.n_local)
+        start = sum(counts[:fw.comm.rank])
+        dc = np.array(dc_all[start:start + counts[fw.comm.rank]])
         if self.beta:
             dE = dE - 0.5 * self.beta * fw.stiffness.region_products(self.u, self.u, p.est)
-            dF = dF + self.beta * self.u.getArray(readonly=True).reshape(-1, 3)[p.force_local]
-        p.gradient(g, dE, dF)
+        rhs.set(0.0)  # the penalties' part: B^T (beta u + alpha F), as in the adjoint route with lambda = 0
+        dc = dc + p.loads.gradient(rhs, self.u, self.beta, self.alpha, p.load_values(x))
+        dc = dc + p.loads.prior_gradient(p.load_values(x))
+        p.gradient(g, dE, dc)
         rhs.destroy()
         J.destroy()
 
@@ -135,22 +126,40 @@ class RegistrationProblem:
         self.forward.solve(rhs, out, "sensitivity")
 
     def gauss_newton_E(self, x):
-        """The Gauss-Newton approximation of d2Phi/dx_E2 at x ((n_E, n_E), on every rank).
+        """The Gauss-Newton approximation of d2Phi/dx_E2 at x ((n_E, n_E), on every rank)."""
+        return self.gauss_newton(x, "E")
+
+    def gauss_newton(self, x, block="E", patch_mm=None):
+        """The Gauss-Newton approximation of Phi's Hessian in the E entries of x (block "E"),
+        its load entries ("loads", for a load model of few parameters) or both ("all", E
+        first), at x, on every rank; with patch_mm, also the residuals' scores per surface
+        patch in the same entries (SurfaceMisfit.patch_scores), returned as (H, S).
 
         J^T G J, with the misfit's Gauss-Newton matrix G and the sensitivities
-        J_r = du/dx_r = -E0_r K^-1 K_r u (n_E solves, which through an E phase reuse the
-        factor of the current K), plus the energy penalty's exact part beta J^T K J.  It leaves
-        out the terms of phi's curvature and of u's second derivative in E, which vanish as
-        the surfaces meet."""
+        J_r = du/dx_r = -E0_r K^-1 K_r u of the moduli and J_j = load_scale K^-1 B e_j of the
+        loads (a solve each, which reuse the factor of the current K), plus the penalties'
+        exact parts beta J^T K J and alpha load_scale^2 B^T B.  It leaves out the terms of phi's
+        curvature and of u's second derivative in E, which vanish as the surfaces meet."""
         p, fw = self.params, self.forward
         self.state_at(x)  # self.u is the state of the last evaluation
-        J = [fw.vec() for _ in p.est]
+        n_E = p.n_E if block in ("E", "all") else 0
+        n_c = p.loads.n_params if block in ("loads", "all") else 0
+        J = [fw.vec() for _ in range(n_E + n_c)]
         rhs = fw.vec()
         try:
-            for k, r in enumerate(p.est):
+            for k, r in enumerate(p.est[:n_E]):
                 self._sensitivity_E(r, p.E0[r], rhs, J[k])
                 self.sensitivity_solves += 1
+            if n_c:
+                for k, _ in enumerate(p.loads.columns(rhs), start=n_E):
+                    rhs.scale(p.load_scale)
+                    J[k].set(0.0)
+                    fw.solve(rhs, J[k], "sensitivity")
+                    self.sensitivity_solves += 1
             H = self.misfit.gauss_newton(self.u, J)
+            S = None if patch_mm is None else self.misfit.patch_scores(self.u, J, patch_mm)
+            if n_c and self.alpha:
+                H[n_E:, n_E:] += self.alpha * p.load_scale ** 2 * p.loads.gram()
             if self.beta:
                 for a in range(len(J)):
                     fw.K.mult(J[a], rhs)
@@ -159,7 +168,7 @@ class RegistrationProblem:
         finally:
             for v in J + [rhs]:
                 v.destroy()
-        return H
+        return H if patch_mm is None else (H, S)
 
     def _remember(self, x, phi, E):
         self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())

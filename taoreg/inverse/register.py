@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import InputError, plain
 from ..fem import boundary
+from ..fem.element import deformation_jacobians
 from ..fem.forward import ForwardModel
 from ..labels import label_name, region_values
 from ..mesh.tetmesh import signed_volumes
@@ -24,6 +25,7 @@ from . import state as saved
 from . import surfaces
 from .distance import distance_map
 from .initial import closest_point_field, initial_forces, rms_force
+from .loads import NodalLoads, PressureLoads, distributed_basis, distributed_traction, pressure_basis, traction_matrices
 from .misfit import SurfaceMisfit
 from .optimizer import Optimizer
 from .parameters import ParameterSpace
@@ -31,6 +33,11 @@ from .problem import RegistrationProblem
 from .result import Registration
 from .roles import label_roles
 from .settings import RegistrationSettings
+
+# Surface patches (mm) whose contour errors are taken as independent of each other in the
+# uncertainty of E (E_uncertainty): larger than the correlation of segmentation errors
+# (a few voxels) and of a mesh's facets, small enough for tens of patches per organ.
+UNCERTAINTY_PATCH_MM = 10.0
 
 
 @dataclass
@@ -77,14 +84,15 @@ def build(comm, settings, mesh, reference_surfaces):
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     misfit = SurfaceMisfit(model.lm, organ_nodes, maps)
-    params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, np.flatnonzero(force_mask))
+    loads = load_model(comm, settings, mesh, roles, nodes, model.lm, force_mask)
+    params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads)
     F0 = None
     if need_F0:
         d = model.scatter_nodal(prescribed)
         F0, u0 = initial_forces(model, params, E0, force_mask, d)
         d.destroy()
         u0.destroy()
-    params.force_scale = settings.force_scale or rms_force(comm, F0, params.n_force_nodes) or 1.0
+    params.force_scale = settings.force_scale or rms_force(comm, F0, loads.n_params) or 1.0
     problem = RegistrationProblem(model, misfit, params, settings.force_penalty, settings.gradient,
                                   energy_penalty=settings.energy_penalty)
     x0 = params.initial(F0 if settings.init == "distance" else None)
@@ -119,6 +127,20 @@ def surface_roles(mesh, reference_surfaces, settings):
     if not force_mask.any():
         raise InputError("no force node: every surface node of `force_labels` is fixed")
     return roles, dict(fixed=fixed, organ_nodes=organ_nodes, force_mask=force_mask)
+
+
+def load_model(comm, settings, mesh, roles, nodes, lm, force_mask):
+    """The loads of the registration (taoreg.inverse.loads): the seed's forces at the force
+    nodes, a pressure on each loaded organ's wall, or a smooth traction field on the walls."""
+    if settings.loads == "nodal":
+        return NodalLoads(lm, np.flatnonzero(force_mask))
+    if settings.loads == "traction":
+        # no load where the nodal model has no force: fixed nodes and passive organs' surfaces
+        nodes_M_L = on_root(comm, lambda: traction_matrices(mesh, roles.force, roles.organs, ~nodes["force_mask"]))
+        return distributed_traction(comm, lm, *(nodes_M_L or (None, None, None)), settings.traction_smoothing)
+    basis, terms = on_root(comm, lambda: pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"],
+                                                          settings.pressure_modes)) or (None, None)
+    return PressureLoads(lm, distributed_basis(comm, basis, lm), comm.bcast(terms, root=0))
 
 
 def distributed_nodes(nodes, lm):
@@ -163,7 +185,8 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     x = s.x0
     start = resumed(comm, s, x, resume, log)
     opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
-                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective))
+                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective),
+                    contour_uncertainty=settings.contour_uncertainty or 0.0)
     if on_phase_end is not None:
         opt.on_phase_end = lambda xx, cycle, phase, cycle_start: on_phase_end(
             saved.capture(s.params, s.model, xx, cycle, phase, cycle_start, opt, s.problem))
@@ -193,8 +216,8 @@ def log_start(log, comm, s, names):
     log(f"taoreg: {lm.n_nodes} nodes, {lm.n_elements} tetrahedra on {comm.size} rank(s); organs "
         f"{', '.join(name(l) for l in roles.organs)}; tissue "
         f"{name(roles.tissue) if roles.tissue is not None else '-'}; estimating E of "
-        f"{', '.join(name(l) for l in roles.estimate) or 'none'}; {params.n_force_nodes} force nodes "
-        f"({3 * params.n_force_nodes} force parameters, unit {params.force_scale:.3g} mN)")
+        f"{', '.join(name(l) for l in roles.estimate) or 'none'}; {params.loads.describe(names)}, "
+        f"unit {params.force_scale:.3g} {params.loads.unit})")
     log("taoreg: RMS surface distance before registration: " +
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()))
 
@@ -204,7 +227,11 @@ def resumed(comm, s, x, resume, log):
     if comm.bcast(resume is not None if comm.rank == 0 else None, root=0) is False:
         return None
     lm = s.model.lm
-    force_nodes = lm.new2old[np.flatnonzero(s.force_mask)] if comm.rank == 0 else None
+    loads = s.params.loads
+    force_nodes = None  # of loads given per node, as indices of the mesh as read
+    if loads.per_node:
+        nodes = np.concatenate(comm.allgather(loads.force_local + lm.lo))
+        force_nodes = lm.new2old[nodes] if comm.rank == 0 else None
     state = saved.restore(comm, resume, s.params, s.model, x, force_nodes)
     log(f"taoreg: resuming {state.source} after the {state.phase} phase of cycle {state.cycle}")
     return state
@@ -218,11 +245,21 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     phi = problem.objective(x)  # leaves the final state in problem.u
     rms_after = misfit.rms()
     E = params.E(x)
+    sigma = settings.contour_uncertainty or 0.0
+    E_sd = E_uncertainty(comm, problem, x, sigma)
+    U = model.gather_nodal(problem.u)
+    folding = comm.bcast(map_folding(mesh, U) if comm.rank == 0 else None, root=0)
+    if folding["inverted_elements"]:
+        stop = (f"{stop}; but the map inverts {folding['inverted_elements']} elements (det(I + grad u) down to "
+                f"{folding['min_jacobian']:.3g}): the result is not physically valid")
     log(f"taoreg: stopped: {stop}")
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
-        ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) + "; E " +
-        ", ".join(f"{name(labels[r])} {E[r]:.4g} kPa" for r in params.est))
-    U = model.gather_nodal(problem.u)
+        ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
+        (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +
+        ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)))
+    if folding["inverted_elements"]:
+        log(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
+            f"not physically valid (try smoother loads, `loads` pressure)")
     Fv = model.vec()
     params.force_vector(x, Fv)
     F = model.gather_nodal(Fv)
@@ -232,13 +269,16 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         mode="register", mesh=mesh.source if comm.rank == 0 else None, ranks=comm.size,
         E={str(int(l)): float(e) for l, e in zip(labels, E)},
         estimated=[int(l) for l in roles.estimate], tissue_label=roles.tissue,
-        objective=phi, surface_rms_mm={str(l): v for l, v in rms_after.items()},
+        E_sd={str(int(labels[r])): float(E_sd[k]) for k, r in enumerate(params.est)},
+        objective=phi, surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()},
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
         sensitivity_solves=problem.sensitivity_solves,
-        force_parameters=3 * params.n_force_nodes, force_scale_mN=params.force_scale, stop_reason=plain(stop),
+        load_model=params.loads.kind, force_parameters=params.loads.n_params, force_scale_mN=params.force_scale,
+        **load_summary(comm, params, x), stop_reason=plain(stop),
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
+        physically_valid=folding["inverted_elements"] == 0, **folding,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
         solver_iterations=model.solver.iterations, solver=solver_summary(model.solver),
         time_s=time.perf_counter() - started, timing=s.timing,
@@ -246,7 +286,47 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     return Registration(mesh=mesh, E={int(l): float(e) for l, e in zip(labels, E)},
                         estimated=tuple(int(l) for l in roles.estimate), displacement=U, forces=F,
                         E_cells=E_cells, history=opt.history, summary=summary, stop_reason=stop, comm=comm,
-                        started=started)
+                        started=started, E_sd={int(labels[r]): float(E_sd[k]) for k, r in enumerate(params.est)})
+
+
+def E_uncertainty(comm, problem, x, contour_uncertainty):
+    """Standard deviations of the estimated E (kPa, one per estimated region, every rank).
+
+    From the Gauss-Newton matrix H of Phi at x (in E, and in the loads too when the load
+    model has few parameters, so that their correlation with E counts), the larger of
+
+    - the sandwich (cluster-robust) covariance H^-1 (sum_p s_p s_p^T) H^-1, with s_p the
+      residuals' score over surface patch p of UNCERTAINTY_PATCH_MM: it takes the residuals
+      as they are, correlated along a surface and with whatever the model misses, and
+      assumes only that patches that far apart err independently;
+    - contour_uncertainty^2 H^-1: what contours known to that RMS alone would leave.
+    """
+    p = problem.params
+    if p.n_E == 0:
+        return np.zeros(0)
+    H, S = problem.gauss_newton(x, "all" if p.loads.small else "E", patch_mm=UNCERTAINTY_PATCH_MM)
+    Hi = np.linalg.pinv(H)
+    sandwich = Hi @ (S.T @ S) @ Hi
+    var = np.maximum(np.diag(sandwich), contour_uncertainty ** 2 * np.diag(Hi))[:p.n_E]
+    return np.sqrt(np.maximum(var, 0.0)) * p.E0[p.est]
+
+
+def map_folding(mesh, U):
+    """Rank 0: the FE map's smallest det(I + grad u) and how many tetrahedra it inverts."""
+    dets = deformation_jacobians(mesh.points, mesh.tets, U)
+    return dict(min_jacobian=float(dets.min()), inverted_elements=int(np.sum(dets <= 0)))
+
+
+def load_summary(comm, params, x):
+    """The estimated pressures (kPa) per organ and term, of a pressure load model."""
+    loads = params.loads
+    if loads.kind != "pressure":
+        return {}
+    c = comm.bcast(params.load_values(x) if comm.rank == 0 else None, root=0)
+    out = {}
+    for (organ, term), value in zip(loads.terms, c):
+        out.setdefault(str(organ), {})[term] = float(value)
+    return dict(pressure_kPa=out)
 
 
 def solver_summary(solver):

@@ -22,7 +22,8 @@ class Registration:
     tetrahedron) are on rank 0, None on the other ranks; the rest is on every rank.
 
     E: {label: Young's modulus in kPa} of every region; estimated: the labels whose E was
-    estimated; history: one record per optimizer iteration (phase, cycle, iteration,
+    estimated, E_sd their standard deviations (kPa, a lower bound: see
+    inverse.register.E_uncertainty); history: one record per optimizer iteration (phase, cycle, iteration,
     objective in mm^2, RMS surface distances, E, ...); summary: everything above that is
     not an array, with the objective, the surface distances before and after, the solver's
     counts and times (what summary.json holds); stop_reason: why the optimization stopped,
@@ -40,10 +41,16 @@ class Registration:
     stop_reason: str
     comm: object = field(repr=False, default=None)
     started: float = field(repr=False, default_factory=time.perf_counter)
+    E_sd: dict = None
 
     @property
     def converged(self):
         return self.summary["converged"]
+
+    @property
+    def physically_valid(self):
+        """False when the FE map inverts elements (det(I + grad u) <= 0 somewhere)."""
+        return self.summary["physically_valid"]
 
     @property
     def solver_failure(self):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from ..errors import InputError
 from ..fem.forward import ModelSettings
 from .initial import INITS
+from .loads import LOADS
 from .optimizer import OptimizerSettings
 from .problem import GRADIENTS
 from .surfaces import WEIGHTS
@@ -30,8 +31,13 @@ class RegistrationSettings:
       for label images every label but the tissue and the fixed ones);
     - tissue_label: the region whose E stays at E0, which fixes the scale of E and F (None:
       the largest region that is neither an organ nor fixed);
-    - estimate_labels, force_labels: regions whose E is estimated, organs whose surface
-      nodes carry forces (None: all organs; an organ without forces is passive);
+    - estimate_labels, force_labels: regions whose E is estimated, organs that carry loads
+      (None: all organs; an organ without loads is passive);
+    - loads: the load model (taoreg.inverse.loads): "nodal" (the seed's forces at every
+      surface node of the loaded organs) or "pressure" (a pressure on each loaded organ's
+      wall, in pressure_modes of its smoothest distributions over it, 1: uniform) or
+      "traction" (a traction field on the walls, its smoothness prior's weight
+      traction_smoothing, mm^2/kPa^2);
     - E_min, E_max: labelmaps of the bounds of E (kPa), E_min > 0;
     - weights: "unit" (w_v = 1, the seed) or "area" (the node's share of its organ's area);
     - distance_spacing, distance_margin: the grid of the distance maps (mm);
@@ -39,8 +45,12 @@ class RegistrationSettings:
       smoothing iterations of the closest-point displacements behind them;
     - gradient: "adjoint" or "jacobian" (the seed's Eqs. 7-8, one solve per parameter);
     - force_penalty alpha, energy_penalty beta: Phi += alpha/2 sum |F_v|^2 + beta/2 F.u;
-    - force_scale: the force unit of the optimization variables (mN; 0: the RMS nodal force
-      of the initial guess);
+    - contour_uncertainty: how well the organ contours are known (mm; None: half the smallest
+      voxel spacing of the reference labels, 0 with reference surfaces only): the fit stops
+      once the RMS surface distance is that small (the discrepancy principle), and the
+      uncertainty of E is scaled by it at least;
+    - force_scale: the unit of the load parameters in the optimization variables (mN for
+      nodal loads, kPa for pressures; 0: the RMS of the initial guess's);
     - label_names: {label: name} for messages and reports.
     """
 
@@ -50,6 +60,9 @@ class RegistrationSettings:
     tissue_label: int = None
     estimate_labels: tuple = None
     force_labels: tuple = None
+    loads: str = LOADS[0]
+    pressure_modes: int = 1
+    traction_smoothing: float = 1.0
     E_min: dict = field(default_factory=lambda: {None: 0.1})
     E_max: dict = field(default_factory=lambda: {None: 1e4})
     weights: str = WEIGHTS[0]
@@ -61,17 +74,24 @@ class RegistrationSettings:
     force_penalty: float = 0.0
     energy_penalty: float = 0.0
     force_scale: float = 0.0
+    contour_uncertainty: float = None
     label_names: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS)):
+        for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS), ("loads", LOADS)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"`{name}` must be one of {', '.join(allowed)} (got {getattr(self, name)!r})",
                                  collective=True)
         if self.distance_spacing <= 0 or self.distance_margin < 0:
             raise InputError("`distance_spacing` must be > 0 and `distance_margin` >= 0", collective=True)
-        if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing) < 0:
-            raise InputError("`force_penalty`, `energy_penalty`, `force_scale` and `init_smoothing` must be >= 0",
+        if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing,
+               self.traction_smoothing) < 0:
+            raise InputError("`force_penalty`, `energy_penalty`, `force_scale`, `init_smoothing` and "
+                             "`traction_smoothing` must be >= 0", collective=True)
+        if not (isinstance(self.pressure_modes, int) and self.pressure_modes >= 1):
+            raise InputError(f"`pressure_modes` must be at least 1 (got {self.pressure_modes})", collective=True)
+        if self.contour_uncertainty is not None and not self.contour_uncertainty >= 0:
+            raise InputError(f"`contour_uncertainty` must be >= 0 (mm), got {self.contour_uncertainty}",
                              collective=True)
         if self.tissue_label is not None and self.tissue_label < 0:
             raise InputError(f"`tissue_label` must be a label (>= 0), got {self.tissue_label}; without it the "

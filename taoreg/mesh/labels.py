@@ -47,7 +47,8 @@ class MeshingSettings:
 
     margin_mm: how far the meshed box extends beyond the organs' bounding box (clipped to
     the image); size_mm: the largest circumradius of a tetrahedron and of a surface Delaunay
-    ball; facet_distance_mm: how far a surface facet may stray from the label boundary
+    ball; tissue_size_mm: the largest circumradius of a tetrahedron of the tissue (None: size_mm),
+    where a coarser mesh only carries the organs' loads to the boundary; facet_distance_mm: how far a surface facet may stray from the label boundary
     (None or 0: half the smallest voxel spacing); exude_bound: the smallest dihedral angle
     (degrees) CGAL's sliver exuder aims at (0: improve for as long as it can, slower);
     min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape
@@ -56,6 +57,7 @@ class MeshingSettings:
 
     margin_mm: float = 10.0
     size_mm: float = 4.0
+    tissue_size_mm: float = None
     facet_distance_mm: float = None
     exude_bound: float = EXUDE_BOUND
     min_facet_angle: float = 25.0
@@ -66,6 +68,8 @@ class MeshingSettings:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         set_("margin_mm", _number(self.margin_mm, "margin_mm", positive=False))
         set_("size_mm", _number(self.size_mm, "size_mm"))
+        if self.tissue_size_mm is not None:
+            set_("tissue_size_mm", _number(self.tissue_size_mm, "tissue_size_mm"))
         if self.facet_distance_mm is not None:  # 0 (or None): from the voxel spacing
             set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm", positive=False) or None)
         set_("min_facet_angle", _number(self.min_facet_angle, "min_facet_angle"))
@@ -175,7 +179,10 @@ def cgal_mesh(codes, region_of_code, lo, label_image, settings):
     # so the mapping back to voxel indices is exact whatever the spacing.
     unit = float(spacing.max())
     written = np.array([float(f"{s:f}") for s in spacing / unit])
-    raw = _run_cgal(codes, tuple(written), settings.size_mm / unit, settings.facet_distance(spacing) / unit,
+    size = settings.size_mm / unit
+    if settings.tissue_size_mm is not None and settings.tissue_size_mm != settings.size_mm:
+        size = {"default": size, 1: settings.tissue_size_mm / unit}  # CGAL code 1 is the tissue (cgal_codes)
+    raw = _run_cgal(codes, tuple(written), size, settings.facet_distance(spacing) / unit,
                     settings.min_facet_angle, settings.max_radius_edge_ratio, settings.exude_bound, settings.seed)
     tets, refs = _tetra(raw)
     cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
@@ -229,8 +236,8 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
         try:
             pygalmesh.save_inr(codes, voxel_size, inr)
             return pygalmesh.generate_from_inr(
-                inr, max_cell_circumradius=float(size),
-                max_radius_surface_delaunay_ball=float(size), max_facet_distance=float(facet_distance),
+                inr, max_cell_circumradius=size if isinstance(size, dict) else float(size),
+                max_radius_surface_delaunay_ball=float(size["default"] if isinstance(size, dict) else size), max_facet_distance=float(facet_distance),
                 min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
                 lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
                 verbose=False, seed=int(seed))

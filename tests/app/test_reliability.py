@@ -83,7 +83,8 @@ def test_diverged_solve_keeps_the_best_result(case, tmp_path):
     for organ, rms in s["surface_rms_mm"].items():
         assert rms < s["surface_rms_before_mm"][organ]  # the progress made before the failure is kept
     with h5py.File(out / "result.h5") as h5:
-        assert s["objective"] == pytest.approx(h5["history/objective"][:].min(), rel=1e-9)
+        # the best point evaluated, a line-search trial included: no worse than any iterate recorded
+        assert s["objective"] <= h5["history/objective"][:].min() * (1 + 1e-9)
 
 
 def test_error_on_one_rank_stops_every_rank(case, tmp_path):

@@ -40,8 +40,9 @@ def perturbed_point(s, seed=3):
 
 
 @pytest.mark.parametrize("energy", [0.0, 0.05])
-def test_adjoint_gradient_matches_jacobian_route(comm, energy):
-    s = tiny_setup(comm, energy_penalty=energy)
+@pytest.mark.parametrize("loads", ["nodal", "pressure", "traction"])
+def test_adjoint_gradient_matches_jacobian_route(comm, energy, loads):
+    s = tiny_setup(comm, energy_penalty=energy, force_penalty=0.3, loads=loads, traction_smoothing=0.7)
     x, _ = perturbed_point(s)
     g_adj, g_jac = x.duplicate(), x.duplicate()
     s.problem.gradient_method = "adjoint"
@@ -58,8 +59,10 @@ def test_adjoint_gradient_matches_jacobian_route(comm, energy):
 
 
 @pytest.mark.parametrize("penalty, energy", [(0.0, 0.0), (0.5, 0.0), (0.0, 0.05)])
-def test_taylor_remainder_is_second_order(comm, penalty, energy):
-    s = tiny_setup(comm, force_penalty=penalty, energy_penalty=energy)
+@pytest.mark.parametrize("loads, modes", [("nodal", 1), ("pressure", 1), ("pressure", 4), ("pressure", 9),
+                                          ("traction", 1)])
+def test_taylor_remainder_is_second_order(comm, penalty, energy, loads, modes):
+    s = tiny_setup(comm, force_penalty=penalty, energy_penalty=energy, loads=loads, pressure_modes=modes)
     x, dx = perturbed_point(s)
     eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
     assert rem[0] > 1e-10  # the test is not vacuous
@@ -89,7 +92,8 @@ def two_organ_setup(comm, **kw):
 
 
 def E_step(s, x, k, h):
-    """x with its k-th E entry moved by h (the E entries live on rank 0)."""
+    """x with rank 0's k-th entry moved by h (the E entries, then a pressure model's, live
+    on rank 0)."""
     y = x.copy()
     if y.getComm().getRank() == 0:
         y.getArray()[k] += h
@@ -168,3 +172,41 @@ def test_first_E_step_follows_the_gauss_newton_hessian(comm, gauss_newton):
     expected, other = (gn, grad) if gauss_newton else (grad, gn)
     assert cos(step, expected) > 1 - 1e-6
     assert cos(step, other) < 0.9995
+
+
+def test_pressure_loads_have_a_few_parameters_on_rank_0(comm):
+    s = tiny_setup(comm, loads="pressure", pressure_modes=4)
+    loads = s.params.loads
+    assert loads.n_params == 4 and loads.terms == [(2, f"mode{k}") for k in range(4)]
+    assert comm.allreduce(loads.n_local) == 4 and (loads.n_local == 4) == (comm.rank == 0)
+    assert s.x0.getSize() == s.params.n_E + 4
+
+
+@pytest.mark.parametrize("energy, penalty", [(0.0, 0.0), (0.05, 0.0), (0.0, 0.3)])
+def test_gauss_newton_of_E_and_pressures_is_JtJ_of_the_residuals(comm, energy, penalty):
+    """The joint Gauss-Newton matrix of a pressure model (E first, then the pressure terms)
+    against finite differences of the residuals in each entry of x, plus the penalties'
+    Hessians by finite differences; its blocks are the E-only and loads-only matrices."""
+    s = tiny_setup(comm, loads="pressure", pressure_modes=4, energy_penalty=energy, force_penalty=penalty)
+    x, _ = perturbed_point(s)
+    p = s.problem
+    n = p.params.n_E + p.params.loads.n_params
+    H = p.gauss_newton(x, "all")
+    h = 1e-5
+    J = np.column_stack([(residuals(s, E_step(s, x, k, h)) - residuals(s, E_step(s, x, k, -h))) / (2 * h)
+                         for k in range(n)])
+    expected = comm.allreduce(J.T @ J)
+    if energy or penalty:
+        def e(y):
+            p.objective(y)
+            return p._penalty(y)
+        h2 = 1e-3
+        for a in range(n):
+            for b in range(n):
+                pp, pm = E_step(s, E_step(s, x, a, h2), b, h2), E_step(s, E_step(s, x, a, h2), b, -h2)
+                mp, mm = E_step(s, E_step(s, x, a, -h2), b, h2), E_step(s, E_step(s, x, a, -h2), b, -h2)
+                expected[a, b] += (e(pp) - e(pm) - e(mp) + e(mm)) / (4 * h2 * h2)
+    np.testing.assert_allclose(H, expected, rtol=1e-4, atol=1e-7 * np.abs(expected).max())
+    n_E = p.params.n_E
+    np.testing.assert_allclose(p.gauss_newton(x, "E"), H[:n_E, :n_E], rtol=1e-10)
+    np.testing.assert_allclose(p.gauss_newton(x, "loads"), H[n_E:, n_E:], rtol=1e-10)

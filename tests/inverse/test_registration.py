@@ -97,21 +97,27 @@ def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_
     assert "CONVERGED_GTTOL" not in reasons["off"]
 
 
-@pytest.mark.slow
 def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
-    """Forces only on the bladder and rectum walls; the prostate, 3x stiffer than the tissue,
-    deforms only through them: its E / E_tissue is recovered within 10%."""
+    """A uniform pressure on the bladder and rectum walls (the truth's loads, on a finer mesh);
+    the prostate, 3x stiffer than the tissue, deforms only through them: its E / E_tissue is
+    recovered within 10%, with a standard deviation, and a folded map is flagged."""
     folder = str(tmp_path_factory.mktemp("ident"))
-    args = make_case(folder, 3.0, 5.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
+    args = make_case(folder, 3.0, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
     out = os.path.join(folder, "out")
-    r = taoreg_cli(args + ["-taoreg_force_labels", "3,4", "-taoreg_estimate_labels", "2",
-                           "-taoreg_E0", "10,3:5,4:5", "-taoreg_distance_spacing", "0.5",
-                           "-taoreg_alternate", "0", "-tao_max_it", "300", "-taoreg_rms_tol", "0",
-                           "-taoreg_output", out] + DIRECT1)
+    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4",
+                           "-taoreg_estimate_labels", "2", "-taoreg_E0", "10,3:5,4:5",
+                           "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
     assert r.returncode == 0, r.stderr
     s = summary(out)
     ratio = s["E"]["2"] / s["E"]["1"]
     assert abs(ratio / 3.0 - 1) < 0.10, s["E"]
+    assert 0 < s["E_sd"]["2"] < 0.1 * s["E"]["2"]
+    for organ, p in ((P.BLADDER, 40.0), (P.RECTUM, 30.0)):  # the pressures, from the sizes of the shifts
+        assert abs(s["pressure_kPa"][str(organ)]["mode0"] / p - 1) < 0.15, s["pressure_kPa"]
+    # 40 kPa on walls of E = 5 kPa folds elements even in the truth: said, not reported as valid
+    assert s["physically_valid"] == (s["inverted_elements"] == 0)
+    if s["inverted_elements"]:
+        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stdout
 
 
 @pytest.fixture
@@ -130,8 +136,10 @@ def tiny(tmp_path):
 
 
 def test_tao_test_gradient_agrees(tiny, taoreg_cli):
-    r = taoreg_cli(tiny + ["-tao_test_gradient", "-taoreg_alternate", "0", "-tao_max_it", "1",
-                           "-taoreg_E0", "10,2:20"])
+    # one joint cycle: later cycles start within the distance map's grid cell of the target, where
+    # its trilinear interpolation makes finite differences of Phi meaningless
+    r = taoreg_cli(tiny + ["-tao_test_gradient", "-taoreg_alternate", "0", "-taoreg_alternate_cycles", "1",
+                           "-tao_max_it", "1", "-taoreg_E0", "10,2:20"])
     assert r.returncode == 0, r.stderr
     ratios = [float(l.split("||G - Gfd||/||G|| =")[1].split(",")[0])
               for l in r.stdout.splitlines() if "2-norm ||G - Gfd||/||G||" in l]
