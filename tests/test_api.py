@@ -59,8 +59,9 @@ def test_mesh_route_returns_a_registration_and_writes_nothing(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     mesh, ball = cube_with_organ(), ball_surface((6.3, 5.8, 6.1), 2.9)
     lines = []
-    result = taoreg.register(mesh, {2: ball}, fix_outer_boundary=True, distance_spacing=0.5, alternate_cycles=3,
-                             log=lines.append)
+    # nodal loads: the organ is a cube and its reference a ball, which no smooth pressure makes
+    result = taoreg.register(mesh, {2: ball}, loads="nodal", fix_outer_boundary=True, distance_spacing=0.5,
+                             alternate_cycles=3, log=lines.append)
     assert os.listdir(tmp_path) == []
     assert isinstance(result, taoreg.Registration) and result.estimated == (2,)
     assert result.displacement.shape == mesh.points.shape and np.abs(result.displacement).max() > 0.1

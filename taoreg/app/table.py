@@ -60,7 +60,8 @@ def taoreg_options():
     t.add(i, "organs", "labels", "labels matched and estimated (with a mesh: which of the reference surfaces)",
           default_text="all labels except tissue and fixed (with a mesh: every reference surface)",
           sets=(R, "organs"))
-    t.add(i, "margin", "real", "margin of tissue meshed around the organs (mm)", sets=(G, "margin_mm"))
+    t.add(i, "margin", "real", "margin of tissue meshed around the organs (mm)", default_text="the whole image",
+          sets=(G, "margin_mm"))
     t.add(i, "mesh_size", "real", "largest tetrahedron (circumradius, mm) of the mesh made from the labels",
           sets=(G, "size_mm"))
     t.add(i, "mesh_size_tissue", "real", "largest tetrahedron (circumradius, mm) of the tissue between and "

@@ -60,8 +60,8 @@ class RegistrationSettings:
     tissue_label: int = None
     estimate_labels: tuple = None
     force_labels: tuple = None
-    loads: str = LOADS[0]
-    pressure_modes: int = 1
+    loads: str = "pressure"  # the README's comparison: nodal forces fold elements and miss the interior
+    pressure_modes: int = 9  # 1 misses a load on part of a wall (the partial variant), 4 its E
     traction_smoothing: float = 1.0
     E_min: dict = field(default_factory=lambda: {None: 0.1})
     E_max: dict = field(default_factory=lambda: {None: 1e4})

@@ -1,7 +1,8 @@
 """Tetrahedral meshes of segmented label images, with CGAL (through pygalmesh).
 
-mesh_from_labels meshes a box around the organs: the region of interest (ROI) is the
-bounding box of the requested labels grown by a margin.  Inside it every voxel belongs to
+mesh_from_labels meshes the whole image by default, so that the mesh's free outer boundary is
+the image's (the body's) edge, or a box around the organs: the region of interest (ROI) is
+the bounding box of the requested labels grown by a margin.  Inside it every voxel belongs to
 a region: a requested organ keeps its label, everything else (label 0 and labels not
 asked for) becomes the tissue label.  CGAL's labelled-image domain makes one mesh whose
 faces conform to every boundary between two labels, so organs that touch share their
@@ -46,7 +47,7 @@ class MeshingSettings:
     """How a label image is meshed.
 
     margin_mm: how far the meshed box extends beyond the organs' bounding box (clipped to
-    the image); size_mm: the largest circumradius of a tetrahedron and of a surface Delaunay
+    the image; None: the whole image); size_mm: the largest circumradius of a tetrahedron and of a surface Delaunay
     ball; tissue_size_mm: the largest circumradius of a tetrahedron of the tissue (None: size_mm),
     where a coarser mesh only carries the organs' loads to the boundary; facet_distance_mm: how far a surface facet may stray from the label boundary
     (None or 0: half the smallest voxel spacing); exude_bound: the smallest dihedral angle
@@ -55,7 +56,7 @@ class MeshingSettings:
     criteria; seed: CGAL's random seed (the same input and settings give the same mesh).
     """
 
-    margin_mm: float = 10.0
+    margin_mm: float = None
     size_mm: float = 4.0
     tissue_size_mm: float = None
     facet_distance_mm: float = None
@@ -66,7 +67,8 @@ class MeshingSettings:
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
-        set_("margin_mm", _number(self.margin_mm, "margin_mm", positive=False))
+        if self.margin_mm is not None:
+            set_("margin_mm", _number(self.margin_mm, "margin_mm", positive=False))
         set_("size_mm", _number(self.size_mm, "size_mm"))
         if self.tissue_size_mm is not None:
             set_("tissue_size_mm", _number(self.tissue_size_mm, "tissue_size_mm"))
@@ -148,7 +150,9 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
 
 def region_of_interest(arr, organs, spacing, margin_mm):
     """The inclusive voxel-index bounds (lo, hi), (x, y, z), of the organs' bounding box grown
-    by the margin along each image axis and clipped to the image."""
+    by the margin along each image axis and clipped to the image (margin None: the whole image)."""
+    if margin_mm is None:
+        return np.zeros(3, dtype=np.int64), np.array(arr.shape, dtype=np.int64) - 1
     lo, hi = bounding_box(np.isin(arr, organs))
     grow = np.ceil(margin_mm / spacing - 1e-9).astype(np.int64)
     return np.maximum(lo - grow, 0), np.minimum(hi + grow, np.array(arr.shape) - 1)

@@ -121,7 +121,7 @@ def forward(mesh):
 def register(moving, reference):
     return ["-taoreg_moving_labels", str(moving), "-taoreg_reference_labels", str(reference),
             "-taoreg_fixed_labels", "5", "-taoreg_alternate_cycles", "1", "-taoreg_alternate_its", "2",
-            "-taoreg_mesh_size", "3"]
+            "-taoreg_mesh_size", "3", "-taoreg_margin", "10", "-taoreg_pressure_modes", "1"]
 
 
 def options_lines(args):

@@ -15,7 +15,9 @@ TRUE_E = {P.TISSUE: 10.0, P.PROSTATE: 30.0, P.BLADDER: 5.0, P.RECTUM: 5.0, P.BON
 
 
 def make_case(folder, h_truth, h_moving, pressures):
-    """Reference surfaces from the forward model on a finer mesh than the moving one."""
+    """Reference surfaces from the forward model on a finer mesh than the moving one; the
+    arguments register it with the seed's nodal loads (the alternating phases and the
+    resumable state the tests of the optimizer follow), a later -taoreg_loads overrides."""
     os.makedirs(folder, exist_ok=True)
     fine = P.pelvis_mesh(h_truth, GEOMETRY)
     U = P.simulate(world(), fine, TRUE_E, pressures)
@@ -29,7 +31,7 @@ def make_case(folder, h_truth, h_moving, pressures):
     P.pelvis_mesh(h_moving, GEOMETRY, path=os.path.join(folder, "moving.msh"))
     return ["-taoreg_moving_mesh", os.path.join(folder, "moving.msh"),
             "-taoreg_reference_surfaces", ",".join(refs), "-taoreg_fixed_labels", "5",
-            "-taoreg_fix_outer_boundary", "-taoreg_label_names", NAMES]
+            "-taoreg_fix_outer_boundary", "-taoreg_label_names", NAMES, "-taoreg_loads", "nodal"]
 
 
 def summary(folder):

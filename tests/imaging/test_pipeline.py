@@ -29,7 +29,9 @@ def base(phantom, out):
     p = lambda name: str(phantom / name)  # noqa: E731
     return ["-taoreg_moving_labels", p("moving_labels.nii.gz"), "-taoreg_reference_labels",
             p("reference_labels.nii.gz"), "-taoreg_fixed_labels", "5", "-taoreg_output", str(out),
-            "-taoreg_label_names", "1:tissue,2:prostate,3:bladder,4:rectum,5:bone"]
+            "-taoreg_label_names", "1:tissue,2:prostate,3:bladder,4:rectum,5:bone",
+            # the loads on the organs that push the prostate, a uniform pressure per wall (quick)
+            "-taoreg_force_labels", "3,4", "-taoreg_pressure_modes", "1"]
 
 
 def test_phantom_outputs(phantom):

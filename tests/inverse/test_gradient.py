@@ -20,6 +20,7 @@ pytestmark = pytest.mark.mpi
 def tiny_setup(comm, **kw):
     mesh = on_rank0(comm, cube_with_organ)
     ref = on_rank0(comm, lambda: {2: ball_surface((6.3, 5.8, 6.1), 2.9)})
+    kw = {"loads": "nodal", **kw}  # the seed's loads unless a test asks for others
     settings = RegistrationSettings().replace(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0,
                                               E0={None: 10.0, 2: 20.0}, **kw)
     return build(comm, settings, mesh, ref)
@@ -86,6 +87,7 @@ def two_organ_setup(comm, **kw):
     """Two estimated moduli (organs 2 and 3), each matched to a ball."""
     mesh = on_rank0(comm, cube_with_two_organs)
     ref = on_rank0(comm, lambda: {2: ball_surface((4.6, 6.2, 5.9), 1.9), 3: ball_surface((7.5, 5.8, 6.2), 2.2)})
+    kw = {"loads": "nodal", **kw}  # the seed's loads unless a test asks for others
     settings = RegistrationSettings().replace(fix_outer_boundary=True, distance_spacing=0.5, distance_margin=4.0,
                                               E0={None: 10.0, 2: 20.0, 3: 5.0}, **kw)
     return build(comm, settings, mesh, ref)

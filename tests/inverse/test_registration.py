@@ -161,7 +161,9 @@ def test_forward_options_unused_in_registration(tiny, taoreg_cli):
 
 
 def test_zero_initial_forces_and_area_weights(tiny, taoreg_cli, tmp_path):
-    r = taoreg_cli(tiny + ["-taoreg_init", "zero", "-taoreg_weights", "area", "-taoreg_alternate_cycles", "3"])
+    # the initial forces are those of the nodal loads; a uniform pressure could not make the cube a ball
+    r = taoreg_cli(tiny + ["-taoreg_loads", "nodal", "-taoreg_init", "zero", "-taoreg_weights", "area",
+                           "-taoreg_alternate_cycles", "3"])
     assert r.returncode == 0, r.stderr
     s = summary(tmp_path / "out")
     assert s["surface_rms_mm"]["2"] < s["surface_rms_before_mm"]["2"] / 5

@@ -8,7 +8,7 @@ import pytest
 from taoreg.errors import InputError
 from taoreg.imaging.refsurface import surfaces_from_labels
 from taoreg.inverse.surfaces import boundary_surface, count_open_edges, organ_faces
-from taoreg.mesh.labels import EXUDE_BOUND, mesh_from_labels
+from taoreg.mesh.labels import EXUDE_BOUND, MeshingSettings, mesh_from_labels, region_of_interest
 from taoreg.mesh.quality import quality
 from taoreg.mesh.tetmesh import (
     TET_FACES,
@@ -129,6 +129,14 @@ def test_mesh_sits_on_the_label_image(case, labels):
         # the same nodes shifted by half a voxel along each image axis.
         half = np.asarray(img.GetDirection()).reshape(3, 3) @ (0.5 * SPACING)
         assert surface_distance(m.points[nodes] + half, surfs[lab]).mean() > max(2 * d.mean(), 0.5 * SPACING.min())
+
+
+def test_the_default_roi_is_the_whole_image(labels):
+    assert MeshingSettings().margin_mm is None
+    lo, hi = region_of_interest(labels, ORGANS, SPACING, None)
+    assert np.array_equal(lo, [0, 0, 0]) and np.array_equal(hi, np.array(labels.shape) - 1)
+    lo, hi = region_of_interest(labels, ORGANS, SPACING, 0.0)  # a margin 0: the organs' box
+    assert np.all(hi - lo < np.array(labels.shape) - 1)
 
 
 def test_roi_is_the_grown_bounding_box(case, labels):
