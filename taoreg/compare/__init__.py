@@ -108,7 +108,9 @@ def run_taoreg(folder, options_file, log):
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
-    if r.returncode != 0:
+    if r.returncode == 3:  # stopped early on a solver failure, its best result written: score what a user gets
+        log(f"compare: taoreg stopped early on {folder}: {r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ''}")
+    elif r.returncode != 0:
         from ..errors import TaoregError
 
         last = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit status {r.returncode}"

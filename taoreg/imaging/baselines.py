@@ -47,9 +47,9 @@ DEFAULTS = {
         # coarse levels are cheap and do the large motions; the fine level only refines
         "iterations": (100, 50, 25),
         # Gaussian sd of the field smoothing (the Demons regularizer) in mm at the finest level,
-        # scaled with the level so that it is the same number of voxels at each level; 1.5 mm
-        # is the usual 1-2 voxels of 1 mm data
-        "smoothing_sigma": 1.5,
+        # scaled with the level so that it is the same number of voxels at each level: the
+        # best of the tuning sweep (taoreg.compare.tune, 1 to 4.5 mm; the README has its table)
+        "smoothing_sigma": 1.0,
         # stop a level when the field's RMS change per iteration is below this (mm): ITK's default
         "max_rms_error": 0.02,
         # ITK's default cap of an update step (about half a voxel: ITK scales it with the mean
@@ -64,10 +64,10 @@ DEFAULTS = {
         "threads": None,
     },
     "bspline": {
-        # control-point spacing (mm): about a third of a prostate's diameter, so the organ gets
-        # a few control intervals across it, while the grid stays coarse enough to be
-        # regularized by the spline's smoothness alone (no bending energy term in sitk)
-        "mesh_size_mm": 15.0,
+        # control-point spacing (mm): coarse enough to be regularized by the spline's smoothness
+        # alone (no bending energy term in sitk); 20 mm was the better of the sweep's 20 and 30
+        # mm (the README has the table; finer grids did not finish in its time)
+        "mesh_size_mm": 20.0,
         "levels": (4, 2, 1),
         # image smoothing sd per level in voxels (half the shrink factor, the anti-aliasing of
         # ITK's pyramid); none at full resolution

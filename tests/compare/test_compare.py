@@ -71,3 +71,23 @@ def test_command_line(tmp_path, taoreg_cli):
     assert "| 4 | 1 |" in r.stdout
     r = taoreg_cli(["-compare_methods", "elastix"], module="taoreg.compare")
     assert r.returncode == 2 and "unknown method" in r.stderr
+
+
+@pytest.mark.parametrize("code", [3, 2])
+def test_a_run_stopped_early_is_scored_and_a_refused_one_is_an_error(tmp_path, monkeypatch, code):
+    # exit 3: a solver failure, with the best result written (what a user gets); exit 2: bad input
+    import subprocess
+
+    out = tmp_path / "taoreg"
+    out.mkdir()
+    field = sitk.Image([4, 4, 4], sitk.sitkVectorFloat64, 3)
+    sitk.WriteImage(field, str(out / "displacement.nii.gz"))
+    done = subprocess.CompletedProcess([], code, stdout="taoreg: stopped early\n", stderr="taoreg: bad input\n")
+    monkeypatch.setattr(compare.subprocess, "run", lambda *a, **k: done)
+    lines = []
+    if code == 3:
+        f, seconds = compare.run_taoreg(str(tmp_path), None, lines.append)
+        assert f.GetSize() == (4, 4, 4) and seconds >= 0 and "stopped early" in lines[0]
+    else:
+        with pytest.raises(Exception, match="taoreg failed on .*bad input"):
+            compare.run_taoreg(str(tmp_path), None, lines.append)
