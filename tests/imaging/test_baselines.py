@@ -132,7 +132,8 @@ def test_reports_hold_the_settings(runs):
     assert rep["settings"]["variant"] == baselines.DEFAULTS["demons"]["variant"]
     assert [lv["shrink"] for lv in rep["levels"]] == [(4, 4, 2), (2, 2, 1), (1, 1, 1)]
     rep = runs["bspline"]["report"]
-    assert rep["settings"]["mesh"] == (3, 3, 3)  # 48 mm / 15 mm, rounded
+    n = max(1, round(48.0 / baselines.DEFAULTS["bspline"]["mesh_size_mm"]))  # a 48 mm image, rounded
+    assert rep["settings"]["mesh"] == (n, n, n)
     assert rep["settings"]["sampling_fractions"] == (1.0, 1.0, 1.0)  # small image: all voxels
     assert len(rep["levels"]) == 3 and all(lv["evaluations"] > 0 for lv in rep["levels"])
     assert baselines.settings("bspline", mesh_size_mm=20.0)["mesh_size_mm"] == 20.0
