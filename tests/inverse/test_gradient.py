@@ -108,6 +108,27 @@ def residuals(s, x):
     ua = s.problem.u.getArray(readonly=True).reshape(-1, 3)
     return np.concatenate([np.sqrt(o.w) * o.dmap(o.X + ua[o.local], gradient=False) for o in s.misfit.organs])
 
+def fd_gauss_newton(comm, s, x, n, penalty=None):
+    """J^T J of the residuals by central differences in the first n entries, plus the exact
+    Hessian of `penalty(y)` (evaluated after objective(y)) by second differences."""
+    p = s.problem
+    h = 1e-5
+    J = np.column_stack([(residuals(s, E_step(s, x, k, h)) - residuals(s, E_step(s, x, k, -h))) / (2 * h)
+                         for k in range(n)])
+    expected = comm.allreduce(J.T @ J)
+    if penalty is not None:
+        def e(y):
+            p.objective(y)
+            return penalty(y)
+        h2 = 1e-3
+        for a in range(n):
+            for b in range(n):
+                pp, pm = E_step(s, E_step(s, x, a, h2), b, h2), E_step(s, E_step(s, x, a, h2), b, -h2)
+                mp, mm = E_step(s, E_step(s, x, a, -h2), b, h2), E_step(s, E_step(s, x, a, -h2), b, -h2)
+                expected[a, b] += (e(pp) - e(pm) - e(mp) + e(mm)) / (4 * h2 * h2)
+    return expected
+
+
 
 @pytest.mark.parametrize("energy", [0.0, 0.05])
 def test_gauss_newton_E_is_JtJ_of_the_residuals_plus_the_energy_hessian(comm, energy):
@@ -118,20 +139,7 @@ def test_gauss_newton_E_is_JtJ_of_the_residuals_plus_the_energy_hessian(comm, en
     assert n == 2
     H = p.gauss_newton_E(x)
     assert p.sensitivity_solves == n
-    h = 1e-5
-    J = np.column_stack([(residuals(s, E_step(s, x, k, h)) - residuals(s, E_step(s, x, k, -h))) / (2 * h)
-                         for k in range(n)])
-    expected = comm.allreduce(J.T @ J)
-    if energy:
-        def e(y):
-            p.objective(y)
-            return 0.5 * energy * p.f.dot(p.u)
-        h2 = 1e-3
-        for a in range(n):
-            for b in range(n):
-                pp, pm = E_step(s, E_step(s, x, a, h2), b, h2), E_step(s, E_step(s, x, a, h2), b, -h2)
-                mp, mm = E_step(s, E_step(s, x, a, -h2), b, h2), E_step(s, E_step(s, x, a, -h2), b, -h2)
-                expected[a, b] += (e(pp) - e(pm) - e(mp) + e(mm)) / (4 * h2 * h2)
+    expected = fd_gauss_newton(comm, s, x, n, (lambda y: 0.5 * energy * p.f.dot(p.u)) if energy else None)
     assert abs(H[0, 1]) > 1e-3 * np.sqrt(H[0, 0] * H[1, 1])  # the organs are coupled: a full matrix
     np.testing.assert_allclose(H, expected, rtol=1e-5, atol=1e-8 * np.abs(expected).max())
     assert np.all(np.linalg.eigvalsh(H) > 0)
@@ -194,20 +202,7 @@ def test_gauss_newton_of_E_and_pressures_is_JtJ_of_the_residuals(comm, energy, p
     p = s.problem
     n = p.params.n_E + p.params.loads.n_params
     H = p.gauss_newton(x, "all")
-    h = 1e-5
-    J = np.column_stack([(residuals(s, E_step(s, x, k, h)) - residuals(s, E_step(s, x, k, -h))) / (2 * h)
-                         for k in range(n)])
-    expected = comm.allreduce(J.T @ J)
-    if energy or penalty:
-        def e(y):
-            p.objective(y)
-            return p._penalty(y)
-        h2 = 1e-3
-        for a in range(n):
-            for b in range(n):
-                pp, pm = E_step(s, E_step(s, x, a, h2), b, h2), E_step(s, E_step(s, x, a, h2), b, -h2)
-                mp, mm = E_step(s, E_step(s, x, a, -h2), b, h2), E_step(s, E_step(s, x, a, -h2), b, -h2)
-                expected[a, b] += (e(pp) - e(pm) - e(mp) + e(mm)) / (4 * h2 * h2)
+    expected = fd_gauss_newton(comm, s, x, n, (lambda y: p._penalty(y)) if energy or penalty else None)
     np.testing.assert_allclose(H, expected, rtol=1e-4, atol=1e-7 * np.abs(expected).max())
     n_E = p.params.n_E
     np.testing.assert_allclose(p.gauss_newton(x, "E"), H[:n_E, :n_E], rtol=1e-10)
