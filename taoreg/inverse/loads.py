@@ -145,9 +145,8 @@ class PressureLoads:
         """The pressures (kPa) whose loads come closest to the nodal forces of a dof Vec (least
         squares, B^T B c = B^T F; rank 0's entries)."""
         F = reaction.getArray(readonly=True)
-        BtB = self.comm.allreduce((self.B.T @ self.B).toarray())
         BtF = self.comm.allreduce(self.B.T @ F)
-        c = np.linalg.lstsq(BtB, BtF, rcond=None)[0]
+        c = np.linalg.lstsq(self.gram(), BtF, rcond=None)[0]
         return c if self.comm.rank == 0 else np.zeros(0)
 
     def gram(self):
