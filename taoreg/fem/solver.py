@@ -83,6 +83,7 @@ class ElasticSolver:
         self._built_for = None  # the coefficients (E) the current preconditioner was built for
         self.lag_max_its = LAG_MAX_ITS
         self.rebuilds = 0
+        self.retries = 0  # lagged solves that diverged and were solved again (see solve)
         self.solves = 0
         self.iterations = 0
         self.seconds = 0.0
@@ -100,13 +101,18 @@ class ElasticSolver:
                 self._rebuild_if_needed(coefficients)
             elif not self._built_for_equals(coefficients):
                 self._set_up(coefficients)  # here, so that its time is counted apart from the solves
-        t0 = time.perf_counter()
-        self.ksp.solve(b, x)
-        self.seconds += time.perf_counter() - t0
-        self.solves += 1
-        its = self.ksp.getIterationNumber()
-        self.iterations += its
-        reason = self.ksp.getConvergedReason()
+        its, reason = self._solve(b, x)
+        if reason < 0 and lagged:
+            # A lagged solve starts from the previous solution with the factor of an earlier
+            # K.  When E has jumped, the start's residual can exceed ||b|| by PETSc's dtol
+            # (DIVERGED_DTOL after 0 iterations, seen in the adjoint of a joint phase): one
+            # retry from zero with the factor of the current K, which is an exact solve.
+            x.zeroEntries()
+            if coefficients is not None:
+                self._refactor(coefficients)
+            more, reason = self._solve(b, x)
+            its += more
+            self.retries += 1
         if reason < 0:
             name = reason_name(PETSc.KSP.ConvergedReason, reason) + self._factor_failure()
             raise SolverError(
@@ -114,6 +120,16 @@ class ElasticSolver:
                 f"check -{self.prefix}ksp_type, -{self.prefix}pc_type, -{self.prefix}ksp_rtol, "
                 f"-{self.prefix}ksp_max_it", collective=True)  # PETSc's converged reason is the same on every rank
         return its
+
+    def _solve(self, b, x):
+        """One KSP solve, counted; its iterations and PETSc's converged reason."""
+        t0 = time.perf_counter()
+        self.ksp.solve(b, x)
+        self.seconds += time.perf_counter() - t0
+        self.solves += 1
+        its = self.ksp.getIterationNumber()
+        self.iterations += its
+        return its, self.ksp.getConvergedReason()
 
     def _factor_failure(self):
         """What MUMPS said when a factorization failed (its INFOG(1) and INFOG(2), the same
@@ -159,10 +175,15 @@ class ElasticSolver:
         if self._built_for_equals(coefficients):
             return
         if refactor_needed(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
-            pc = self.ksp.getPC()
-            pc.setReusePreconditioner(False)
-            self._set_up(coefficients)
-            pc.setReusePreconditioner(True)
+            self._refactor(coefficients)
+
+    def _refactor(self, coefficients):
+        """Rebuild the preconditioner for K(coefficients) inside a lagged phase (which
+        otherwise keeps it: PCSetReusePreconditioner)."""
+        pc = self.ksp.getPC()
+        pc.setReusePreconditioner(False)
+        self._set_up(coefficients)
+        pc.setReusePreconditioner(True)
 
     def _built_for_equals(self, coefficients):
         b = self._built_for

@@ -8,6 +8,13 @@ Closest points of neighbouring nodes can disagree sharply (a faceted or staircas
 surface, a node shared by two organs), and prescribing such jagged displacements inverts
 elements next to the surface.  So the vectors are first smoothed over the organ surfaces
 (init_smoothing iterations of averaging with the surface neighbours; 0 keeps them).
+
+A load model of few parameters can only come close to those reactions (the pressures whose
+loads are nearest them), and on a hard case the resulting displacement was worse than none
+(RMS 13 mm against 4.5 mm at u = 0), which sent the first Gauss-Newton steps in E to their
+bounds.  So the initial loads are scaled by the a in [0, 2] of least Phi(a c0): u is linear
+in the loads and every penalty quadratic, so Phi(a c0) = misfit(a u0) + a^2 penalty(c0),
+one solve for the whole search (best_scale).
 """
 import numpy as np
 
@@ -15,6 +22,9 @@ from .surfaces import organ_faces, vertex_adjacency
 
 # The initial forces: the reactions to the smoothed closest-point displacements, or zero.
 INITS = ("distance", "zero")
+# The scales of the initial loads tried by best_scale: steps of 1/20 from 0 to 2 (on a small
+# test case the best was 3; on the hard phantom 1/4).
+SCALES = np.linspace(0.0, 2.0, 41)
 
 
 def closest_point_field(mesh, organ_nodes, maps, smoothing):
@@ -56,3 +66,27 @@ def rms_force(comm, values, count):
     """RMS of `count` load parameters, this rank's `values` among them (collective)."""
     total = comm.allreduce(float(np.sum(np.asarray(values) ** 2)))
     return float(np.sqrt(total / max(count, 1)))
+
+
+def best_scale(problem, x, scales=SCALES):
+    """Scale the load entries of x (in place) by the a in `scales` of least Phi(a x_loads),
+    E at x's, and return a (collective: one forward solve, then misfit evaluations only).
+
+    Exact for every load model: the state is linear in the loads and the penalties are
+    quadratic in them (RegistrationProblem's header)."""
+    problem.objective(x)
+    u = problem.u.copy()
+    penalty = problem._penalty(x)
+    au = u.duplicate()
+    phis = []
+    for a in scales:
+        u.copy(au)
+        au.scale(a)
+        phis.append(problem.misfit(au) + a * a * penalty)
+    u.destroy()
+    au.destroy()
+    a = float(scales[int(np.argmin(phis))])  # the same on every rank: misfit sums are reduced
+    arr = x.getArray()
+    arr[problem.params.n_E_local:] *= a
+    problem.last = problem.best = None  # they hold the unscaled x
+    return a

@@ -24,7 +24,7 @@ from ..parallel import bcast_on_root, on_root, print0, world
 from . import state as saved
 from . import surfaces
 from .distance import distance_map
-from .initial import closest_point_field, initial_forces, rms_force
+from .initial import best_scale, closest_point_field, initial_forces, rms_force
 from .loads import NodalLoads, PressureLoads, distributed_basis, distributed_traction, pressure_basis, traction_matrices
 from .misfit import SurfaceMisfit
 from .optimizer import Optimizer
@@ -46,7 +46,8 @@ class Setup:
 
     roles: the Roles of the regions; organ_nodes {label: (nodes, weights)} and force_mask
     (bool per node) in the distributed numbering, on every rank; maps: {label: DistanceMap};
-    x0: the initial parameters; rms_before: {label: RMS surface distance (mm)} at u = 0.
+    x0: the initial parameters; rms_before: {label: RMS surface distance (mm)} at u = 0;
+    init_scale: the factor of the initial loads (taoreg.inverse.initial.best_scale).
     """
 
     model: object
@@ -60,6 +61,7 @@ class Setup:
     x0: object
     rms_before: dict
     timing: dict
+    init_scale: float = 1.0
 
 
 def build(comm, settings, mesh, reference_surfaces):
@@ -96,12 +98,14 @@ def build(comm, settings, mesh, reference_surfaces):
     problem = RegistrationProblem(model, misfit, params, settings.force_penalty, settings.gradient,
                                   energy_penalty=settings.energy_penalty)
     x0 = params.initial(F0 if settings.init == "distance" else None)
+    init_scale = best_scale(problem, x0) if settings.init == "distance" else 0.0
     zero = model.vec()
     misfit(zero)
     zero.destroy()
     rms_before = misfit.rms()
     timing["setup_s"] = time.perf_counter() - t
-    return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing)
+    return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing,
+                 init_scale)
 
 
 def surface_roles(mesh, reference_surfaces, settings):
@@ -219,7 +223,8 @@ def log_start(log, comm, s, names):
         f"{', '.join(name(l) for l in roles.estimate) or 'none'}; {params.loads.describe(names)}, "
         f"unit {params.force_scale:.3g} {params.loads.unit})")
     log("taoreg: RMS surface distance before registration: " +
-        ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()))
+        ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()) +
+        f"; initial loads scaled by {s.init_scale:.2f}")
 
 
 def resumed(comm, s, x, resume, log):
@@ -271,7 +276,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         estimated=[int(l) for l in roles.estimate], tissue_label=roles.tissue,
         E_sd={str(int(labels[r])): float(E_sd[k]) for k, r in enumerate(params.est)},
         objective=phi, surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
-        surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()},
+        surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
         sensitivity_solves=problem.sensitivity_solves,

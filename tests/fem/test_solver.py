@@ -88,6 +88,26 @@ def test_lagged_factor_is_rebuilt_past_the_iteration_limit(comm):
     assert m.solve(f, u) == 1 and s.rebuilds == rebuilds + 2
 
 
+def test_a_lagged_solve_whose_warm_start_diverges_is_solved_again_from_zero(comm):
+    # E up 10^4 and a right-hand side 100x smaller: the previous solution, as a start, has a
+    # residual 10^6 ||b||, past PETSc's dtol (DIVERGED_DTOL after 0 iterations).
+    m, f = _model_and_rhs(comm)
+    E0 = np.array([10.0, 30.0])
+    m.set_E(E0)
+    u = m.vec()
+    m.solve(f, u)
+    s = m.solver
+    s.lag(True)
+    b = f.copy()
+    b.scale(1e-2)
+    m.set_E(E0 * 1e4)
+    m.solve(b, u, what="adjoint")
+    assert s.retries == 1
+    ref = _fresh_solution(m, b, E0 * 1e4)
+    ref.axpy(-1.0, u)
+    assert ref.norm() <= 1e-8 * u.norm()
+
+
 def test_gamg_on_several_ranks_takes_the_lean_galerkin_product_and_solves(comm):
     from petsc4py import PETSc
 
