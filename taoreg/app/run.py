@@ -10,12 +10,15 @@ from ..errors import SolverError, TaoregError
 from ..parallel import print0, world
 from .options import AppOptions, help_table
 
+INTERRUPTED = 130  # the shell's status for a process ended by SIGINT (128 + 2)
+
 
 def run_app(fn, table, prefix, want_help=False, solver_hint=None):
     """Run fn(comm, opts) with the errors a user should see turned into one clear line.
 
     solver_hint: what to try when the elasticity solver fails, added to its errors.
-    Returns the exit status: 0, or the error's (2 bad input, 3 solver trouble, 1 a bug)."""
+    Returns the exit status: 0, or the error's (2 bad input, 3 solver trouble, 1 a bug,
+    130 interrupted: on several ranks the interrupted one aborts the job)."""
     comm = world()
     opts = AppOptions(table, prefix)
     debug = False
@@ -39,6 +42,15 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         # met by this rank alone: say it here, and stop the others (they may wait in a collective)
         print(f"{program}: error (rank {comm.rank}): {message}", file=sys.stderr, flush=True)
         comm.Abort(exc.exit_status)
+    except KeyboardInterrupt:
+        # SIGINT, from a terminal or a scheduler, may reach one rank only: the others would
+        # wait in a collective for ever, so this rank ends the whole job.
+        where = f" (rank {comm.rank})" if comm.size > 1 else ""
+        print(f"{prefix.rstrip('_')}: interrupted{where}; the last checkpoint, if any, is intact "
+              f"(resume with -{prefix}restart)", file=sys.stderr, flush=True)
+        if comm.size > 1:
+            comm.Abort(INTERRUPTED)
+        return INTERRUPTED
     except Exception:
         # A bug or a failure on this rank only: say where, and stop every rank (no hang).
         traceback.print_exc()

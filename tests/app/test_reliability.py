@@ -97,3 +97,14 @@ def test_error_on_one_rank_stops_every_rank(case, tmp_path):
     lines = [l for l in r.stderr.splitlines() if l.startswith("taoreg: error")]
     assert len(lines) == 1 and "rank 1" in lines[0] and "injected failure" in lines[0], r.stderr
     assert not (tmp_path / "mpi" / "summary.json").exists()
+
+
+def test_sigint_on_one_rank_ends_the_whole_job(case, tmp_path):
+    # rank 1 alone is interrupted mid-run; rank 0 then waits in a collective, so without an
+    # abort the job would hang (the timeout fails the test)
+    cmd = ["mpirun", "--oversubscribe", "-n", "2", sys.executable, "-m", "tests.helpers.faults", "sigint:1:8", *case,
+           "-taoreg_output", str(tmp_path / "int")]
+    r = subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0
+    assert "taoreg: interrupted (rank 1)" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "int" / "summary.json").exists()

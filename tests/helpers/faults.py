@@ -2,8 +2,11 @@
 injected into the elasticity solver by monkeypatching, for the reliability tests.
 
 FAULT is diverge:N (the N-th solve of every ElasticSolver diverges, on every rank: a
-collective SolverError) or rank:R:N (rank R alone fails at its N-th solve).
+collective SolverError), rank:R:N (rank R alone fails at its N-th solve) or sigint:R:N
+(rank R sends itself SIGINT at its N-th solve, as a scheduler that signals one rank does).
 """
+import os
+import signal
 import sys
 
 
@@ -24,6 +27,8 @@ def inject(fault):
                               collective=True)
         if kind == "rank" and self.ksp.getComm().getRank() == numbers[0] and n == numbers[1]:
             raise TaoregError(f"injected failure at solve {n} on this rank only")
+        if kind == "sigint" and self.ksp.getComm().getRank() == numbers[0] and n == numbers[1]:
+            os.kill(os.getpid(), signal.SIGINT)  # Python raises KeyboardInterrupt at its next step
         return real(self, b, x, what, coefficients)
 
     ElasticSolver.solve = solve
