@@ -119,9 +119,21 @@ def run_forward(comm, opts):
 def registration_inputs(comm, opts):
     """The settings, the checkpoint hook and the state to resume from of a registration."""
     settings = opts.settings(RegistrationSettings)
-    folder, restart = opts["output"], opts["restart"]
-    resume = on_root(comm, checkpoint.read, restart) if restart else None
-    return settings, folder, checkpoint.saver(comm, folder), resume
+    folder, restart, changes = opts["output"], opts["restart"], opts["restart_changes"]
+    resume = on_root(comm, resumable, restart, settings, changes) if restart else None
+    return settings, folder, checkpoint.saver(comm, folder, settings), resume
+
+
+def resumable(path, settings, accept_changes):
+    """Rank 0: the checkpoint's state, refused when its run had other settings (unless
+    accept_changes): resuming under other options would mix two registrations."""
+    state = checkpoint.read(path)
+    changed = checkpoint.changed_settings(state.settings, settings) if state.settings else []
+    if changed and not accept_changes:
+        shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
+        raise InputError(f"checkpoint {path} was written with other settings ({shown}); resume with the "
+                         f"same options, or accept the changes with -taoreg_restart_changes")
+    return state
 
 
 def run_mesh_registration(comm, opts):

@@ -198,6 +198,40 @@ def _image_ext(path):
     return os.path.splitext(name)[1]
 
 
+def verify_written(image, tmp, path):
+    """Read a written image back and compare it with what was meant, before it is renamed
+    into place; fsync it.  ITK's writers do not always raise when the disk fills or a file
+    size limit (ulimit -f) cuts a file: a truncated displacement field then read back with
+    zeros in place of the lost voxels (its z component zero in 43% of them)."""
+    try:
+        with captured_stderr():
+            back = sitk.ReadImage(tmp)
+            if tmp.lower().endswith((".nii", ".nii.gz")):
+                short = _nifti_shortfall(tmp)
+                if short:
+                    raise RuntimeError(short)
+    except RuntimeError as exc:
+        raise InputError(f"cannot write image {path}: it does not read back ({_sitk_reason(exc)}); "
+                         f"is the disk full or a file size limit (ulimit -f) set?") from None
+    if back.GetPixelID() != image.GetPixelID():
+        back = sitk.Cast(back, image.GetPixelID())
+    if back.GetSize() != image.GetSize() or sitk.Hash(back) != sitk.Hash(image):
+        raise InputError(f"cannot write image {path}: what reads back differs from what was written; "
+                         f"is the disk full or a file size limit (ulimit -f) set?")
+    folder = os.path.dirname(os.path.abspath(tmp))
+    # a two-file format sits alone in its temporary folder: its header and its data
+    for name in os.listdir(folder) if _image_ext(tmp) in TWO_FILE else [os.path.basename(tmp)]:
+        _fsync(os.path.join(folder, name))
+
+
+def _fsync(path):
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_image(image, path, compress=True):
     """Write an image atomically: under a temporary name in the same folder, then renamed.
 
@@ -207,9 +241,11 @@ def write_image(image, path, compress=True):
 
     def write(tmp):
         try:
-            sitk.WriteImage(image, tmp, compress)
+            with captured_stderr():  # ITK's writers print their errors as well as (or instead of) raising
+                sitk.WriteImage(image, tmp, compress)
         except RuntimeError as exc:
             raise InputError(f"cannot write image {path}: {_sitk_reason(exc)}") from None
+        verify_written(image, tmp, path)
 
     if ext not in TWO_FILE:
         write_atomically(path, os.path.basename(path)[-len(ext):] if ext else "", write)

@@ -10,6 +10,7 @@ Nothing here imports SimpleITK until something is written: the command line's op
 table reads the defaults of ImageRegistration.write.
 """
 import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -73,10 +74,25 @@ class ImageRegistration(Registration):
                 names = [r.get("name") for r in rows] if any("name" in r for r in rows) else None
                 write_landmarks(st.path("landmarks.csv"), self.landmarks, names)
             if report:
-                self._write_report(st.path("report.png"))
+                self._report_or_say_why(st.path("report.png"))
             self.write_summary(st, render, t)
             written = sorted(os.listdir(st.tmp))
         return written
+
+    def _report_or_say_why(self, path):
+        """report.png, or, when drawing it fails (matplotlib refuses a label name such as
+        "$x$" as mathtext, a font is missing, ...), a WARNING line and the reason in
+        summary.json: a picture is never worth the results of a finished registration."""
+        try:
+            self._write_report(path)
+            self.summary["report"] = "report.png"
+        except Exception as exc:  # noqa: BLE001 - whatever the plotting stack raises
+            if os.path.exists(path):
+                os.remove(path)
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self.summary["report"] = f"not written: {why}"
+            print(f"taoreg: WARNING: report.png not written ({why}); every other result is", file=sys.stderr,
+                  flush=True)
 
     def _write_report(self, path):
         import SimpleITK as sitk

@@ -22,7 +22,8 @@ class RegistrationState:
     force_scale: the unit of the load parameters; cycle, phase, cycle_start_objective (NaN:
     none): the phase just finished; history, reasons: the optimizer's records so far;
     forward_solves, adjoint_solves: the solves so far; n_nodes, n_tets: the mesh's size;
-    source: where the state came from, for messages ("checkpoint out/checkpoint.h5").
+    source: where the state came from, for messages ("checkpoint out/checkpoint.h5");
+    settings: the record of the run's settings (taoreg.app.checkpoint.settings_record).
     """
 
     labels: np.ndarray
@@ -42,6 +43,7 @@ class RegistrationState:
     source: str = "the saved state"
     load_model: str = "nodal"
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    settings: dict = field(default_factory=dict)
 
 
 def capture(params, forward, x, cycle, phase, cycle_start, optimizer, problem):

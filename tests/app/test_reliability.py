@@ -57,6 +57,12 @@ def test_killed_run_resumes_to_the_same_result(case, tmp_path, taoreg_cli):
     for k in a["E"]:
         assert b["E"][k] == pytest.approx(a["E"][k], rel=1e-7)
     assert b["iterations"] == a["iterations"]
+    # the same checkpoint under other settings is refused, naming them, unless accepted
+    other = ["-taoreg_alternate_cycles", "5"] + STEADY[2:] + ["-taoreg_output", str(tmp_path / "other"),
+                                                             "-taoreg_restart", str(ckpt)]
+    r = taoreg_cli(case + other)
+    assert r.returncode == 2 and "written with other settings (alternate_cycles 4 -> 5)" in r.stderr, r.stderr
+    assert not (tmp_path / "other").exists()
 
 
 def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_cli):

@@ -112,3 +112,35 @@ def test_written_files_are_not_private(tmp_path):
         os.umask(old)
     for name in ("p.csv", "i.nii.gz"):
         assert os.stat(tmp_path / name).st_mode & 0o777 == 0o644, name
+
+
+WRITE_UNDER_A_FILE_SIZE_LIMIT = """
+import resource, signal, sys
+import numpy as np
+import SimpleITK as sitk
+from taoreg.errors import InputError
+from taoreg.imaging.io import write_image
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of killing us
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+field = sitk.GetImageFromArray(np.random.default_rng(1).normal(size=(40, 40, 40, 3)), isVector=True)
+try:
+    write_image(field, sys.argv[1])
+except InputError as exc:
+    print(exc)
+    sys.exit(2)
+"""
+
+
+@pytest.mark.parametrize("name", ["field.nii.gz", "field.nii", "field.mha"])
+def test_a_write_cut_short_by_a_file_size_limit_is_refused_and_leaves_nothing(tmp_path, name):
+    """ITK's writers do not always raise when a file is cut (ulimit -f, a full disk): the
+    written image is read back and compared before it is renamed into place."""
+    import subprocess
+    import sys
+
+    path = tmp_path / name
+    r = subprocess.run([sys.executable, "-c", WRITE_UNDER_A_FILE_SIZE_LIMIT, str(path)], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert r.stdout.startswith(f"cannot write image {path}") and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []  # neither the result nor a temporary file

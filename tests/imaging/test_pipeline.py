@@ -84,10 +84,15 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
         assert np.array_equal(saved.regions, h5["cell_data/region"][:])
         first = h5["history/objective"][:][h5["history/cycle"][:] == 1]
     again = tmp_path / "again"
-    r2 = run_taoreg(base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"),
-                                            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0"])
+    # and a label name that matplotlib refuses (mathtext) costs the report only
+    args2 = base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"), "-taoreg_alternate_cycles", "1"]
+    args2[args2.index("-taoreg_label_names") + 1] = "1:tissue,2:$\\bad{$,3:bladder,4:rectum,5:bone"
+    r2 = run_taoreg(args2)
     assert r2.returncode == 0, r2.stderr[-2000:]
+    assert "WARNING: report.png not written" in r2.stderr and "Traceback" not in r2.stderr
+    assert not (again / "report.png").exists() and (again / "displacement.nii.gz").exists()
     s2 = json.loads((again / "summary.json").read_text())
+    assert s2["report"].startswith("not written")
     assert s2["surface_rms_before_mm"] == s["surface_rms_before_mm"]
     with h5py.File(again / "result.h5") as h5:
         np.testing.assert_allclose(h5["history/objective"][:], first, rtol=1e-6)

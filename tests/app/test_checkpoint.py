@@ -1,0 +1,86 @@
+"""checkpoint.h5: written through a fresh temporary name, read back and checksummed; a
+damaged file, a cut-short write and a restart under other settings refused."""
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from taoreg.app import checkpoint
+from taoreg.errors import InputError
+from taoreg.inverse.settings import RegistrationSettings
+from taoreg.inverse.state import RegistrationState
+
+
+def state(n=50):
+    rng = np.random.default_rng(7)
+    return RegistrationState(
+        labels=np.array([1, 2, 3]), E=np.array([10.0, 21.5, 7.25]), force_nodes=np.arange(n, dtype=np.int64),
+        forces=rng.normal(size=(n, 3)), force_scale=0.7, cycle=2, phase="E", cycle_start_objective=3.5,
+        history=[dict(cycle=1, E={1: 10.0, 2: 20.0}, rms_by_organ={2: 0.5})], reasons=[("E", 1, "converged")],
+        forward_solves=12, adjoint_solves=11, n_nodes=400, n_tets=1500)
+
+
+def test_written_state_reads_back_with_its_settings(tmp_path):
+    path = str(tmp_path / "checkpoint.h5")
+    record = checkpoint.settings_record(RegistrationSettings().replace(alternate_cycles=4))
+    checkpoint.write(path, state(), record)
+    back = checkpoint.read(path)
+    assert np.array_equal(back.forces, state().forces) and back.cycle == 2 and back.phase == "E"
+    assert back.settings == record and os.listdir(tmp_path) == ["checkpoint.h5"]
+
+
+def test_a_damaged_checkpoint_is_refused(tmp_path):
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state())
+    with h5py.File(path, "r+") as h5:  # most force rows zeroed, as a full disk left them
+        f = h5["forces"][()]
+        f[10:] = 0.0
+        h5["forces"][...] = f
+    with pytest.raises(InputError, match="damaged: its content does not match its checksum"):
+        checkpoint.read(path)
+
+
+def test_a_planted_symlink_at_the_old_temporary_name_is_not_written_through(tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me")
+    os.symlink(target, tmp_path / ".checkpoint.h5.tmp")
+    checkpoint.write(str(tmp_path / "checkpoint.h5"), state())
+    assert target.read_text() == "keep me"
+    assert sorted(os.listdir(tmp_path)) == [".checkpoint.h5.tmp", "checkpoint.h5", "precious.txt"]
+
+
+WRITE_UNDER_A_FILE_SIZE_LIMIT = """
+import resource, signal, sys
+from taoreg.app import checkpoint
+from taoreg.errors import InputError
+from tests.app.test_checkpoint import state
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
+try:
+    checkpoint.write(sys.argv[1], state(20000))
+except InputError as exc:
+    print(exc)
+    sys.exit(2)
+"""
+
+
+def test_a_checkpoint_cut_short_is_refused_and_the_previous_one_kept(tmp_path):
+    path = tmp_path / "checkpoint.h5"
+    checkpoint.write(str(path), state())
+    r = subprocess.run([sys.executable, "-c", WRITE_UNDER_A_FILE_SIZE_LIMIT, str(path)], capture_output=True,
+                       text=True, timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert r.stdout.startswith(f"cannot write checkpoint {path}")
+    assert checkpoint.read(str(path)).forces.shape == (50, 3)  # the previous one, intact
+    assert os.listdir(tmp_path) == ["checkpoint.h5"]
+
+
+def test_changed_settings_are_named():
+    saved = checkpoint.settings_record(RegistrationSettings().replace(alternate_cycles=4, label_names={2: "p"}))
+    same = RegistrationSettings().replace(alternate_cycles=4, label_names={2: "prostate"})
+    assert checkpoint.changed_settings(saved, same) == []  # names change no number
+    assert checkpoint.changed_settings(saved, same.replace(pressure_modes=3, alternate_cycles=5)) == [
+        "alternate_cycles 4 -> 5", "pressure_modes 9 -> 3"]
