@@ -3,6 +3,7 @@ or of label images.  Each mode reads its options into settings, checks that ever
 given is used, calls the library, writes the results and prints where they are.
 """
 import os
+import tempfile
 import time
 
 from ..errors import InputError, SolverError
@@ -66,6 +67,15 @@ def check_output(comm, folder):
         if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
             raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent} is "
                              f"{'not a folder' if not os.path.isdir(parent) else 'not writable'})")
+        # os.access says yes to root everywhere: a file made and removed is the real test
+        # (an immutable folder, /proc, a read-only mount)
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".taoreg-probe-", dir=parent)
+            os.close(fd)
+            os.remove(probe)
+        except OSError as exc:
+            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent}: "
+                             f"{exc.strerror or exc})") from None
 
     on_root(comm, check)
 

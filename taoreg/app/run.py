@@ -11,6 +11,17 @@ from ..parallel import print0, world
 from .options import AppOptions, help_table
 
 INTERRUPTED = 130  # the shell's status for a process ended by SIGINT (128 + 2)
+# PETSc's error codes for a bad option: no support (56), wrong argument (62), out of range
+# (63), unknown type (86), no such factorization package (92).
+PETSC_INPUT_ERRORS = (56, 62, 63, 86, 92)
+
+
+def petsc_reason(exc):
+    """PETSc's last line of explanation in a petsc4py error ('error code 86' and then its
+    call stack, one '[rank] function() at file:line' per frame, and the messages)."""
+    lines = [l.split("]", 1)[-1].strip() for l in str(exc).splitlines()[1:]]
+    said = [l for l in lines if l and "() at " not in l]
+    return said[-1] if said else str(exc).splitlines()[0]
 
 
 def run_app(fn, table, prefix, want_help=False, solver_hint=None):
@@ -42,6 +53,17 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         # met by this rank alone: say it here, and stop the others (they may wait in a collective)
         print(f"{program}: error (rank {comm.rank}): {message}", file=sys.stderr, flush=True)
         comm.Abort(exc.exit_status)
+    except PETSc.Error as exc:
+        if exc.ierr not in PETSC_INPUT_ERRORS:
+            raise
+        # A bad value or type in the options database (-tao_max_it abc, -elast_ksp_type
+        # bogus): PETSc's own reason, without its call stack.
+        where = f" (rank {comm.rank})" if comm.size > 1 else ""
+        print(f"{prefix.rstrip('_')}: error{where}: PETSc refused an option: {petsc_reason(exc)}",
+              file=sys.stderr, flush=True)
+        if comm.size > 1:
+            comm.Abort(2)  # every rank reads the same options, but may not fail at the same call
+        return 2
     except KeyboardInterrupt:
         # SIGINT, from a terminal or a scheduler, may reach one rank only: the others would
         # wait in a collective for ever, so this rank ends the whole job.

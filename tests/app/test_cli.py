@@ -67,6 +67,9 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 for label 1 is out of range"),
     (["-taoreg_partition", "metis"], "option -taoreg_partition: 'metis' is not one of petsc, rcb"),
     (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label(s) 7 not in the mesh"),
+    # PETSc's own options: its reason, without its call stack
+    (["-elast_ksp_type", "bogus"], "PETSc refused an option: Unable to find requested KSP type bogus"),
+    (["-elast_pc_type", "bogus"], "PETSc refused an option: Unable to find requested PC type bogus"),
 ])
 def test_bad_options_are_one_clear_line(tmp_path, taoreg_cli, extra, message):
     r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path)] + extra)
@@ -125,7 +128,8 @@ def test_simulation_modules_do_not_load_simpleitk():
 def test_unusable_output_folder_is_refused_before_any_work(tmp_path, taoreg_cli):
     taken = tmp_path / "taken"
     taken.write_text("a file, not a folder")
-    for out, message in ((taken, "is a file, not a folder"), (taken / "sub", "cannot make or write into it")):
+    for out, message in ((taken, "is a file, not a folder"), (taken / "sub", "cannot make or write into it"),
+                         ("/proc/taoreg-out", "cannot make or write into it")):
         r = taoreg_cli(BASE + ["-taoreg_output", str(out)])
         assert r.returncode == 2 and "Traceback" not in r.stderr
         lines = r.stderr.strip().splitlines()
