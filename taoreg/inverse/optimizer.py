@@ -147,6 +147,10 @@ class Optimizer:
                 self.converged = True
                 self.stop_reason = f"TAO: {reason} (cycle {cycle})"
                 return self.stop_reason
+            if end > start:
+                # a phase may end above where its cycle began (a restart from a damaged state
+                # once did, by a factor 10^5): that is no convergence, and the best point is kept
+                return self._worse(x, cycle, start, end, reason)
             if start - end <= s.alternate_rtol * start:
                 self.converged = not reason.startswith("DIVERGED_LS")
                 self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
@@ -155,6 +159,18 @@ class Optimizer:
                 return self.stop_reason
         self.converged = False
         self.stop_reason = f"reached `alternate_cycles` {s.alternate_cycles}; last TAO phase: {reason}"
+        return self.stop_reason
+
+    def _worse(self, x, cycle, start, end, reason):
+        """Stop after a cycle that made Phi worse, with the best parameters evaluated so far."""
+        best = self.problem.best
+        if best is not None and best[0] < end:
+            best[1].copy(x)
+        self.converged = False
+        self.stop_reason = (f"cycle {cycle} made the objective worse ({start:.6g} -> {end:.6g}); keeping the best "
+                            f"parameters so far (objective {min(end, best[0] if best else end):.6g}); last TAO "
+                            f"phase: {reason}")
+        self.log(f"taoreg: {self.stop_reason}")
         return self.stop_reason
 
     def _converged_rms(self):
