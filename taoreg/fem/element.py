@@ -12,6 +12,18 @@ def lame(E, nu):
     return E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)), E / (2.0 * (1.0 + nu))
 
 
+def lame_per_E(nu):
+    """(lambda / E, mu / E) and their derivatives in nu: K = E (lambda/E K_lambda + mu/E K_mu),
+    with K_lambda, K_mu the element matrices of unit lambda and unit mu (stiffness_blocks is
+    linear in both).  Returns (l, m, dl, dm)."""
+    nu = np.asarray(nu, dtype=np.float64)
+    l = nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    m = 1.0 / (2.0 * (1.0 + nu))
+    dl = (1.0 + 2.0 * nu * nu) / ((1.0 + nu) ** 2 * (1.0 - 2.0 * nu) ** 2)
+    dm = -1.0 / (2.0 * (1.0 + nu) ** 2)
+    return l, m, dl, dm
+
+
 def shape_gradients(X):
     """Gradients of the four linear shape functions and the volume of each tetrahedron.
 

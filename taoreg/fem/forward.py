@@ -1,6 +1,6 @@
 """The forward model: a distributed mesh, K(E), boundary conditions and the solver, wired together.
 
-    K(E) u = F,   K(E) = sum_r E_r K_r   (linear elasticity, P1 tetrahedra, mm, kPa, mN)
+    K(E, nu) u = F,   K = sum_r E_r K_r(nu_r)   (linear elasticity, P1 tetrahedra, mm, kPa, mN)
 
 Vectors are PETSc Vecs over the dofs in the distributed numbering (node-major, 3 per node);
 `scatter_nodal` and `gather_nodal` convert to and from (n, 3) arrays in the order of the
@@ -56,11 +56,11 @@ class ForwardModel:
     conversions between nodal arrays in file order (rank 0) and distributed dof Vecs."""
 
     def __init__(self, comm, mesh, fixed, poisson, partition=ModelSettings.partition,
-                 direct_max_tets=ModelSettings.direct_max_tets):
+                 direct_max_tets=ModelSettings.direct_max_tets, variable_poisson=()):
         """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only;
-        poisson: a labelmap of Poisson ratios.  Meshes of up to direct_max_tets tetrahedra
-        are solved by a Cholesky factorization by default, larger ones by CG + GAMG (see
-        solver.py)."""
+        poisson: a labelmap of Poisson ratios; variable_poisson: the labels whose Poisson
+        ratio may change (set_moduli).  Meshes of up to direct_max_tets tetrahedra are solved
+        by a Cholesky factorization by default, larger ones by CG + GAMG (see solver.py)."""
         self.comm = comm
         self.mesh = mesh  # rank 0 only
         self.lm = distribute(comm, mesh, partition)
@@ -68,7 +68,8 @@ class ForwardModel:
         self.poisson = region_values(self.labels, poisson, "poisson", -1.0, 0.5)
         fixed_new = comm.bcast(self.lm.to_new(fixed) if comm.rank == 0 else None, root=0)
         self.fixed = fixed_new
-        self.stiffness = Stiffness(self.lm, self.poisson, fixed_new)
+        split = [int(np.searchsorted(self.labels, l)) for l in variable_poisson]
+        self.stiffness = Stiffness(self.lm, self.poisson, fixed_new, split=split)
         self.direct = self.lm.n_elements <= direct_max_tets
         self.solver = ElasticSolver(self.stiffness.mat, self.lm.owned_coords, direct=self.direct)
         self.K = self.stiffness.mat
@@ -77,9 +78,17 @@ class ForwardModel:
     def E(self):
         return self.stiffness.E
 
+    @property
+    def nu(self):
+        return self.stiffness.nu
+
     def set_E(self, E):
         """E: one Young's modulus (kPa) per label in self.labels."""
         return self.stiffness.set_E(E)
+
+    def set_moduli(self, E, nu=None):
+        """E (kPa) and nu (None: unchanged), one entry per label in self.labels."""
+        return self.stiffness.set_moduli(E, nu)
 
     def vec(self):
         v = self.K.createVecRight()
@@ -119,7 +128,7 @@ class ForwardModel:
     def solve(self, f, u, what="forward"):
         """K(E) u = f with the fixed dofs of f taken as zero."""
         self.zero_fixed(f)
-        return self.solver.solve(f, u, what, coefficients=self.E)
+        return self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
 
     def solve_prescribed(self, nodes, d, f, u, prefix="prescribed_"):
         """K u = f with u = d at the dofs of `nodes` (and 0 at fixed nodes).

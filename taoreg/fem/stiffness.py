@@ -1,4 +1,11 @@
-"""The stiffness matrix K(E) = sum_r E_r K_r as a PETSc AIJ matrix (block size 3).
+"""The stiffness matrix K(E, nu) = sum_r E_r K_r(nu_r) as a PETSc AIJ matrix (block size 3).
+
+    K_r(nu) = l(nu) K_lambda,r + m(nu) K_mu,r,   l = nu / ((1 + nu)(1 - 2 nu)),  m = 1 / (2 (1 + nu))
+
+(K_lambda,r and K_mu,r: region r's matrices of unit lambda and unit mu; element.lame_per_E).
+So K is linear in E_r, and dK/dnu_r = E_r (l' K_lambda,r + m' K_mu,r).  Only the regions
+whose Poisson ratio may change (`split`) keep their two parts, which costs two more arrays
+of their stored values.
 
 Element matrices are computed once, with unit Young's modulus and each region's Poisson
 ratio, and summed per region into stored values aligned with the owned rows of K.  A new E
@@ -55,8 +62,10 @@ def _sum_by_key(keys, vals):
 class Stiffness:
     """Owner of K: stored per-region values, the PETSc Mat, and products with dK/dE_r."""
 
-    def __init__(self, lm, poisson, fixed, prefix="elast_"):
-        """lm: LocalMesh; poisson: Poisson ratio per entry of lm.labels; fixed: global bool per node."""
+    def __init__(self, lm, poisson, fixed, prefix="elast_", split=()):
+        """lm: LocalMesh; poisson: Poisson ratio per entry of lm.labels; fixed: global bool per
+        node; split: indices into lm.labels of the regions whose Poisson ratio may change
+        (set_moduli), which keep K_lambda,r and K_mu,r apart (collective: the same on every rank)."""
         self.lm = lm
         self.labels = lm.labels
         self.nreg = len(self.labels)
@@ -75,11 +84,14 @@ class Stiffness:
         received = self._exchange(gl, rid, lam, mu)
         self._dirichlet_masks(fixed)
         self.region_pos, self.region_vals = self._region_blocks(gl, rid, lam, mu, received)
+        self.nu = np.asarray(poisson, dtype=np.float64).copy()
+        self.split = tuple(sorted(int(r) for r in split))
+        self.part_vals = self._parts(gl, rid)
         self.mat = self._matrix(indptr, indices, prefix)
         self.E = None
         self._spos = {}  # scalar positions of the regions whose E has changed (kept for the next change)
         self._col_scatter = None
-        self._region_mats = {}  # r -> BSR view of K_r (products with dK/dE_r), made on first use
+        self._region_mats = {}  # (r, part) -> BSR view of K_r, K_lambda,r or K_mu,r, made on first use
 
     # ---------------------------------------------------------------- set-up helpers
     def _dirichlet_masks(self, fixed):
@@ -93,16 +105,31 @@ class Stiffness:
         self._fixed_diag = frow & diag
         self.fixed_owned = fixed[lm.lo:lm.hi].copy()
 
-    def _region_blocks(self, gl, rid, lam, mu, received):
-        """For each region r: the positions in the block pattern of the blocks its elements
-        touch, and their summed values of K_r (unit E, the Dirichlet rows and columns zeroed)."""
+    def _parts(self, gl, rid):
+        """{r: (K_lambda,r, K_mu,r)} of the split regions, at the positions of region_pos[r]."""
+        parts = {}
+        if not self.split:
+            return parts
+        one, zero = np.ones(len(rid)), np.zeros(len(rid))
+        got = []
+        for lam, mu in ((one, zero), (zero, one)):
+            pos, vals = self._region_blocks(gl, rid, lam, mu, self._exchange(gl, rid, lam, mu), self.split)
+            for r, p in zip(self.split, pos):
+                assert np.array_equal(p, self.region_pos[r])  # the same elements touch the same blocks
+            got.append(vals)
+        return {r: (kl, km) for r, kl, km in zip(self.split, *got)}
+
+    def _region_blocks(self, gl, rid, lam, mu, received, regions=None):
+        """For each region r (of `regions`, default all): the positions in the block pattern
+        of the blocks its elements touch, and their summed values of K_r (unit E, the
+        Dirichlet rows and columns zeroed)."""
         lm = self.lm
         N, lo, hi = lm.n_nodes, lm.lo, lm.hi
         positions, values = [], []
         acc = np.zeros((self.nnzb, 9))
         touched = np.zeros(self.nnzb, dtype=bool)
         rk, rv = received
-        for r in range(self.nreg):
+        for r in range(self.nreg) if regions is None else regions:
             acc[:] = 0.0
             touched[:] = False
             for sel in _chunks(np.flatnonzero(rid == r)):
@@ -209,30 +236,58 @@ class Stiffness:
             self._spos[r] = p
         return p
 
-    # ---------------------------------------------------------------- K(E)
+    # ---------------------------------------------------------------- K(E, nu)
     def set_E(self, E):
         """Write K(E) = sum_r E_r K_r into the matrix; E has one entry per label in self.labels."""
+        return self.set_moduli(E)
+
+    def set_moduli(self, E, nu=None):
+        """Write K(E, nu) into the matrix: E (and nu, None: unchanged) one entry per label.
+        Only regions whose E or nu changed are updated; nu may change in split regions only."""
         E = np.asarray(E, dtype=np.float64).copy()
-        if self.E is not None and np.array_equal(E, self.E):
+        nu = self.nu.copy() if nu is None else np.asarray(nu, dtype=np.float64).copy()
+        if self.E is not None and np.array_equal(E, self.E) and np.array_equal(nu, self.nu):
             return False  # unchanged: keep the matrix state, so the preconditioner is reused
+        moved = np.flatnonzero(nu != self.nu)
+        if any(r not in self.part_vals for r in moved):
+            raise ValueError(f"the Poisson ratio of region(s) {self.labels[moved].tolist()} cannot change: "
+                             f"they were not split (Stiffness(split=...))")
         first = self.E is None
         old = np.zeros_like(E) if first else self.E
         if first:
             self.values[:] = 0.0
-        for r in np.flatnonzero(E != old):
-            dE, vals = E[r] - old[r], self.region_vals[r]
+        for r in np.flatnonzero((E != old) | (nu != self.nu)):
+            vals = self.region_vals[r]
+            new_parts = None
+            if nu[r] != self.nu[r]:
+                l, m = element.lame_per_E(nu[r])[:2]
+                new_parts = (l, m) + self.part_vals[r]
             # in batches: the temporaries of a whole region (the tissue's are the size of K)
             # would stay resident, as loading PETSc loads SuperLU_DIST, whose library
             # constructor turns off glibc's mmap and heap trimming for the whole process
             for b in _slices(len(vals), UPDATE_BATCH):
                 # the first assembly touches every region once: its positions are not kept
                 pos = self.scalar_positions(self.region_pos[r][b]) if first else self._changing_positions(r)[b]
-                self.values[pos] += dE * vals[b]
+                if new_parts is None:
+                    self.values[pos] += (E[r] - old[r]) * vals[b]
+                else:
+                    l, m, Kl, Km = new_parts
+                    new = l * Kl[b] + m * Km[b]
+                    self.values[pos] += E[r] * new - old[r] * vals[b]
+                    vals[b] = new  # in place: the BSR view of K_r sees it
         if not self._shared:
             self.mat.setValuesCSR(self.indptr, self.indices, self.values, PETSc.InsertMode.INSERT_VALUES)
         self.mat.assemble()  # which also tells the preconditioner that K changed
-        self.E = E
+        self.E, self.nu = E, nu
         return True
+
+    @property
+    def coefficients(self):
+        """K as sum_p c_p K_p over parts that are all positive semi-definite: (E l(nu), E m(nu))
+        per region, the coefficients by which a lagged factor decides whether it still serves
+        (solver.refactor_needed; nu >= 0, so l >= 0)."""
+        l, m = element.lame_per_E(self.nu)[:2]
+        return np.concatenate([self.E * l, self.E * m])
 
     # ---------------------------------------------------------------- products with K_r = dK/dE_r
     def _columns(self):
@@ -249,22 +304,46 @@ class Stiffness:
             self._col_of_pos = np.searchsorted(nodes, self.lm.pattern_indices)
         return self._col_scatter
 
-    def _region_matrix(self, r):
-        """K_r's owned rows against the scattered columns, as a scipy BSR matrix made on first
-        use.  Its blocks are region_vals[r] itself, not a copy: a region's stored positions
-        are in the block-CSR order of the pattern (rows ascending, columns sorted), so they
-        are already BSR data.  scipy's block products are compiled loops, several times
-        faster than gathering the columns per block in numpy (README)."""
-        A = self._region_mats.get(r)
+    def _region_matrix(self, r, part="K"):
+        """K_r's (part "K"), K_lambda,r's ("lambda") or K_mu,r's ("mu") owned rows against the
+        scattered columns, as a scipy BSR matrix made on first use.  Its blocks are the
+        stored values themselves, not a copy: a region's stored positions are in the
+        block-CSR order of the pattern (rows ascending, columns sorted), so they are already
+        BSR data.  scipy's block products are compiled loops, several times faster than
+        gathering the columns per block in numpy (README)."""
+        A = self._region_mats.get((r, part))
         if A is None:
             self._columns()
             pos = self.region_pos[r]
+            vals = self.region_vals[r] if part == "K" else self.part_vals[r][0 if part == "lambda" else 1]
             indptr = np.zeros(self.lm.n_owned + 1, dtype=np.int64)
             np.cumsum(np.bincount(self.block_row[pos], minlength=self.lm.n_owned), out=indptr[1:])
-            A = bsr_matrix((self.region_vals[r].reshape(-1, 3, 3), self._col_of_pos[pos], indptr),
+            A = bsr_matrix((vals.reshape(-1, 3, 3), self._col_of_pos[pos], indptr),
                            shape=(3 * self.lm.n_owned, self._col_vec.getSize()), copy=False)
-            self._region_mats[r] = A
+            self._region_mats[(r, part)] = A
         return A
+
+    def _derivative(self, entry, uc):
+        """(dK/dtheta) u on the owned rows for entry (r, "E") or (r, "nu"), u's columns uc."""
+        r, kind = entry
+        if kind == "E":
+            return self._region_matrix(r) @ uc
+        _, _, dl, dm = element.lame_per_E(self.nu[r])
+        return self.E[r] * (dl * (self._region_matrix(r, "lambda") @ uc) + dm * (self._region_matrix(r, "mu") @ uc))
+
+    def derivative_products(self, lam, u, entries):
+        """[lam^T (dK/dtheta) u for theta in entries]: (r, "E") for E_r, (r, "nu") for nu_r
+        (collective)."""
+        uc = self.column_values(u).reshape(-1)
+        la = lam.getArray(readonly=True)
+        out = np.array([la @ self._derivative(e, uc) for e in entries])
+        return self.lm.comm.allreduce(out)
+
+    def derivative_apply(self, entry, u, out):
+        """out = (dK/dtheta) u for entry (r, "E") or (r, "nu") (collective)."""
+        uc = self.column_values(u).reshape(-1)
+        out.getArray()[:] = self._derivative(entry, uc)
+        return out
 
     def column_values(self, vec):
         """(k, 3) values of a distributed dof Vec at every node this rank's rows couple to."""
@@ -273,19 +352,14 @@ class Stiffness:
         return self._col_vec.getArray(readonly=True).reshape(-1, 3)
 
     def region_products(self, lam, u, regions=None):
-        """[lam^T K_r u for r in regions (default all)]: the derivatives of lam^T K(E) u
+        """[lam^T K_r u for r in regions (default all)]: the derivatives of lam^T K(E) u in E
         (collective).  Only the estimated regions are asked for: the tissue, the largest, is not."""
         regions = range(self.nreg) if regions is None else regions
-        uc = self.column_values(u).reshape(-1)
-        la = lam.getArray(readonly=True)
-        out = np.array([la @ (self._region_matrix(r) @ uc) for r in regions])
-        return self.lm.comm.allreduce(out)
+        return self.derivative_products(lam, u, [(r, "E") for r in regions])
 
     def region_apply(self, r, u, out):
         """out = K_r u (collective)."""
-        uc = self.column_values(u).reshape(-1)
-        out.getArray()[:] = self._region_matrix(r) @ uc
-        return out
+        return self.derivative_apply((r, "E"), u, out)
 
     def destroy(self):
         if self._col_scatter is not None:

@@ -146,3 +146,73 @@ def test_updates_for_changed_regions_match_a_fresh_assembly(comm, inclusion_mesh
         assert np.abs(out[0] - out[1]).max() < 1e-13 * np.abs(out[1]).max()
     m.destroy()
     fresh.destroy()
+
+
+def _poisson_model(comm, mesh, nu, variable=(1, 2)):
+    from taoreg.fem.forward import ForwardModel
+
+    f = mesh.points[:, 2] < 1e-9 if comm.rank == 0 else None
+    return ForwardModel(comm, mesh, f, {None: nu[0], 2: nu[1]}, variable_poisson=variable)
+
+
+@pytest.mark.parametrize("batch", [None, 7])
+def test_poisson_updates_match_a_fresh_assembly(comm, inclusion_mesh, monkeypatch, batch):
+    # K_r(nu) = l(nu) K_lambda,r + m(nu) K_mu,r: after updates of E and nu in either region,
+    # K equals a matrix assembled at once with the last nu
+    if batch:
+        monkeypatch.setattr(stiffness, "UPDATE_BATCH", batch)
+    m = _poisson_model(comm, inclusion_mesh, (0.3, 0.45))
+    rng = np.random.default_rng(1)
+    E, nu = np.array([3.0, 12.0]), np.array([0.3, 0.45])
+    m.set_moduli(E, nu)
+    for k in range(12):
+        E, nu = E.copy(), nu.copy()
+        if k % 3:
+            nu[k % 2] = rng.uniform(0.05, 0.49)
+        else:
+            E[k % 2] *= rng.uniform(0.5, 2.0)
+        assert m.set_moduli(E, nu)
+    monkeypatch.undo()
+    fresh = _poisson_model(comm, inclusion_mesh, nu, variable=())
+    fresh.set_E(E)
+    x = rng.normal(size=(len(inclusion_mesh.points), 3)) if comm.rank == 0 else None
+    out = []
+    for mm in (m, fresh):
+        y = mm.vec()
+        mm.K.mult(mm.scatter_nodal(x), y)
+        out.append(mm.gather_nodal(y))
+    if comm.rank == 0:
+        assert np.abs(out[0] - out[1]).max() < 1e-12 * np.abs(out[1]).max()
+    np.testing.assert_allclose(m.stiffness.coefficients, fresh.stiffness.coefficients, rtol=1e-14)
+    m.destroy()
+    fresh.destroy()
+
+
+def test_dK_dnu_matches_finite_difference(comm, inclusion_mesh):
+    m = _poisson_model(comm, inclusion_mesh, (0.3, 0.45))
+    E, nu = np.array([3.0, 12.0]), np.array([0.3, 0.45])
+    m.set_moduli(E, nu)
+    rng = np.random.default_rng(comm.rank)
+    u, lam, y = m.vec(), m.vec(), m.vec()
+    u.setArray(rng.normal(size=u.getLocalSize()))
+    lam.setArray(rng.normal(size=lam.getLocalSize()))
+    m.zero_fixed(u)
+    m.zero_fixed(lam)
+    exact = m.stiffness.derivative_products(lam, u, [(0, "nu"), (1, "nu")])
+    for r in range(2):
+        h = 1e-6
+        vals = []
+        for sign in (1, -1):
+            nup = nu.copy()
+            nup[r] += sign * h
+            m.set_moduli(E, nup)
+            m.K.mult(u, y)
+            vals.append(lam.dot(y))
+        m.set_moduli(E, nu)
+        fd = (vals[0] - vals[1]) / (2 * h)
+        assert abs(fd - exact[r]) < 1e-6 * abs(exact[r])
+        m.stiffness.derivative_apply((r, "nu"), u, y)
+        assert np.isclose(lam.dot(y), exact[r], rtol=1e-12)
+    with pytest.raises(ValueError, match="cannot change"):
+        _poisson_model(comm, inclusion_mesh, (0.3, 0.45), variable=(2,)).set_moduli(E, [0.2, 0.45])
+    m.destroy()
