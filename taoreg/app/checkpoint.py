@@ -29,7 +29,7 @@ NAME = "checkpoint.h5"
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
          "adjoint_solves", "load_model")
-ARRAYS = ("labels", "E", "force_nodes", "forces", "coefficients")
+ARRAYS = ("labels", "E", "force_nodes", "forces", "coefficients", "nu")
 # what a checkpoint of an earlier version, of nodal loads only, lacks
 DEFAULTS = {"load_model": "nodal"}
 

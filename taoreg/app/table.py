@@ -81,6 +81,10 @@ def taoreg_options():
           default_text="the largest region that is neither an organ nor fixed", sets=(R, "tissue_label"))
     t.add(r, "estimate_labels", "labels", "regions whose E is estimated", default_text="all organs",
           sets=(R, "estimate_labels"))
+    t.add(r, "estimate_poisson", "labels", "regions whose Poisson ratio is estimated too (any free region, "
+          "the tissue's included)", default_text="none", sets=(R, "estimate_poisson"))
+    t.add(r, "poisson_min", "real", "lower bound of an estimated Poisson ratio", sets=(R, "poisson_min"))
+    t.add(r, "poisson_max", "real", "upper bound of an estimated Poisson ratio (< 0.5)", sets=(R, "poisson_max"))
     t.add(r, "force_labels", "labels", "organs that carry estimated loads (the others are passive)",
           default_text="all organs", sets=(R, "force_labels"))
     t.add(r, "loads", "choice", "load model: nodal forces at every surface node of the loaded organs (the seed), "

@@ -92,8 +92,9 @@ class ElasticSolver:
     def solve(self, b, x, what="forward", coefficients=None):
         """Solve K x = b.  A diverged solve raises SolverError naming the reason and the options.
 
-        coefficients: the E of K = sum_r E_r K_r, which lets a lagged factorization decide
-        whether it still serves (refactor_needed)."""
+        coefficients: c of K = sum_p c_p K_p over positive semi-definite parts (E per region,
+        or Stiffness.coefficients), which lets a lagged factorization decide whether it
+        still serves (refactor_needed)."""
         lagged = self._lagging is not None
         if coefficients is not None:
             coefficients = np.asarray(coefficients, dtype=np.float64)
@@ -242,7 +243,11 @@ def refactor_needed(built_for, coefficients, rtol, max_its):
     reproducible.  Without a factor yet, or coefficients of another length, it rebuilds."""
     if built_for is None or len(built_for) != len(coefficients):
         return True
-    ratio = np.append(np.asarray(coefficients) / np.asarray(built_for), 1.0)
+    old, new = np.asarray(built_for, dtype=float), np.asarray(coefficients, dtype=float)
+    zero = old == 0.0  # a lambda part at nu = 0
+    if np.any(new[zero] != 0.0) or np.any(new[~zero] == 0.0):
+        return True
+    ratio = np.append(new[~zero] / old[~zero], 1.0)
     return cg_iterations(ratio.max() / ratio.min(), rtol) > max_its
 
 

@@ -230,6 +230,9 @@ class Optimizer:
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
         self.history.append(entry)
         Etxt = " ".join(f"{self._name(labels[r])}={E[r]:.4g}" for r in est)
+        if len(problem.params.est_nu):
+            nu = problem.forward.nu  # of the state just evaluated
+            Etxt += "  nu " + " ".join(f"{self._name(labels[r])}={nu[r]:.3f}" for r in problem.params.est_nu)
         organs = " ".join(f"{self._name(k)}={v:.3f}" for k, v in rms.items())
         self.log(f"taoreg: {phase:5s} cycle {cycle:2d} it {its:3d}  Phi {phi:.4e} mm^2  "
                  f"RMS {total:.4f} mm ({organs})  E[kPa] {Etxt or '-'}  |g| {gnorm:.3e}  "

@@ -1,16 +1,19 @@
-"""The optimization parameters x = [E of the estimated regions; the load parameters].
+"""The optimization parameters x = [the material entries; the load parameters].
 
-x is a distributed PETSc Vec in scaled units, so that the optimizer sees E and load
+The material entries are E of the estimated regions, then the Poisson ratios of the regions
+whose nu is estimated (`materials`: (region index, "E" or "nu") each; n_E counts them all).
+x is a distributed PETSc Vec in scaled units, so that the optimizer sees material and load
 gradients of comparable size (the seed notes that E otherwise converges very slowly):
 
     x_E = E / E0            (one entry per estimated region, on rank 0)
+    x_nu = nu / nu0         (one entry per region whose nu is estimated, on rank 0)
     x_c = c / load_scale    (c: the load model's parameters, taoreg.inverse.loads: forces in
                              mN on the rank owning their node, or pressures in kPa on rank 0)
 
 With x_E = E/E0 a unit step changes the displacement by about its own size (u ~ 1/E), and
 load_scale is the RMS of the initial guess's load parameters, so that a unit step in every
-load entry does the same.  Index sets select the E entries and the load entries: the
-alternating scheme optimizes over one of them at a time.
+load entry does the same.  Index sets select the material entries (is_E) and the load
+entries (is_F): the alternating scheme optimizes over one of them at a time.
 """
 import numpy as np
 from petsc4py import PETSc
@@ -20,15 +23,24 @@ class ParameterSpace:
     """The scaled optimization variables x of a registration, their bounds, index sets and
     conversions to E per label and loads (and of gradients back to x)."""
 
-    def __init__(self, lm, labels, E0, estimate, E_min, E_max, loads, load_scale=1.0):
+    def __init__(self, lm, labels, E0, estimate, E_min, E_max, loads, load_scale=1.0, nu0=None,
+                 estimate_nu=(), nu_min=0.0, nu_max=0.49):
         """labels: all region labels; E0, E_min, E_max: arrays over labels; estimate: labels whose E
-        is estimated; loads: the load model (NodalLoads or PressureLoads)."""
+        is estimated; loads: the load model (NodalLoads or PressureLoads); nu0: the Poisson
+        ratio per label (the model's); estimate_nu: labels whose nu is estimated, within
+        [nu_min, nu_max]."""
         self.comm = lm.comm
         self.labels = np.asarray(labels)
         self.E0 = np.asarray(E0, dtype=float)
         self.E_min, self.E_max = np.asarray(E_min, dtype=float), np.asarray(E_max, dtype=float)
         self.est = np.searchsorted(self.labels, sorted(estimate))  # indices into labels
-        self.n_E = len(self.est)
+        self.est_nu = np.searchsorted(self.labels, sorted(estimate_nu)).astype(int)
+        self.nu0 = np.full(len(self.labels), np.nan) if nu0 is None else np.asarray(nu0, dtype=float)
+        self.nu_min, self.nu_max = float(nu_min), float(nu_max)
+        self.materials = [(int(r), "E") for r in self.est] + [(int(r), "nu") for r in self.est_nu]
+        # x's material entry k is material_scale[k] times the modulus or ratio
+        self.material_scale = np.concatenate([self.E0[self.est], self.nu0[self.est_nu]])
+        self.n_E = len(self.materials)
         self.loads = loads
         self.load_scale = float(load_scale)
         rank0 = self.comm.rank == 0
@@ -66,7 +78,8 @@ class ParameterSpace:
         return v
 
     def initial(self, load0=None):
-        """x with E = E0 and the load parameters load0 (this rank's entries, physical units), or zero."""
+        """x with E = E0, nu = nu0 and the load parameters load0 (this rank's entries, physical
+        units), or zero."""
         x = self.vec()
         a = x.getArray()
         a[:self.n_E_local] = 1.0
@@ -79,18 +92,36 @@ class ParameterSpace:
         la, ua = lb.getArray(), ub.getArray()
         la[:], ua[:] = PETSc.NINFINITY, PETSc.INFINITY
         if self.n_E_local:
-            la[:self.n_E] = self.E_min[self.est] / self.E0[self.est]
-            ua[:self.n_E] = self.E_max[self.est] / self.E0[self.est]
+            k, nu0 = len(self.est), self.nu0[self.est_nu]
+            la[:k] = self.E_min[self.est] / self.E0[self.est]
+            ua[:k] = self.E_max[self.est] / self.E0[self.est]
+            la[k:self.n_E] = self.nu_min / nu0
+            ua[k:self.n_E] = self.nu_max / nu0
         return lb, ub
 
     # ---------------------------------------------------------------- x -> physical
+    def _material_entries(self, x):
+        xm = x.getArray(readonly=True)[:self.n_E_local].copy() if self.comm.rank == 0 else None
+        return self.comm.bcast(xm, root=0)
+
     def E(self, x):
-        """Young's modulus of every label (collective: the E entries live on rank 0)."""
+        """Young's modulus of every label (collective: the material entries live on rank 0)."""
         E = self.E0.copy()
-        xe = x.getArray(readonly=True)[:self.n_E_local].copy() if self.comm.rank == 0 else None
-        xe = self.comm.bcast(xe, root=0)
-        E[self.est] = xe * self.E0[self.est]
+        E[self.est] = self._material_entries(x)[:len(self.est)] * self.E0[self.est]
         return E
+
+    def nu(self, x):
+        """The Poisson ratio of every label (collective), or None when none is estimated."""
+        if not len(self.est_nu):
+            return None
+        nu = self.nu0.copy()
+        nu[self.est_nu] = self._material_entries(x)[len(self.est):] * self.nu0[self.est_nu]
+        return nu
+
+    def material_entries(self, E, nu=None):
+        """x's material entries for E and nu over labels (nu None: nu0)."""
+        nu = self.nu0 if nu is None else np.asarray(nu, dtype=float)
+        return np.concatenate([np.asarray(E)[self.est] / self.E0[self.est], nu[self.est_nu] / self.nu0[self.est_nu]])
 
     def load_values(self, x):
         """This rank's load parameters in their unit (mN or kPa)."""
@@ -106,11 +137,11 @@ class ParameterSpace:
 
     # ---------------------------------------------------------------- gradients
     def gradient(self, g, dPhi_dE, dPhi_dc):
-        """Assemble dPhi/dx from dPhi/dE (over estimated regions) and dPhi/dc (this rank's load
-        entries, per unit of the load parameters)."""
+        """Assemble dPhi/dx from dPhi/dE (over the material entries, E and nu) and dPhi/dc
+        (this rank's load entries, per unit of the load parameters)."""
         a = g.getArray()
         if self.n_E_local:
-            a[:self.n_E] = dPhi_dE * self.E0[self.est]
+            a[:self.n_E] = dPhi_dE * self.material_scale
         a[self.n_E_local:] = np.asarray(dPhi_dc).ravel() * self.load_scale
         return g
 

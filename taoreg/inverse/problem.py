@@ -9,7 +9,7 @@ taoreg.inverse.loads.)
 
 Gradient by the adjoint method: one forward and one adjoint solve per evaluation,
     K lambda = dPhi/du,  dPhi/dc = B^T (lambda + beta u + alpha F) + dprior/dc,
-    dPhi/dE_r = -(lambda + beta/2 u)^T K_r u.
+    dPhi/dE_r = -(lambda + beta/2 u)^T K_r u,  dPhi/dnu_r = -(lambda + beta/2 u)^T (dK/dnu_r) u.
 The seed's route (Eqs. 7-8), one solve per parameter, is kept for checking and benchmarks:
     K J_j = B e_j (loads),  K J_j = -K_r u (E),  dPhi/dx_j = J_j^T dPhi/du.
 """
@@ -45,7 +45,7 @@ class RegistrationProblem:
     # ---------------------------------------------------------------- evaluation
     def _solve_state(self, x):
         E = self.params.E(x)
-        self.forward.set_E(E)
+        self.forward.set_moduli(E, self.params.nu(x))
         self.params.force_vector(x, self.f)
         self.forward.solve(self.f, self.u, "forward")
         self.forward_solves += 1
@@ -86,7 +86,7 @@ class RegistrationProblem:
         if self.beta:
             # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
             self.lam.axpy(0.5 * self.beta, self.u)
-        dE = -self.forward.stiffness.region_products(self.lam, self.u, p.est)
+        dE = -self.forward.stiffness.derivative_products(self.lam, self.u, p.materials)
         dc = p.loads.gradient(self.lam, self.u, 0.5 * self.beta, self.alpha, p.load_values(x))
         p.gradient(g, dE, dc + p.loads.prior_gradient(p.load_values(x)))
 
@@ -95,8 +95,8 @@ class RegistrationProblem:
         p, fw = self.params, self.forward
         rhs, J = fw.vec(), fw.vec()
         dE = np.zeros(p.n_E)
-        for k, r in enumerate(p.est):
-            self._sensitivity_E(r, 1.0, rhs, J)
+        for k, entry in enumerate(p.materials):
+            self._sensitivity(entry, 1.0, rhs, J)
             dE[k] = J.dot(self.dphi)
         self.adjoint_solves += p.n_E  # counted as sensitivity solves
         # load parameters: J_j = K^-1 B e_j, in the global order of x's load entries
@@ -110,7 +110,7 @@ class RegistrationProblem:
         start = sum(counts[:fw.comm.rank])
         dc = np.array(dc_all[start:start + counts[fw.comm.rank]])
         if self.beta:
-            dE = dE - 0.5 * self.beta * fw.stiffness.region_products(self.u, self.u, p.est)
+            dE = dE - 0.5 * self.beta * fw.stiffness.derivative_products(self.u, self.u, p.materials)
         rhs.set(0.0)  # the penalties' part: B^T (beta u + alpha F), as in the adjoint route with lambda = 0
         dc = dc + p.loads.gradient(rhs, self.u, self.beta, self.alpha, p.load_values(x))
         dc = dc + p.loads.prior_gradient(p.load_values(x))
@@ -118,9 +118,10 @@ class RegistrationProblem:
         rhs.destroy()
         J.destroy()
 
-    def _sensitivity_E(self, r, scale, rhs, out):
-        """out = du/dE_r * scale = -scale K^-1 K_r u at the current state (one solve; rhs: work Vec)."""
-        self.forward.stiffness.region_apply(r, self.u, rhs)
+    def _sensitivity(self, entry, scale, rhs, out):
+        """out = du/dtheta * scale = -scale K^-1 (dK/dtheta) u at the current state for the
+        material entry (r, "E") or (r, "nu") (one solve; rhs: work Vec)."""
+        self.forward.stiffness.derivative_apply(entry, self.u, rhs)
         rhs.scale(-scale)
         out.set(0.0)  # another column's solution is no useful initial guess
         self.forward.solve(rhs, out, "sensitivity")
@@ -130,13 +131,13 @@ class RegistrationProblem:
         return self.gauss_newton(x, "E")
 
     def gauss_newton(self, x, block="E", patch_mm=None):
-        """The Gauss-Newton approximation of Phi's Hessian in the E entries of x (block "E"),
+        """The Gauss-Newton approximation of Phi's Hessian in the material entries of x (block "E"),
         its load entries ("loads", for a load model of few parameters) or both ("all", E
         first), at x, on every rank; with patch_mm, also the residuals' scores per surface
         patch in the same entries (SurfaceMisfit.patch_scores), returned as (H, S).
 
         J^T G J, with the misfit's Gauss-Newton matrix G and the sensitivities
-        J_r = du/dx_r = -E0_r K^-1 K_r u of the moduli and J_j = load_scale K^-1 B e_j of the
+        J_r = du/dx_r = -E0_r K^-1 K_r u of the moduli (-nu0_r K^-1 dK/dnu_r u of the ratios) and J_j = load_scale K^-1 B e_j of the
         loads (a solve each, which reuse the factor of the current K), plus the penalties'
         exact parts beta J^T K J and alpha load_scale^2 B^T B.  It leaves out the terms of phi's
         curvature and of u's second derivative in E, which vanish as the surfaces meet."""
@@ -147,8 +148,8 @@ class RegistrationProblem:
         J = [fw.vec() for _ in range(n_E + n_c)]
         rhs = fw.vec()
         try:
-            for k, r in enumerate(p.est[:n_E]):
-                self._sensitivity_E(r, p.E0[r], rhs, J[k])
+            for k, entry in enumerate(p.materials[:n_E]):
+                self._sensitivity(entry, p.material_scale[k], rhs, J[k])
                 self.sensitivity_solves += 1
             if n_c:
                 for k, _ in enumerate(p.loads.columns(rhs), start=n_E):

@@ -82,12 +82,13 @@ def build(comm, settings, mesh, reference_surfaces):
                          if need_F0 else None)
     m = settings.model
     model = ForwardModel(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m.poisson, m.partition,
-                         m.direct_max_tets)
+                         m.direct_max_tets, variable_poisson=roles.poisson)
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     misfit = SurfaceMisfit(model.lm, organ_nodes, maps)
     loads = load_model(comm, settings, mesh, roles, nodes, model.lm, force_mask)
-    params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads)
+    params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
+                            estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
     F0 = None
     if need_F0:
         d = model.scatter_nodal(prescribed)
@@ -116,7 +117,7 @@ def surface_roles(mesh, reference_surfaces, settings):
     volume = signed_volumes(mesh.points, mesh.tets)
     sizes = {int(l): float(volume[mesh.regions == l].sum()) for l in mesh.labels}
     roles = label_roles(sizes, organs, m.fixed_labels, settings.tissue_label, settings.estimate_labels,
-                        settings.force_labels, settings.label_names)
+                        settings.force_labels, settings.label_names, settings.estimate_poisson)
     fixed = boundary.fixed_nodes(mesh, m.fixed_labels, m.fix_outer_boundary)
     organ_nodes = {l: surfaces.organ_surface_nodes(mesh, l, settings.weights) for l in organs}
     force_mask = np.zeros(len(mesh.points), dtype=bool)
@@ -220,7 +221,9 @@ def log_start(log, comm, s, names):
     log(f"taoreg: {lm.n_nodes} nodes, {lm.n_elements} tetrahedra on {comm.size} rank(s); organs "
         f"{', '.join(name(l) for l in roles.organs)}; tissue "
         f"{name(roles.tissue) if roles.tissue is not None else '-'}; estimating E of "
-        f"{', '.join(name(l) for l in roles.estimate) or 'none'}; {params.loads.describe(names)}, "
+        f"{', '.join(name(l) for l in roles.estimate) or 'none'}"
+        f"{'; Poisson ratio of ' + ', '.join(name(l) for l in roles.poisson) if roles.poisson else ''}; "
+        f"{params.loads.describe(names)}, "
         f"unit {params.force_scale:.3g} {params.loads.unit})")
     log("taoreg: RMS surface distance before registration: " +
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()) +
@@ -250,8 +253,11 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     phi = problem.objective(x)  # leaves the final state in problem.u
     rms_after = misfit.rms()
     E = params.E(x)
+    nu = params.nu(x)
+    nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
-    E_sd = E_uncertainty(comm, problem, x, sigma)
+    sd = E_uncertainty(comm, problem, x, sigma)
+    E_sd, nu_sd = sd[:len(params.est)], sd[len(params.est):]
     U = model.gather_nodal(problem.u)
     folding = comm.bcast(map_folding(mesh, U) if comm.rank == 0 else None, root=0)
     if folding["inverted_elements"]:
@@ -261,7 +267,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
         (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +
-        ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)))
+        ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)) +
+        "".join(f"; nu {name(labels[r])} {nu[r]:.3f} ± {nu_sd[k]:.2g}" for k, r in enumerate(params.est_nu)))
     if folding["inverted_elements"]:
         log(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
             f"not physically valid (try smoother loads, `loads` pressure)")
@@ -275,6 +282,9 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         E={str(int(l)): float(e) for l, e in zip(labels, E)},
         estimated=[int(l) for l in roles.estimate], tissue_label=roles.tissue,
         E_sd={str(int(labels[r])): float(E_sd[k]) for k, r in enumerate(params.est)},
+        poisson={str(int(l)): float(v) for l, v in zip(labels, nu)},
+        estimated_poisson=[int(labels[r]) for r in params.est_nu],
+        poisson_sd={str(int(labels[r])): float(nu_sd[k]) for k, r in enumerate(params.est_nu)},
         objective=phi, surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
@@ -295,7 +305,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
 
 
 def E_uncertainty(comm, problem, x, contour_uncertainty):
-    """Standard deviations of the estimated E (kPa, one per estimated region, every rank).
+    """Standard deviations of the material entries (params.materials: the estimated E in kPa,
+    then the estimated Poisson ratios), on every rank.
 
     From the Gauss-Newton matrix H of Phi at x (in E, and in the loads too when the load
     model has few parameters, so that their correlation with E counts), the larger of
@@ -313,7 +324,7 @@ def E_uncertainty(comm, problem, x, contour_uncertainty):
     Hi = np.linalg.pinv(H)
     sandwich = Hi @ (S.T @ S) @ Hi
     var = np.maximum(np.diag(sandwich), contour_uncertainty ** 2 * np.diag(Hi))[:p.n_E]
-    return np.sqrt(np.maximum(var, 0.0)) * p.E0[p.est]
+    return np.sqrt(np.maximum(var, 0.0)) * p.material_scale
 
 
 def map_folding(mesh, U):

@@ -4,7 +4,8 @@
 - tissue: the region whose E stays at E0, which fixes the scale of E and F (a registration
   cannot tell (E, F) from (cE, cF): both give the same displacement);
 - estimate: the regions whose E is estimated; force: the organs whose surface nodes carry
-  forces (a matched organ without forces is passive);
+  forces (a matched organ without forces is passive); poisson: the regions whose Poisson
+  ratio is estimated (any free region: nu has no scale to fix, so the tissue's may be too);
 - fixed regions do not move, and so can be none of these.
 """
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ class Roles:
     tissue: int
     estimate: tuple
     force: tuple
+    poisson: tuple = ()  # the regions whose Poisson ratio is estimated
 
 
 def largest_label(sizes, exclude=()):
@@ -34,7 +36,7 @@ def largest_label(sizes, exclude=()):
 
 
 def label_roles(sizes, organs, fixed_labels, tissue_label=None, estimate_labels=None, force_labels=None,
-                names=None):
+                names=None, estimate_poisson=()):
     """Check which region plays which part and return the Roles.
 
     sizes: {label: volume} of every region of the mesh; organs: the matched labels;
@@ -71,8 +73,13 @@ def label_roles(sizes, organs, fixed_labels, tissue_label=None, estimate_labels=
             raise InputError(f"`force_labels`: {l} is not a region of the mesh")
     if not force:
         raise InputError("`force_labels` is empty: without forces nothing deforms")
+    for l in estimate_poisson or ():
+        if l not in labels:
+            raise InputError(f"`estimate_poisson`: {l} is not a region of the mesh")
+        if l in fixed_labels:
+            raise InputError(f"`estimate_poisson`: {name(l)} is fixed; its Poisson ratio has no effect")
     return Roles(tuple(sorted(organs)), None if tissue is None else int(tissue), tuple(sorted(estimate)),
-                 tuple(sorted(force)))
+                 tuple(sorted(force)), tuple(sorted(int(l) for l in estimate_poisson or ())))
 
 
 def _tissue(sizes, organs, fixed_labels, tissue_label, labels):

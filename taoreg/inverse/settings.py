@@ -39,6 +39,8 @@ class RegistrationSettings:
       "traction" (a traction field on the walls, its smoothness prior's weight
       traction_smoothing, mm^2/kPa^2);
     - E_min, E_max: labelmaps of the bounds of E (kPa), E_min > 0;
+    - estimate_poisson: regions whose Poisson ratio is estimated too (K is linear in lambda
+      and mu, taoreg.fem.stiffness), within [poisson_min, poisson_max], 0 <= min < max < 0.5;
     - weights: "unit" (w_v = 1, the seed) or "area" (the node's share of its organ's area);
     - distance_spacing, distance_margin: the grid of the distance maps (mm);
     - init: "distance" (the seed's initial forces, section 2.2) or "zero"; init_smoothing:
@@ -59,6 +61,9 @@ class RegistrationSettings:
     organs: tuple = None
     tissue_label: int = None
     estimate_labels: tuple = None
+    estimate_poisson: tuple = ()  # the poisson variant: no better interior with the tissue's nu (README)
+    poisson_min: float = 0.0
+    poisson_max: float = 0.49
     force_labels: tuple = None
     loads: str = "pressure"  # the README's comparison: nodal forces fold elements and miss the interior
     pressure_modes: int = 9  # 1 misses a load on part of a wall (the partial variant), 4 its E
@@ -93,10 +98,13 @@ class RegistrationSettings:
         if self.contour_uncertainty is not None and not self.contour_uncertainty >= 0:
             raise InputError(f"`contour_uncertainty` must be >= 0 (mm), got {self.contour_uncertainty}",
                              collective=True)
+        if not 0.0 <= self.poisson_min < self.poisson_max < 0.5:
+            raise InputError(f"`poisson_min` and `poisson_max` must satisfy 0 <= min < max < 0.5 (got "
+                             f"{self.poisson_min}, {self.poisson_max})", collective=True)
         if self.tissue_label is not None and self.tissue_label < 0:
             raise InputError(f"`tissue_label` must be a label (>= 0), got {self.tissue_label}; without it the "
                              f"tissue is the largest region that is neither an organ nor fixed", collective=True)
-        for name in ("organs", "estimate_labels", "force_labels"):
+        for name in ("organs", "estimate_labels", "force_labels", "estimate_poisson"):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, tuple(int(l) for l in value))

@@ -22,7 +22,8 @@ class RegistrationState:
     force_scale: the unit of the load parameters; cycle, phase, cycle_start_objective (NaN:
     none): the phase just finished; history, reasons: the optimizer's records so far;
     forward_solves, adjoint_solves: the solves so far; n_nodes, n_tets: the mesh's size;
-    source: where the state came from, for messages ("checkpoint out/checkpoint.h5");
+    source: where the state came from, for messages ("checkpoint out/checkpoint.h5"); nu:
+    the Poisson ratio per label (empty: none estimated, or a checkpoint from before);
     settings: the record of the run's settings (taoreg.app.checkpoint.settings_record).
     """
 
@@ -44,11 +45,13 @@ class RegistrationState:
     load_model: str = "nodal"
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros(0))
     settings: dict = field(default_factory=dict)
+    nu: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def capture(params, forward, x, cycle, phase, cycle_start, optimizer, problem):
     """Collective: the state at x after a phase, on rank 0 (None on the other ranks)."""
     E = params.E(x)
+    nu = params.nu(x)
     lm = forward.lm
     loads = params.loads
     if loads.per_node:
@@ -65,7 +68,7 @@ def capture(params, forward, x, cycle, phase, cycle_start, optimizer, problem):
     else:
         nodal = dict(force_nodes=np.zeros(0, dtype=np.int64), forces=np.zeros((0, 3)), coefficients=coefficients)
     return RegistrationState(
-        labels=np.asarray(params.labels), E=E, **nodal, load_model=loads.kind,
+        labels=np.asarray(params.labels), E=E, nu=np.zeros(0) if nu is None else nu, **nodal, load_model=loads.kind,
         force_scale=params.force_scale, cycle=cycle, phase=phase,
         cycle_start_objective=np.nan if cycle_start is None else cycle_start,
         history=list(optimizer.history), reasons=list(optimizer.reasons),
@@ -88,7 +91,9 @@ def check(state, params, n_nodes, n_tets, force_nodes):
                          f"{params.loads.n_params} (`force_labels` or `pressure_modes` differ)")
     if not np.array_equal(state.labels, params.labels):
         raise InputError(f"{state.source} has other region labels than this mesh")
-    if not all(np.all(np.isfinite(a)) for a in (state.E, state.forces, state.coefficients)):
+    if len(params.est_nu) and len(state.nu) != len(params.labels):
+        raise InputError(f"{state.source} has no Poisson ratios, this run estimates them (`estimate_poisson`)")
+    if not all(np.all(np.isfinite(a)) for a in (state.E, state.forces, state.coefficients, state.nu)):
         raise InputError(f"{state.source} holds non-finite values")
 
 
@@ -112,6 +117,6 @@ def restore(comm, state, params, forward, x, force_nodes):
     if not params.loads.per_node:
         loads = state.coefficients[:params.loads.n_local]
     a = x.getArray()
-    a[:params.n_E_local] = (state.E[params.est] / params.E0[params.est])[:params.n_E_local]
+    a[:params.n_E_local] = params.material_entries(state.E, state.nu if len(state.nu) else None)[:params.n_E_local]
     a[params.n_E_local:] = loads / params.force_scale
     return state

@@ -27,6 +27,11 @@ def test_refactor_needed():
     assert not refactor_needed([1.0, 2.0], [1.0, 20.0], 1e-10, 40)
     # all E scaled alike still changes K against the fixed rows (ratio 1)
     assert refactor_needed([1.0, 2.0], [10.0, 20.0], 1e-10, 15)
+    # a part of zero coefficient (lambda at nu = 0) that stays zero is no change; one that
+    # becomes non-zero is a new K
+    assert not refactor_needed([1.0, 0.0, 2.0], [1.0, 0.0, 2.02], 1e-10, 15)
+    assert refactor_needed([1.0, 0.0, 2.0], [1.0, 0.1, 2.0], 1e-10, 15)
+    assert refactor_needed([1.0, 0.1, 2.0], [1.0, 0.0, 2.0], 1e-10, 15)
 
 
 def _model_and_rhs(comm):

@@ -14,13 +14,14 @@ GEOMETRY = P.Geometry().scaled(0.6)  # prostate radii 12 x 9 x 10 mm
 TRUE_E = {P.TISSUE: 10.0, P.PROSTATE: 30.0, P.BLADDER: 5.0, P.RECTUM: 5.0, P.BONE: 1e3}
 
 
-def make_case(folder, h_truth, h_moving, pressures):
+def make_case(folder, h_truth, h_moving, pressures, poisson=0.45):
     """Reference surfaces from the forward model on a finer mesh than the moving one; the
     arguments register it with the seed's nodal loads (the alternating phases and the
-    resumable state the tests of the optimizer follow), a later -taoreg_loads overrides."""
+    resumable state the tests of the optimizer follow), a later -taoreg_loads overrides.
+    poisson: the truth's Poisson ratio (one, or a labelmap)."""
     os.makedirs(folder, exist_ok=True)
     fine = P.pelvis_mesh(h_truth, GEOMETRY)
-    U = P.simulate(world(), fine, TRUE_E, pressures)
+    U = P.simulate(world(), fine, TRUE_E, pressures, poisson=poisson)
     moved = P.deformed(fine, U)
     refs = []
     for label in (P.PROSTATE, P.BLADDER, P.RECTUM):

@@ -207,3 +207,37 @@ def test_gauss_newton_of_E_and_pressures_is_JtJ_of_the_residuals(comm, energy, p
     n_E = p.params.n_E
     np.testing.assert_allclose(p.gauss_newton(x, "E"), H[:n_E, :n_E], rtol=1e-10)
     np.testing.assert_allclose(p.gauss_newton(x, "loads"), H[n_E:, n_E:], rtol=1e-10)
+
+
+# ---------------------------------------------------------------- Poisson ratios estimated too
+@pytest.mark.parametrize("loads", ["nodal", "pressure"])
+def test_poisson_gradient_adjoint_jacobian_and_taylor(comm, loads):
+    # nu of the tissue (label 1) and of the organ (2) among the parameters, after E
+    s = tiny_setup(comm, loads=loads, estimate_poisson=(1, 2), energy_penalty=0.05)
+    p = s.params
+    assert p.materials == [(1, "E"), (0, "nu"), (1, "nu")] and p.n_E == 3
+    x, dx = perturbed_point(s)
+    if comm.rank == 0:  # nu within its bounds: 0.45 x (1 + 0.3 N(0, 1)) may not be
+        x.getArray()[1:3] = [0.8, 0.6]
+    g_adj, g_jac = x.duplicate(), x.duplicate()
+    s.problem.objective_gradient(x, g_adj)
+    s.problem.gradient_method = "jacobian"
+    s.problem.objective_gradient(x, g_jac)
+    s.problem.gradient_method = "adjoint"
+    d = g_adj.copy()
+    d.axpy(-1.0, g_jac)
+    assert d.norm() < 1e-7 * g_adj.norm()
+    nu_entries = comm.bcast(g_adj.getArray(readonly=True)[1:3].copy() if comm.rank == 0 else None, root=0)
+    assert np.all(np.abs(nu_entries) > 0)  # nu matters
+    eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
+    assert rem[0] > 1e-10 and np.all(rates >= 1.9), rates
+
+
+def test_gauss_newton_in_E_and_nu_is_JtJ_of_the_residuals(comm):
+    s = tiny_setup(comm, estimate_poisson=(1,))
+    x = s.x0.copy()
+    if comm.rank == 0:
+        x.getArray()[1] = 0.7  # nu_tissue 0.315
+    H = s.problem.gauss_newton(x, "E")
+    expected = fd_gauss_newton(comm, s, x, s.params.n_E)
+    np.testing.assert_allclose(H, expected, rtol=1e-5, atol=1e-9 * np.abs(expected).max())

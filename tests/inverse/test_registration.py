@@ -168,3 +168,24 @@ def test_zero_initial_forces_and_area_weights(tiny, taoreg_cli, tmp_path):
     s = summary(tmp_path / "out")
     assert s["surface_rms_mm"]["2"] < s["surface_rms_before_mm"]["2"] / 5
     assert s["stop_reason"]
+
+
+def test_tissue_poisson_ratio_is_identified(tmp_path_factory, taoreg_cli):
+    """The truth's tissue is more compressible (nu 0.3) than its organs (0.45); registered
+    from nu0 = 0.45 with a uniform pressure per wall (the truth's loads) and the tissue's nu
+    estimated, nu comes back within 0.04 with a standard deviation that covers it, and the
+    prostate's E ratio within 15%."""
+    folder = str(tmp_path_factory.mktemp("nu"))
+    args = make_case(folder, 3.0, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0},
+                     poisson={None: 0.3, P.PROSTATE: 0.45, P.BLADDER: 0.45, P.RECTUM: 0.45})
+    out = os.path.join(folder, "out")
+    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1", "-taoreg_force_labels", "3,4",
+                           "-taoreg_estimate_labels", "2", "-taoreg_estimate_poisson", "1", "-taoreg_E0", "10,3:5,4:5",
+                           "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["estimated_poisson"] == [1] and "nu tissue" in r.stdout
+    nu, sd = s["poisson"]["1"], s["poisson_sd"]["1"]
+    assert abs(nu - 0.3) < 0.04 and 0 < sd and abs(nu - 0.3) < 3 * sd, (nu, sd)
+    assert s["poisson"]["2"] == 0.45  # not estimated: as given
+    assert abs(s["E"]["2"] / s["E"]["1"] / 3.0 - 1) < 0.15, s["E"]
