@@ -38,7 +38,9 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         debug = "debug" in table and opts["debug"]  # read: an option given is an option used
         if want_help:
             return print_help(comm, opts)
-        return fn(comm, opts) or 0
+        status = fn(comm, opts) or 0
+        warn_unused(comm, prefix)
+        return status
     except TaoregError as exc:
         if debug:
             traceback.print_exc()
@@ -80,6 +82,16 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         if comm.size > 1:
             comm.Abort(1)
         return 1
+
+
+def warn_unused(comm, prefix):
+    """A WARNING line for each PETSc option nothing read (-tao_max_itt): PETSc would ignore
+    it without a word.  taoreg's own options are checked apart (AppOptions.check_known)."""
+    from .startup import unused_petsc_options
+
+    for name in unused_petsc_options():
+        print0(comm, f"{prefix.rstrip('_')}: WARNING: option {name} was not used by this run (misspelt, or for "
+                     f"an object this run does not make)", file=sys.stderr)
 
 
 def print_help(comm, opts):

@@ -82,3 +82,43 @@ def tool_main(program, run, options):
     from .run import run_app  # imports PETSc: only now
 
     return run_app(run, options(), f"{program}_", want_help=want_help)
+
+
+# Options PETSc itself reads only at PetscFinalize or at start-up, which no object of a run
+# uses: never reported as unused.
+READ_BY_PETSC = ("log_", "options_", "malloc", "memory_", "objects_", "on_error", "fp_trap", "info",
+                 "help", "version", "saws", "viewer", "display", "nox", "no_signal_handler", "debugger",
+                 "start_in_debugger", "stop_for_debugger", "checkstack", "mpi_", "use_gpu", "device_")
+
+
+def unused_petsc_options():
+    """The options in PETSc's database that nothing has read so far, as '-name' strings
+    (this rank).  PetscOptionsLeftGet is not in petsc4py 3.18, so it is called through ctypes
+    on the libpetsc the process has loaded; where that fails, nothing is reported."""
+    import ctypes
+    import re
+
+    from petsc4py import PETSc
+
+    try:
+        with open("/proc/self/maps") as fh:
+            lib = sorted(set(re.findall(r"(/\S*libpetsc\S*\.so\S*)", fh.read())))[0]
+        petsc = ctypes.CDLL(lib)
+        int_t = ctypes.c_int64 if np_itemsize(PETSc.IntType) == 8 else ctypes.c_int
+        n, names, values = int_t(), ctypes.POINTER(ctypes.c_char_p)(), ctypes.POINTER(ctypes.c_char_p)()
+        args = [ctypes.c_void_p, ctypes.POINTER(int_t), ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p)),
+                ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p))]
+        petsc.PetscOptionsLeftGet.argtypes = petsc.PetscOptionsLeftRestore.argtypes = args
+        if petsc.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values)):
+            return []
+        left = [names[i].decode() for i in range(n.value)]
+        petsc.PetscOptionsLeftRestore(None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values))
+    except (OSError, IndexError, AttributeError):
+        return []
+    return ["-" + name for name in left if not name.startswith(READ_BY_PETSC)]
+
+
+def np_itemsize(dtype):
+    import numpy as np
+
+    return np.dtype(dtype).itemsize

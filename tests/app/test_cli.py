@@ -23,7 +23,7 @@ def test_forward_run_writes_paraview_output(tmp_path, taoreg_cli):
     out = tmp_path / "run"
     r = taoreg_cli(BASE + ["-taoreg_output", str(out)])
     assert r.returncode == 0, r.stderr
-    assert "max |u|" in r.stdout
+    assert "max |u|" in r.stdout and "WARNING" not in r.stderr
     assert sorted(os.listdir(out)) == ["forward.h5", "forward.xdmf", "summary.json"]
     U = displacement(out)
     m = meshio.read(os.path.join(out, "forward.xdmf"))
@@ -141,3 +141,10 @@ def test_debug_shows_the_traceback(tmp_path, taoreg_cli):
     r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-taoreg_E0", "10,2:-1", "-taoreg_debug"])
     assert r.returncode == 2
     assert "Traceback" in r.stderr and r.stderr.strip().splitlines()[-1].startswith("taoreg: error: -taoreg_E0")
+
+
+def test_a_misspelt_petsc_option_is_said(tmp_path, taoreg_cli):
+    r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path), "-elast_ksp_rtoll", "1e-8", "-log_view_memory_x", "1"])
+    assert r.returncode == 0, r.stderr
+    assert "WARNING: option -elast_ksp_rtoll was not used by this run" in r.stderr
+    assert "log_view" not in r.stderr  # PETSc's own, read at its finalize
