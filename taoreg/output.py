@@ -1,5 +1,17 @@
 """Writing results: every file is written under a temporary name and renamed into place,
-so a folder never holds a half-written result."""
+so a folder never holds a half-written result, and a run's files are committed as a set.
+
+A run holds an exclusive lock on its output folder (flock on `.taoreg.lock`) from its
+first write to its end, so that a second run into the same folder is refused with one line
+instead of deleting the first one's staging folder.  A set is committed by a journal: the
+staged names go into `.taoreg-commit.json` (written atomically) before the renames, and
+the journal is removed after them; a run killed in between leaves the journal, and the
+next Staging of that folder completes the renames first (roll forward).  summary.json is
+renamed last and lists the SHA-256 of every other file of its set (`files`), so a reader
+can tell the set it belongs to.  Rank 0 writes; nothing here is collective.
+"""
+import fcntl
+import hashlib
 import json
 import os
 import shutil
@@ -15,26 +27,130 @@ def make_folder(path):
     return path
 
 
+LOCK = ".taoreg.lock"
+JOURNAL = ".taoreg-commit.json"
+LAST = "summary.json"  # renamed last: its presence and its `files` say the set is complete
+_locks = {}  # folder (absolute) -> the open lock file this process holds
+
+
+def lock_folder(folder, create=True):
+    """Hold an exclusive lock on folder (flock on its .taoreg.lock; create=False: only when a
+    run has made that file before) until unlock_folder or the process's end; True when it
+    was taken now.  InputError when another process holds it."""
+    path = os.path.abspath(folder)
+    if path in _locks:
+        return False
+    lock = os.path.join(path, LOCK)
+    if not create and not os.path.exists(lock):
+        return False
+    try:
+        fh = open(lock, "a+")
+    except OSError as exc:
+        raise InputError(f"cannot write into the output folder {folder}: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        owner = fh.read().strip()
+        fh.close()
+        raise InputError(f"the output folder {folder} is in use by another taoreg run"
+                         f"{f' (process {owner})' if owner else ''}; choose another `output`") from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    _locks[path] = fh
+    return True
+
+
+def unlock_folder(folder):
+    """Release the lock lock_folder took (the file stays: removing it would race a waiter)."""
+    fh = _locks.pop(os.path.abspath(folder), None)
+    if fh is not None:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
+def sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_folder(folder):
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def roll_forward(folder):
+    """Complete a commit that a killed run left half done (its journal is there)."""
+    journal = os.path.join(folder, JOURNAL)
+    if not os.path.exists(journal):
+        return
+    try:
+        with open(journal) as fh:
+            entry = json.load(fh)
+        tmp = os.path.join(folder, os.path.basename(entry["staging"]))
+        names = [os.path.basename(n) for n in entry["files"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        os.remove(journal)  # written atomically, so never torn; unreadable means not ours
+        return
+    for name in names:
+        if os.path.exists(os.path.join(tmp, name)):
+            os.replace(os.path.join(tmp, name), os.path.join(folder, name))
+    shutil.rmtree(tmp, ignore_errors=True)
+    _fsync_folder(folder)
+    os.remove(journal)
+
+
 class Staging:
-    """A temporary folder inside the output folder; commit() renames every file into place."""
+    """A temporary folder inside the output folder; commit() renames every file into place,
+    as one set (see the module's docstring)."""
 
     def __init__(self, folder):
         self.folder = make_folder(folder)
-        for stale in os.listdir(self.folder):  # left by a run killed while writing
-            if stale.startswith(".taoreg-"):
+        # a command-line run holds the lock from its start to its end; a library caller's
+        # Staging holds it while it writes
+        self._release = lock_folder(self.folder)
+        roll_forward(self.folder)
+        for stale in os.listdir(self.folder):  # left by a run killed while writing (we hold the lock)
+            if stale.startswith(".taoreg-") and os.path.isdir(os.path.join(self.folder, stale)):
                 shutil.rmtree(os.path.join(self.folder, stale), ignore_errors=True)
         self.tmp = tempfile.mkdtemp(prefix=".taoreg-", dir=self.folder)
 
     def path(self, name):
         return os.path.join(self.tmp, name)
 
+    def manifest(self):
+        """{name: SHA-256} of the files staged so far (for summary.json's `files`)."""
+        return {name: sha256(self.path(name)) for name in sorted(os.listdir(self.tmp))}
+
     def commit(self):
-        for name in sorted(os.listdir(self.tmp)):
-            os.replace(os.path.join(self.tmp, name), os.path.join(self.folder, name))
+        names = sorted(os.listdir(self.tmp), key=lambda n: (n == LAST, n))
+        for name in names:
+            with open(self.path(name), "rb") as fh:
+                os.fsync(fh.fileno())
+        write_atomically(os.path.join(self.folder, JOURNAL), ".json",
+                         lambda tmp: write_json(tmp, {"staging": os.path.basename(self.tmp), "files": names}))
+        for name in names:
+            os.replace(self.path(name), os.path.join(self.folder, name))
         os.rmdir(self.tmp)
+        _fsync_folder(self.folder)
+        os.remove(os.path.join(self.folder, JOURNAL))
+        self._unlock()
 
     def abort(self):
         shutil.rmtree(self.tmp, ignore_errors=True)
+        self._unlock()
+
+    def _unlock(self):
+        if self._release:
+            unlock_folder(self.folder)
 
     def __enter__(self):
         return self
@@ -66,6 +182,8 @@ def write_atomically(path, ext, write):
     try:
         write(tmp)
         os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())  # on disk before its name is
         os.replace(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None

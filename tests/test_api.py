@@ -1,5 +1,6 @@
 """The Python API: `import taoreg`, the README's example as it stands, the mesh route, and a
 library call that writes nothing until asked."""
+import json
 import os
 import re
 import subprocess
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 import taoreg
+from taoreg.output import sha256
 from taoreg.parallel import world
 from taoreg.phantom.case import make_phantom
 from tests.helpers.cli import ROOT, env
@@ -73,7 +75,10 @@ def test_mesh_route_returns_a_registration_and_writes_nothing(tmp_path, monkeypa
     assert any(" it " in l for l in lines) and not any("-taoreg" in l for l in lines)
     assert any(l.startswith("taoreg: stopped:") and "`" in l for l in lines)
     result.write("out")
-    assert sorted(os.listdir(tmp_path / "out")) == ["result.h5", "result.xdmf", "summary.json"]
+    assert sorted(os.listdir(tmp_path / "out")) == [".taoreg.lock", "result.h5", "result.xdmf", "summary.json"]
+    # the summary, renamed last, names the set it belongs to
+    files = json.loads((tmp_path / "out" / "summary.json").read_text())["files"]
+    assert files == {n: sha256(str(tmp_path / "out" / n)) for n in ("result.h5", "result.xdmf")}
 
 
 def test_settings_by_name_and_their_errors():

@@ -69,6 +69,7 @@ def saver(comm, folder, settings=None):
     def save(state):
         if comm.rank == 0:
             output.make_folder(folder)
+            output.lock_folder(folder)  # held to the end of the run: no second run writes here meanwhile
             write(path, state, record)
 
     return save

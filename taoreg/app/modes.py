@@ -6,6 +6,7 @@ import os
 import tempfile
 import time
 
+from .. import output
 from ..errors import InputError, SolverError
 from ..fem import boundary
 from ..fem.forward import ModelSettings, simulate
@@ -67,6 +68,8 @@ def check_output(comm, folder):
         if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
             raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent} is "
                              f"{'not a folder' if not os.path.isdir(parent) else 'not writable'})")
+        if os.path.isdir(path):
+            output.lock_folder(path, create=False)  # refuse at once a folder another run is writing
         # os.access says yes to root everywhere: a file made and removed is the real test
         # (an immutable folder, /proc, a read-only mount)
         try:

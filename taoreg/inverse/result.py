@@ -93,6 +93,7 @@ class Registration:
         s["stop_reason"] = render(self.stop_reason)
         s["timing"]["output_s"] = time.perf_counter() - started_output
         s["time_s"] = time.perf_counter() - self.started
+        s["files"] = staging.manifest()  # the set this summary belongs to, by SHA-256
         output.write_json(staging.path("summary.json"), s)
 
 

@@ -1,0 +1,76 @@
+"""Writing results (taoreg.output): one run per output folder, sets committed through a journal."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from taoreg import output
+from taoreg.errors import InputError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TRY_LOCK = "import sys; from taoreg import output; output.lock_folder(sys.argv[1])"
+
+
+def test_a_second_process_cannot_write_into_a_folder_a_run_holds(tmp_path):
+    assert output.lock_folder(str(tmp_path))
+    try:
+        r = subprocess.run([sys.executable, "-c", TRY_LOCK, str(tmp_path)], capture_output=True, text=True,
+                           cwd=ROOT, timeout=60)
+        assert r.returncode != 0 and f"is in use by another taoreg run (process {os.getpid()})" in r.stderr
+    finally:
+        output.unlock_folder(str(tmp_path))
+    r = subprocess.run([sys.executable, "-c", TRY_LOCK, str(tmp_path)], capture_output=True, text=True, cwd=ROOT,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr  # released: free again
+
+
+def test_a_commit_killed_between_its_renames_is_completed_by_the_next_staging(tmp_path, monkeypatch):
+    folder = str(tmp_path)
+    with output.Staging(folder) as st:
+        for name in ("a.txt", "b.txt", "summary.json"):
+            open(st.path(name), "w").write("old " + name)
+    st = output.Staging(folder)
+    for name in ("a.txt", "b.txt", "summary.json"):
+        open(st.path(name), "w").write("new " + name)
+    real, moved = os.replace, []
+
+    def killed_after_one(src, dst):
+        if len(moved) == 1 and not dst.endswith(output.JOURNAL):
+            raise KeyboardInterrupt  # as if the process died here
+        real(src, dst)
+        if not dst.endswith(output.JOURNAL):
+            moved.append(dst)
+
+    monkeypatch.setattr(os, "replace", killed_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        st.commit()
+    monkeypatch.undo()
+    output.unlock_folder(folder)  # the dead run's lock goes with its process
+    assert os.path.exists(os.path.join(folder, output.JOURNAL))
+    assert open(os.path.join(folder, "a.txt")).read() == "new a.txt"  # a mixed set, for now
+    assert open(os.path.join(folder, "summary.json")).read() == "old summary.json"
+    output.Staging(folder).abort()  # any next write into the folder rolls the commit forward
+    for name in ("a.txt", "b.txt", "summary.json"):
+        assert open(os.path.join(folder, name)).read() == "new " + name
+    assert sorted(os.listdir(folder)) == [".taoreg.lock", "a.txt", "b.txt", "summary.json"]
+
+
+def test_the_summary_is_committed_last_and_lists_its_set(tmp_path):
+    order = []
+    real = os.replace
+    st = output.Staging(str(tmp_path))
+    for name in ("z.h5", "summary.json", "a.nii.gz"):
+        open(st.path(name), "w").write(name)
+    manifest = st.manifest()
+    try:
+        os.replace = lambda s, d: (order.append(os.path.basename(d)), real(s, d))
+        st.commit()
+    finally:
+        os.replace = real
+    assert [n for n in order if n != output.JOURNAL][-1] == "summary.json"
+    assert manifest["a.nii.gz"] == output.sha256(str(tmp_path / "a.nii.gz"))
+    with pytest.raises(InputError):  # a folder that cannot hold a lock file
+        output.lock_folder("/proc")
+    json.dumps(manifest)
