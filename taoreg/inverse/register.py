@@ -62,6 +62,7 @@ class Setup:
     rms_before: dict
     timing: dict
     init_scale: float = 1.0
+    rms_before_total: float = float("inf")
 
 
 def build(comm, settings, mesh, reference_surfaces):
@@ -103,10 +104,10 @@ def build(comm, settings, mesh, reference_surfaces):
     zero = model.vec()
     misfit(zero)
     zero.destroy()
-    rms_before = misfit.rms()
+    rms_before, rms_before_total = misfit.rms(), misfit.total_rms()
     timing["setup_s"] = time.perf_counter() - t
     return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing,
-                 init_scale)
+                 init_scale, rms_before_total)
 
 
 def surface_roles(mesh, reference_surfaces, settings):
@@ -198,7 +199,19 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     if start is not None:
         opt.history, opt.reasons = list(start.history), list(start.reasons)
         s.problem.forward_solves, s.problem.adjoint_solves = start.forward_solves, start.adjoint_solves
-    stop = opt.run(x)
+    sigma, before = settings.contour_uncertainty or 0.0, s.rms_before_total
+    if start is None and before <= sigma:
+        # the discrepancy principle before any fit: what is left is within the contours' own
+        # uncertainty, so no load is told by the data (identical images would otherwise fit
+        # the meshing's staircase and drive E to a bound)
+        x.getArray()[s.params.n_E_local:] = 0.0
+        opt.converged = True
+        opt.stop_reason = stop = (f"nothing to register: the surfaces already match within the contour "
+                                  f"uncertainty (RMS {before:.3g} mm <= `contour_uncertainty` {sigma:.3g} mm); "
+                                  f"no loads, E as given")
+        log(f"taoreg: {stop}")
+    else:
+        stop = opt.run(x)
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)

@@ -143,3 +143,16 @@ def test_bad_image_inputs(phantom, tmp_path):
     r = run_taoreg(args)
     assert r.returncode == 2 and "junk.nii.gz" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists() or not os.listdir(tmp_path / "x")
+
+
+def test_identical_images_stop_at_once(phantom, tmp_path):
+    # the moving labels as their own reference: within half a voxel everywhere, so there is
+    # nothing to fit; no loads, E as given, no iteration
+    out = tmp_path / "same"
+    args = base(phantom, out) + ["-taoreg_report", "0"]
+    args[args.index("-taoreg_reference_labels") + 1] = str(phantom / "moving_labels.nii.gz")
+    r = run_taoreg(args)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert "nothing to register" in s["stop_reason"] and s["converged"] and s["iterations"] == 0
+    assert s["E"]["2"] == 10.0 and s["inverted_elements"] == 0
