@@ -103,6 +103,32 @@ def _nifti_shortfall(path):
     return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
 
 
+def _check_fits_in_memory(path, what):
+    """Refuse, from its header, an image whose voxels need more memory than the machine has
+    available (/proc/meminfo MemAvailable; nothing is checked where that is unknown)."""
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    reader.ReadImageInformation()
+    voxels = int(np.prod(reader.GetSize(), dtype=np.float64))
+    pixel = sitk.Image([1] * reader.GetDimension(), reader.GetPixelID(), reader.GetNumberOfComponents())
+    need = voxels * reader.GetNumberOfComponents() * pixel.GetSizeOfPixelComponent()
+    free = _available_memory()
+    if free is not None and need > free:
+        raise InputError(f"cannot read {what} image {path}: its header says {reader.GetSize()} voxels "
+                         f"({need / 2**30:.1f} GB), more than the {free / 2**30:.1f} GB of memory available")
+
+
+def _available_memory():
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def check_geometry(image, where):
     """Refuse an image that is not 3-D or whose spacing, origin or direction is unusable."""
     if image.GetDimension() != 3:
@@ -143,14 +169,17 @@ def read_image(path, what):
     """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels")."""
     if not os.path.isfile(path):
         raise InputError(f"{what} image {path} does not exist")
-    try:
-        with captured_stderr():  # ITK's MetaIO/NIfTI readers complain on the console
-            image = sitk.ReadImage(path)
-    except RuntimeError as exc:
-        raise InputError(f"cannot read {what} image {path}: {_sitk_reason(exc)}") from None
+    # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
+    # the 1 GB first and fail after
     short = _nifti_shortfall(path)
     if short:
         raise InputError(f"cannot read {what} image {path}: {short}")
+    try:
+        with captured_stderr():  # ITK's MetaIO/NIfTI readers complain on the console
+            _check_fits_in_memory(path, what)
+            image = sitk.ReadImage(path)
+    except RuntimeError as exc:
+        raise InputError(f"cannot read {what} image {path}: {_sitk_reason(exc)}") from None
     check_geometry(image, f"{what} image {path}")
     return image
 

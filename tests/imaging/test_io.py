@@ -65,6 +65,14 @@ def test_read_image_bad_inputs(tmp_path):
     cases.append((str(tmp_path / "cut.nii.gz"), "cut.nii.gz: the compressed data is cut short"))
     (tmp_path / "cut.nii").write_bytes(gzip.decompress((tmp_path / "ok.nii.gz").read_bytes())[:400])
     cases.append((str(tmp_path / "cut.nii"), r"cut.nii: the file is truncated \(400 of 480 bytes\)"))
+    # headers that claim far more voxels than the file holds are refused before any is
+    # read: ITK would allocate them all first (1 GB for a 69-byte file)
+    head = bytearray(gzip.decompress((tmp_path / "ok.nii.gz").read_bytes())[:352])
+    head[40:56] = struct.pack("<8h", 3, 1024, 1024, 1024, 1, 1, 1, 1)  # of 2-byte voxels
+    (tmp_path / "huge.nii").write_bytes(bytes(head))
+    cases.append((str(tmp_path / "huge.nii"), r"huge.nii: the file is truncated \(352 of 2147484000 bytes\)"))
+    cases.append((write_mha(tmp_path / "huge.mha", DimSize="100000 100000 100000"),
+                  r"huge.mha: its header says \(100000, 100000, 100000\) voxels \(931322.6 GB\), more than"))
     for path, message in cases:
         with pytest.raises(InputError, match=message):
             read_image(path, "moving labels")
