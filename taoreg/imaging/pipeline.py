@@ -211,3 +211,6 @@ def log_outcome(log, summary, names):
             f"mean surface distance {m['surface_mean_mm_before']:.2f} -> {m['surface_mean_mm_after']:.2f} mm")
     log(f"taoreg: map: min det(I + grad u) {summary['map']['min_jacobian']:.3f}, "
         f"{summary['map']['inverted_elements']} inverted elements")
+    if summary.get("landmarks_outside_mesh"):
+        log(f"taoreg: WARNING: {summary['landmarks_outside_mesh']} landmark(s) lie outside the mesh and were "
+            f"not moved (landmarks.csv keeps them where they were; see summary.json landmarks_outside_mesh)")

@@ -149,10 +149,16 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     # the moving labels as their own reference: within half a voxel everywhere, so there is
     # nothing to fit; no loads, E as given, no iteration
     out = tmp_path / "same"
-    args = base(phantom, out) + ["-taoreg_report", "0"]
+    # and a landmark far outside the mesh: not moved, and said
+    marks = (phantom / "landmarks_moving.csv").read_text().rstrip("\n").splitlines()
+    n_cols = len(marks[0].split(","))
+    marks.append(",".join(["9999"] * 3 + ["far"] * (n_cols - 3)))
+    (tmp_path / "marks.csv").write_text("\n".join(marks) + "\n")
+    args = base(phantom, out) + ["-taoreg_report", "0", "-taoreg_landmarks", str(tmp_path / "marks.csv")]
     args[args.index("-taoreg_reference_labels") + 1] = str(phantom / "moving_labels.nii.gz")
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert "WARNING: 1 landmark(s) lie outside the mesh and were not moved" in r.stdout
     s = json.loads((out / "summary.json").read_text())
     assert "nothing to register" in s["stop_reason"] and s["converged"] and s["iterations"] == 0
-    assert s["E"]["2"] == 10.0 and s["inverted_elements"] == 0
+    assert s["E"]["2"] == 10.0 and s["inverted_elements"] == 0 and s["landmarks_outside_mesh"] == 1
