@@ -189,7 +189,53 @@ def read_labels(path, what):
 
     A floating-point image is accepted when every voxel holds an integer (some tools save
     label maps as float); it is converted to 32-bit integers."""
-    return as_labels(read_image(path, what), f"{what} image {path}")
+    image = read_image(path, what)
+    nan = _nifti_nan_voxel(path)
+    if nan is not None:
+        x, y, z = nan
+        raise InputError(f"{what} image {path} holds non-integer values (e.g. nan at voxel x={x}, y={y}, z={z}); "
+                         f"labels must be integers")
+    return as_labels(image, f"{what} image {path}")
+
+
+def _nifti_nan_voxel(path):
+    """(x, y, z) of the first NaN voxel of a floating-point NIfTI-1 file, or None.  ITK's
+    NIfTI reader turns NaN into 0 (so a NaN label would pass for background): the voxels
+    are read here from the file itself, a block at a time."""
+    import gzip
+    import struct
+
+    name = path.lower()
+    if not name.endswith((".nii", ".nii.gz")):
+        return None
+    opener = gzip.open if name.endswith(".gz") else open
+    with opener(path, "rb") as fh:
+        head = fh.read(348)
+        for order in "<>":
+            if len(head) == 348 and struct.unpack(order + "i", head[:4])[0] == 348:
+                break
+        else:
+            return None  # NIfTI-2 or not NIfTI: ITK's verdict stands
+        datatype = struct.unpack(order + "h", head[70:72])[0]
+        kinds = {16: "f4", 64: "f8"}
+        if datatype not in kinds:
+            return None
+        dims = struct.unpack(order + "8h", head[40:56])
+        offset = int(struct.unpack(order + "f", head[108:112])[0])
+        dtype = np.dtype(order + kinds[datatype])
+        fh.read(max(offset, 352) - 348)
+        seen = 0
+        while True:
+            block = fh.read(dtype.itemsize * CHUNK)
+            if not block:
+                return None
+            values = np.frombuffer(block[:len(block) - len(block) % dtype.itemsize], dtype=dtype)
+            bad = np.flatnonzero(np.isnan(values))
+            if len(bad):
+                nx, ny = max(dims[1], 1), max(dims[2], 1)
+                i = seen + int(bad[0])
+                return i % nx, (i // nx) % ny, i // (nx * ny)
+            seen += len(values)
 
 
 def as_labels(image, where):

@@ -96,6 +96,12 @@ def test_read_labels(tmp_path):
     with pytest.raises(InputError, match=r"soft.nrrd holds non-integer values \(e.g. 2.5 at voxel "
                                          r"x=2, y=1, z=0\)"):
         read_labels(str(tmp_path / "soft.nrrd"), "moving labels")
+    # ITK's NIfTI reader turns NaN into 0: the voxels are checked in the file itself
+    a[0, 1, 2] = np.nan
+    for name in ("nan.nii.gz", "nan.nii"):
+        sitk.WriteImage(sitk.GetImageFromArray(a), str(tmp_path / name))
+        with pytest.raises(InputError, match=name + r" holds non-integer values \(e.g. nan at voxel x=2, y=1, z=0\)"):
+            read_labels(str(tmp_path / name), "moving labels")
     u8 = sitk.GetImageFromArray(np.arange(24, dtype=np.uint8).reshape(2, 3, 4))
     write_image(u8, str(tmp_path / "u8.mhd"))
     written = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("u8"))
