@@ -157,9 +157,15 @@ class Staging:
 
     def __exit__(self, kind, exc, tb):
         if kind is None:
-            self.commit()
-        else:
-            self.abort()
+            try:
+                self.commit()
+            except OSError as err:
+                self.abort()
+                raise InputError(f"cannot write the results into {self.folder}: {err.strerror or err}") from None
+            return False
+        self.abort()
+        if isinstance(exc, OSError):  # a writer met a full disk, a quota, a file size limit
+            raise InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}") from None
         return False
 
 
@@ -192,6 +198,31 @@ def write_atomically(path, ext, write):
             os.remove(tmp)
 
 
+def check_room(path, nbytes):
+    """Refuse to start a file of about nbytes that the disk or the process's file size limit
+    (ulimit -f) would cut: HDF5, cut short, fails at close in a way that then crashes the
+    process at its exit (h5py raises RuntimeError, and the interpreter ends with SIGSEGV)."""
+    import resource
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.basename(folder).startswith(".taoreg-"):  # a Staging: name the file where it will be
+        path = os.path.join(os.path.dirname(folder), os.path.basename(path))
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and nbytes > limit:
+        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and the file size "
+                         f"limit (ulimit -f) is {limit / 2**20:.1f} MB")
+    free = shutil.disk_usage(folder).free
+    if nbytes > free:
+        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and {folder} has "
+                         f"{free / 2**20:.1f} MB free")
+
+
+def hdf5_bytes(arrays):
+    """An upper bound of the size of an HDF5 file of these arrays (their bytes, plus
+    HDF5's metadata: a few kB per dataset and a 64 kB margin)."""
+    return int(sum(np.asarray(a).nbytes + 4096 for a in arrays) * 1.05) + 2**16
+
+
 def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,
                  attrs=None):
     """Mesh and fields in one self-describing HDF5 file, and an XDMF file that lets ParaView
@@ -200,6 +231,9 @@ def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=No
     import h5py
 
     point_data, cell_data = point_data or {}, cell_data or {}
+    arrays = [points, tets, *point_data.values(), *cell_data.values(),
+              *(v for g in (groups or {}).values() for v in g.values())]
+    check_room(h5_path, hdf5_bytes(arrays))
     with h5py.File(h5_path, "w") as h5:
         h5.create_dataset("mesh/points", data=np.asarray(points, dtype=np.float64))
         h5.create_dataset("mesh/tetrahedra", data=np.asarray(tets, dtype=np.int64))

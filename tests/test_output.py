@@ -74,3 +74,42 @@ def test_the_summary_is_committed_last_and_lists_its_set(tmp_path):
     with pytest.raises(InputError):  # a folder that cannot hold a lock file
         output.lock_folder("/proc")
     json.dumps(manifest)
+
+
+WRITE_A_SET_UNDER_A_FILE_SIZE_LIMIT = """
+import resource, signal, sys
+import numpy as np
+from taoreg import output
+from taoreg.errors import InputError
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+try:
+    with output.Staging(sys.argv[1]) as st:
+        output.write_result(st.path("result.h5"), st.path("result.xdmf"), np.zeros((40000, 3)),
+                            np.zeros((1000, 4), dtype=np.int64))
+except InputError as exc:
+    print(exc)
+    sys.exit(2)
+"""
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_result(tmp_path):
+    r = subprocess.run([sys.executable, "-c", WRITE_A_SET_UNDER_A_FILE_SIZE_LIMIT, str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    # refused before HDF5 starts a file it could not finish (cut short, it crashes the process at exit)
+    assert r.stdout.startswith(f"cannot write {tmp_path / 'result.h5'}: it needs about 1.1 MB and the file size "
+                               f"limit (ulimit -f) is 0.1 MB") and "Traceback" not in r.stderr
+    assert sorted(os.listdir(tmp_path)) == [".taoreg.lock"]
+
+
+def test_an_output_folder_without_room_is_refused_before_any_work(tmp_path, monkeypatch):
+    import shutil
+
+    from taoreg.app import modes
+    from taoreg.parallel import world
+
+    monkeypatch.setattr(modes.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10, 10, 2 ** 20))
+    with pytest.raises(InputError, match=r"the results need about 100 MB, and .* has 1 MB free"):
+        modes.check_output(world(), str(tmp_path / "out"), 100 * 2 ** 20)
+    assert not (tmp_path / "out").exists()

@@ -112,6 +112,7 @@ def write(path, state, settings=None):
     settings = settings or {}
     values = _content(state)
     digest = checksum(values, settings)
+    output.check_room(path, output.hdf5_bytes([values[k] for k in ARRAYS]) + len(json.dumps(state.history)))
     fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp",
                                dir=os.path.dirname(path) or ".")
     os.close(fd)  # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)

@@ -3,6 +3,7 @@ or of label images.  Each mode reads its options into settings, checks that ever
 given is used, calls the library, writes the results and prints where they are.
 """
 import os
+import shutil
 import tempfile
 import time
 
@@ -55,8 +56,9 @@ def print_notes(comm, mesh):
             print(f"taoreg: {mesh.source}: {note}", flush=True)
 
 
-def check_output(comm, folder):
-    """Refuse, before any work, an output folder that is a file or cannot be made (rank 0
+def check_output(comm, folder, need_bytes=0):
+    """Refuse, before any work, an output folder that is a file, cannot be made, is held by
+    another run or lacks the space the results need (need_bytes, an estimate) (rank 0
     checks; nothing is made here, so that a run refused early leaves nothing behind)."""
     def check():
         path = os.path.abspath(folder)
@@ -79,8 +81,35 @@ def check_output(comm, folder):
         except OSError as exc:
             raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent}: "
                              f"{exc.strerror or exc})") from None
+        free = shutil.disk_usage(parent).free
+        if need_bytes > free:
+            raise InputError(f"-taoreg_output {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
+                             f"and {parent} has {free / 2**20:.0f} MB free")
 
     on_root(comm, check)
+
+
+# Bytes per reference voxel of the image results, uncompressed (an upper bound): the field
+# (3 float64), the warped labels (int32) and image (float64); and the rest (meshes, result.h5).
+RESULT_BYTES_PER_VOXEL = 40
+RESULT_BYTES_BESIDES = 50 * 2**20
+
+
+def results_size(reference_path):
+    """Rank 0: an upper bound of the bytes the image results take, from the reference
+    labels' header (0 when it cannot be read: reading it later says why)."""
+    import SimpleITK as sitk
+
+    try:
+        reader = sitk.ImageFileReader()
+        reader.SetFileName(reference_path)
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return 0
+    voxels = 1
+    for n in reader.GetSize():
+        voxels *= n
+    return voxels * RESULT_BYTES_PER_VOXEL + RESULT_BYTES_BESIDES
 
 
 def stop_render(opts, res):
@@ -190,7 +219,7 @@ def run_image_registration(comm, opts):
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder)
+    check_output(comm, folder, on_root(comm, results_size, reference))
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume)

@@ -73,7 +73,7 @@ def test_a_checkpoint_cut_short_is_refused_and_the_previous_one_kept(tmp_path):
     r = subprocess.run([sys.executable, "-c", WRITE_UNDER_A_FILE_SIZE_LIMIT, str(path)], capture_output=True,
                        text=True, timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     assert r.returncode == 2, (r.stdout, r.stderr)
-    assert r.stdout.startswith(f"cannot write checkpoint {path}")
+    assert r.stdout.startswith(f"cannot write {path}: it needs about") and "ulimit -f" in r.stdout
     assert checkpoint.read(str(path)).forces.shape == (50, 3)  # the previous one, intact
     assert os.listdir(tmp_path) == ["checkpoint.h5"]
 
