@@ -91,9 +91,10 @@ def _bool(name, text):
 
 
 def printable(text, limit=60):
-    """Text safe to show on one line: control characters escaped, long values cut."""
+    """Text safe to show on one line: control characters escaped, long values cut (limit
+    None: kept whole)."""
     out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
-    return out if len(out) <= limit else out[:limit] + "..."
+    return out if limit is None or len(out) <= limit else out[:limit] + "..."
 
 
 def _items(text):

@@ -8,7 +8,7 @@ from petsc4py import PETSc
 
 from ..errors import SolverError, TaoregError
 from ..parallel import print0, world
-from .options import AppOptions, help_table
+from .options import AppOptions, help_table, printable
 
 INTERRUPTED = 130  # the shell's status for a process ended by SIGINT (128 + 2)
 # PETSc's error codes for a bad option: no support (56), wrong argument (62), out of range
@@ -45,7 +45,7 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         if debug:
             traceback.print_exc()
         program = prefix.rstrip("_")
-        message = opts.render(exc.marked)
+        message = printable(opts.render(exc.marked), None)  # a path may hold control characters
         if isinstance(exc, SolverError) and solver_hint:
             message += f" ({solver_hint})"
         if exc.collective or comm.size == 1:
@@ -61,7 +61,7 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         # A bad value or type in the options database (-tao_max_it abc, -elast_ksp_type
         # bogus): PETSc's own reason, without its call stack.
         where = f" (rank {comm.rank})" if comm.size > 1 else ""
-        print(f"{prefix.rstrip('_')}: error{where}: PETSc refused an option: {petsc_reason(exc)}",
+        print(f"{prefix.rstrip('_')}: error{where}: PETSc refused an option: {printable(petsc_reason(exc), None)}",
               file=sys.stderr, flush=True)
         if comm.size > 1:
             comm.Abort(2)  # every rank reads the same options, but may not fail at the same call
@@ -90,7 +90,7 @@ def warn_unused(comm, prefix):
     from .startup import unused_petsc_options
 
     for name in unused_petsc_options():
-        print0(comm, f"{prefix.rstrip('_')}: WARNING: option {name} was not used by this run (misspelt, or for "
+        print0(comm, f"{prefix.rstrip('_')}: WARNING: option {printable(name, None)} was not used by this run (misspelt, or for "
                      f"an object this run does not make)", file=sys.stderr)
 
 

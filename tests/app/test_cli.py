@@ -70,6 +70,9 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     # PETSc's own options: its reason, without its call stack
     (["-elast_ksp_type", "bogus"], "PETSc refused an option: Unable to find requested KSP type bogus"),
     (["-elast_pc_type", "bogus"], "PETSc refused an option: Unable to find requested PC type bogus"),
+    # control characters in a value are shown escaped, not sent to the terminal
+    (["-elast_ksp_type", "bo\x1b[31mgus"], "Unable to find requested KSP type bo\\x1b[31mgus"),
+    (["-taoreg_moving_mesh", "/tmp/a\x07b.msh"], "mesh file /tmp/a\\x07b.msh does not exist"),
 ])
 def test_bad_options_are_one_clear_line(tmp_path, taoreg_cli, extra, message):
     r = taoreg_cli(BASE + ["-taoreg_output", str(tmp_path)] + extra)
