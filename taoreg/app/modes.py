@@ -18,6 +18,8 @@ from ..mesh.labels import MeshingSettings
 from ..parallel import on_root, print0
 from . import checkpoint
 
+# The exit status of a registration whose map inverts elements (written, flagged invalid).
+NOT_PHYSICAL = 4
 # What to try when the elasticity solver fails.
 SOLVER_HINT = "or try -options_file options/direct.opts"
 
@@ -31,7 +33,10 @@ def dispatch(comm, opts):
     else:
         res = run_mesh_registration(comm, opts)
     # solver trouble: the best result so far is written, but the run did not finish
-    return SolverError.exit_status if res.solver_failure else 0
+    if res.solver_failure:
+        return SolverError.exit_status
+    # written, but folded: a script must not take it for a good registration
+    return NOT_PHYSICAL if res.summary.get("inverted_elements") else 0
 
 
 def progress(comm, opts):

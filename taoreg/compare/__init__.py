@@ -110,6 +110,8 @@ def run_taoreg(folder, options_file, log):
     seconds = time.perf_counter() - t0
     if r.returncode == 3:  # stopped early on a solver failure, its best result written: score what a user gets
         log(f"compare: taoreg stopped early on {folder}: {r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ''}")
+    elif r.returncode == 4:  # written, but its map inverts elements: scored, and its inverted elements counted
+        log(f"compare: taoreg's map on {folder} inverts elements (not physically valid)")
     elif r.returncode != 0:
         from ..errors import TaoregError
 

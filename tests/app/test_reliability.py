@@ -10,7 +10,7 @@ import time
 import h5py
 import pytest
 
-from tests.helpers.cases import P, make_case
+from tests.helpers.cases import P, finished, make_case
 from tests.helpers.cli import env
 
 
@@ -31,7 +31,7 @@ STEADY = ["-taoreg_alternate_cycles", "4", "-taoreg_alternate_rtol", "0", "-taor
 
 def test_killed_run_resumes_to_the_same_result(case, tmp_path, taoreg_cli):
     whole = taoreg_cli(case + STEADY + ["-taoreg_output", str(tmp_path / "whole")])
-    assert whole.returncode == 0, whole.stderr
+    finished(whole, tmp_path / "whole")
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "taoreg", *case, *STEADY, "-taoreg_output", str(out)]
     proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -50,7 +50,7 @@ def test_killed_run_resumes_to_the_same_result(case, tmp_path, taoreg_cli):
     visible = sorted(p for p in os.listdir(out) if not p.startswith("."))
     assert visible == ["checkpoint.h5"], visible
     resumed = taoreg_cli(case + STEADY + ["-taoreg_output", str(out), "-taoreg_restart", str(ckpt)])
-    assert resumed.returncode == 0, resumed.stderr
+    finished(resumed, out)
     assert "resuming" in resumed.stdout
     a, b = summary(tmp_path / "whole"), summary(out)
     assert b["objective"] == pytest.approx(a["objective"], rel=1e-7)

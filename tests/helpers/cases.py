@@ -40,6 +40,15 @@ def summary(folder):
         return json.load(fh)
 
 
+def finished(r, folder):
+    """The summary of a registration that ran to its end: exit status 0, or 4 when its map
+    inverts elements (written, flagged not physically valid); an AssertionError otherwise."""
+    assert r.returncode in (0, 4), r.stderr[-3000:]
+    s = summary(folder)
+    assert r.returncode == (4 if s["inverted_elements"] else 0) and s["physically_valid"] == (r.returncode == 0)
+    return s
+
+
 DIRECT1 = ["-elast_ksp_type", "preonly", "-elast_pc_type", "cholesky",
            "-elast_pc_factor_mat_solver_type", "mumps", "-prescribed_ksp_type", "preonly",
            "-prescribed_pc_type", "cholesky", "-prescribed_pc_factor_mat_solver_type", "mumps"]

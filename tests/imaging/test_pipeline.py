@@ -9,6 +9,7 @@ import SimpleITK as sitk
 
 from taoreg.imaging.landmarks import read_landmarks
 from taoreg.mesh.io import read_mesh
+from tests.helpers.cases import finished
 from tests.helpers.cli import run_taoreg
 
 
@@ -104,9 +105,9 @@ def test_label_images_one_and_two_ranks(phantom, tmp_path):
     args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
             "-taoreg_alternate_cycles", "2", "-taoreg_report", "0"]
     r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
-    assert r1.returncode == 0, r1.stderr[-2000:]
+    finished(r1, tmp_path / "one")
     r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
-    assert r2.returncode == 0, r2.stderr[-2000:]
+    finished(r2, tmp_path / "two")
     s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
     assert s2["ranks"] == 2
     assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)

@@ -7,7 +7,7 @@ import meshio
 import numpy as np
 import pytest
 
-from tests.helpers.cases import DIRECT1, P, make_case, summary
+from tests.helpers.cases import DIRECT1, P, finished, make_case, summary
 
 
 @pytest.fixture(scope="module")
@@ -18,9 +18,9 @@ def case(tmp_path_factory):
 def test_recovery_on_a_coarser_mesh_one_and_two_ranks(case, tmp_path, taoreg_cli):
     args = case + ["-taoreg_alternate_cycles", "4", "-taoreg_rms_tol", "0"] + DIRECT1
     r1 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
-    assert r1.returncode == 0, r1.stderr
+    finished(r1, tmp_path / "one")
     r2 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "two")], ranks=2)
-    assert r2.returncode == 0, r2.stderr
+    finished(r2, tmp_path / "two")
     s1, s2 = summary(tmp_path / "one"), summary(tmp_path / "two")
     before = max(s1["surface_rms_before_mm"].values())
     assert before > 1.0  # the bladder moved by millimetres
@@ -50,7 +50,7 @@ def test_history_alternates_and_E_stays_in_bounds(case, tmp_path, taoreg_cli):
     r = taoreg_cli(case + ["-taoreg_alternate_cycles", "3", "-taoreg_alternate_its", "3",
                            "-taoreg_E_min", "9", "-taoreg_E_max", "10.5", "-taoreg_rms_tol", "0",
                            "-taoreg_alternate_rtol", "0", "-taoreg_output", str(out)] + DIRECT1)
-    assert r.returncode == 0, r.stderr
+    finished(r, out)
     with h5py.File(out / "result.h5") as h5:
         phase = [p.decode() for p in h5["history/phase"][:]]
         cycle = h5["history/cycle"][:]
@@ -81,7 +81,7 @@ def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_
     for name, extra in (("default", []), ("off", ["-tao_gttol", "0"])):
         out = tmp_path / name
         r = taoreg_cli(args + extra + ["-taoreg_output", str(out)])
-        assert r.returncode == 0, r.stderr
+        finished(r, out)
         s = summary(out)
         reasons[name] = [p["reason"] for p in s["phases"]]
         with h5py.File(out / "result.h5") as h5:
@@ -107,7 +107,7 @@ def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
     r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4",
                            "-taoreg_estimate_labels", "2", "-taoreg_E0", "10,3:5,4:5",
                            "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
-    assert r.returncode == 0, r.stderr
+    finished(r, out)
     s = summary(out)
     ratio = s["E"]["2"] / s["E"]["1"]
     assert abs(ratio / 3.0 - 1) < 0.10, s["E"]
@@ -140,7 +140,7 @@ def test_tao_test_gradient_agrees(tiny, taoreg_cli):
     # its trilinear interpolation makes finite differences of Phi meaningless
     r = taoreg_cli(tiny + ["-tao_test_gradient", "-taoreg_alternate", "0", "-taoreg_alternate_cycles", "1",
                            "-tao_max_it", "1", "-taoreg_E0", "10,2:20"])
-    assert r.returncode == 0, r.stderr
+    finished(r, tiny[tiny.index("-taoreg_output") + 1])
     ratios = [float(l.split("||G - Gfd||/||G|| =")[1].split(",")[0])
               for l in r.stdout.splitlines() if "2-norm ||G - Gfd||/||G||" in l]
     assert len(ratios) >= 2
@@ -164,8 +164,7 @@ def test_zero_initial_forces_and_area_weights(tiny, taoreg_cli, tmp_path):
     # the initial forces are those of the nodal loads; a uniform pressure could not make the cube a ball
     r = taoreg_cli(tiny + ["-taoreg_loads", "nodal", "-taoreg_init", "zero", "-taoreg_weights", "area",
                            "-taoreg_alternate_cycles", "3"])
-    assert r.returncode == 0, r.stderr
-    s = summary(tmp_path / "out")
+    s = finished(r, tmp_path / "out")
     assert s["surface_rms_mm"]["2"] < s["surface_rms_before_mm"]["2"] / 5
     assert s["stop_reason"]
 
@@ -182,7 +181,7 @@ def test_tissue_poisson_ratio_is_identified(tmp_path_factory, taoreg_cli):
     r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1", "-taoreg_force_labels", "3,4",
                            "-taoreg_estimate_labels", "2", "-taoreg_estimate_poisson", "1", "-taoreg_E0", "10,3:5,4:5",
                            "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
-    assert r.returncode == 0, r.stderr
+    finished(r, out)
     s = summary(out)
     assert s["estimated_poisson"] == [1] and "nu tissue" in r.stdout
     nu, sd = s["poisson"]["1"], s["poisson_sd"]["1"]
