@@ -178,6 +178,18 @@ class ElasticSolver:
         if refactor_needed(self._built_for, coefficients, self.ksp.getTolerances()[0], self.lag_max_its):
             self._refactor(coefficients)
 
+    def refresh(self, coefficients):
+        """Inside a lagged phase, refactor for K(coefficients) unless the factor is already
+        its: before a batch of solves with one K (the Gauss-Newton matrix's sensitivities),
+        where one factorization costs less than their CG iterations with an older factor."""
+        coefficients = np.asarray(coefficients, dtype=np.float64)
+        if self._lagging is None or self._built_for_equals(coefficients):
+            return False
+        if self.ksp.getPC().getType() not in (PETSc.PC.Type.CHOLESKY, PETSc.PC.Type.LU):
+            return False
+        self._refactor(coefficients)
+        return True
+
     def _refactor(self, coefficients):
         """Rebuild the preconditioner for K(coefficients) inside a lagged phase (which
         otherwise keeps it: PCSetReusePreconditioner)."""

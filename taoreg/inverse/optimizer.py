@@ -62,6 +62,13 @@ class OptimizerSettings:
             raise InputError("`lag_max_its` must be at least 1", collective=True)
 
 
+# A cycle made Phi worse when it rose by more than this (relative): below it, the rise is the
+# rounding of solves to their tolerance (1e-12 was seen at convergence).
+WORSE_RTOL = 1e-8
+# The reason of a joint phase skipped because its Gauss-Newton model has nothing to gain.
+GN_CONVERGED = "CONVERGED_GAUSS_NEWTON_MODEL"
+
+
 class Optimizer:
     """TAO BLMVM over the parameters of a RegistrationProblem, in alternating phases or jointly,
     keeping the history of every iteration and the reason each phase and the whole run stopped."""
@@ -141,13 +148,18 @@ class Optimizer:
                                         f"({self.contour_uncertainty:.3g} mm)")
                     return self.stop_reason
             end = self.problem.state_at(x)[0]
+            if reason == GN_CONVERGED:
+                self.converged = True
+                self.stop_reason = (f"cycle {cycle}: the Gauss-Newton model predicts a decrease of at most "
+                                    f"`alternate_rtol` {s.alternate_rtol:g} (relative): converged")
+                return self.stop_reason
             if not self.alternate and reason.startswith("CONVERGED"):
                 # a joint phase that met TAO's own tolerances before its iteration limit has
                 # nothing left for a restart to do
                 self.converged = True
                 self.stop_reason = f"TAO: {reason} (cycle {cycle})"
                 return self.stop_reason
-            if end > start:
+            if end > start * (1.0 + WORSE_RTOL):
                 # a phase may end above where its cycle began (a restart from a damaged state
                 # once did, by a factor 10^5): that is no convergence, and the best point is kept
                 return self._worse(x, cycle, start, end, reason)
@@ -193,13 +205,13 @@ class Optimizer:
         # preconditioner of an earlier E instead of rebuilding it each time (lag_pc, lag_max_its)
         solver.lag(self.settings.lag_pc and name in ("E", "joint"), self.settings.lag_max_its)
         try:
-            ph.solve(x)
+            predicted = ph.solve(x)
         except SolverError as exc:
             raise SolverError(f"{exc.marked} (during the {name} phase, cycle {cycle})",
                               collective=exc.collective) from None
         finally:
             solver.lag(False)
-        reason = reason_name(PETSc.TAO.Reason, ph.tao.getConvergedReason())
+        reason = reason_name(PETSc.TAO.Reason, ph.tao.getConvergedReason()) if predicted is None else predicted
         self.reasons.append((name, cycle, reason))
         if reason.startswith("DIVERGED_LS"):
             # TAO keeps the last accepted point: the phase ends there, the next one goes on
@@ -338,15 +350,52 @@ class _Phase:
             self._reverse(xs, self.x)
 
     def solve(self, x):
+        """One TAO solve from x, x updated; None, or the reason it was not run (a joint
+        phase whose Gauss-Newton model predicts less than `alternate_rtol`)."""
         self.x = x
         if self.H0 is not None:
-            self.H0.set(self.opt.problem.gauss_newton(x, self.block))
+            H = self.opt.problem.gauss_newton(x, self.block)
+            self.H0.set(H)
+            if self.name == "joint" and self._nothing_to_gain(x, H):
+                return GN_CONVERGED
         if self.scatter is None:
             x.copy(self.xp)
         else:
             self._forward(x, self.xp)
         self.tao.solve(self.xp)
         self._to_x(self.xp)
+        return None
+
+    def _nothing_to_gain(self, x, H):
+        """Whether the Gauss-Newton model at x, Phi(x + d) ~ Phi + g.d + d.H d / 2, predicts
+        at best a decrease g.H^-1 g / 2 below alternate_rtol Phi (over the variables not held
+        at a bound by the gradient): then the cycle could not pass the alternating scheme's own test, and
+        its solves (about a quarter of a registration at convergence, spent by line searches
+        on rounding) are saved.  One evaluation, recorded as the phase's iteration 0."""
+        opt, problem = self.opt, self.opt.problem
+        rtol = opt.settings.alternate_rtol
+        if rtol <= 0:
+            return False
+        g = x.duplicate()
+        phi = problem.objective_gradient(x, g)
+        comm = x.getComm().tompi4py()
+        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
+        ga, xa, la, ua = whole(g), whole(x), whole(self.lb), whole(self.ub)
+        gnorm = g.norm()
+        g.destroy()
+        # at a bound with the gradient pushing outward a variable cannot move: the model's
+        # gain is over the free ones
+        free = ~(((xa <= la) & (ga > 0)) | ((xa >= ua) & (ga < 0)))
+        Hf = 0.5 * (H + H.T)[np.ix_(free, free)]
+        Hf = Hf + 1e-10 * max(np.trace(Hf), 1e-300) * np.eye(len(Hf))
+        try:
+            gain = 0.5 * float(ga[free] @ np.linalg.solve(Hf, ga[free])) if free.any() else 0.0
+        except np.linalg.LinAlgError:
+            return False
+        if not (np.isfinite(gain) and gain <= rtol * phi):
+            return False
+        opt._record(x, self.name, self.cycle, 0, gnorm)
+        return True
 
     def destroy(self):
         self.tao.destroy()

@@ -147,6 +147,9 @@ class RegistrationProblem:
         n_c = p.loads.n_params if block in ("loads", "all") else 0
         J = [fw.vec() for _ in range(n_E + n_c)]
         rhs = fw.vec()
+        # one factor of this K for all the columns: with the lagged factor of an earlier E
+        # each column took 5-15 CG iterations, together more than a factorization
+        fw.solver.refresh(fw.stiffness.coefficients)
         try:
             for k, entry in enumerate(p.materials[:n_E]):
                 self._sensitivity(entry, p.material_scale[k], rhs, J[k])

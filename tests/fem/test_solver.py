@@ -170,3 +170,20 @@ def test_a_failed_factorization_says_what_mumps_said(comm, petsc_options):
         m.solve(f, u)
     assert e.value.collective
     m.destroy()
+
+
+def test_refresh_refactors_once_for_a_batch_of_solves(comm):
+    m, f = _model_and_rhs(comm)
+    m.set_E([10.0, 30.0])
+    u = m.vec()
+    m.solve(f, u)
+    s = m.solver
+    s.lag(True, max_its=1000)  # the old factor would be kept
+    m.set_E([10.0, 36.0])
+    rebuilds = s.rebuilds
+    assert s.refresh(m.stiffness.coefficients) and s.rebuilds == rebuilds + 1
+    assert not s.refresh(m.stiffness.coefficients)  # already this K's
+    u.set(0.0)
+    assert m.solve(f, u) <= 2  # CG with the exact factor
+    s.lag(False)
+    assert not s.refresh(m.stiffness.coefficients)  # outside a lagged phase every new K is factorized anyway

@@ -28,3 +28,4 @@ def test_a_cycle_that_makes_phi_worse_is_no_convergence_and_keeps_the_best(comm)
     assert not opt.converged and "cycle 2 made the objective worse" in stop
     assert s.problem.objective(x) == pytest.approx(s.problem.best[0]) and s.problem.best[0] <= ends[1]
     opt.destroy()
+
