@@ -201,3 +201,10 @@ def test_a_joint_cycle_with_nothing_to_gain_is_not_run(case, tmp_path, taoreg_cl
     s0 = finished(taoreg_cli(args + ["-taoreg_alternate_rtol", "0", "-taoreg_output", str(on)]), on)
     assert s["objective"] <= s0["objective"] * (1 + 1e-3)
     assert s["forward_solves"] + s["sensitivity_solves"] < s0["forward_solves"] + s0["sensitivity_solves"]
+
+
+def test_an_enormous_penalty_is_a_run_not_a_traceback(tiny, taoreg_cli):
+    # alpha = 1e300 overflowed in the penalty once: now the loads stay at zero and the run ends
+    r = taoreg_cli(tiny + ["-taoreg_loads", "nodal", "-taoreg_force_penalty", "1e300", "-taoreg_alternate_cycles", "2"])
+    s = finished(r, tiny[tiny.index("-taoreg_output") + 1])
+    assert "Traceback" not in r.stderr and s["surface_rms_mm"]["2"] == pytest.approx(s["surface_rms_before_mm"]["2"])
