@@ -105,10 +105,13 @@ def results_size(reference_path):
     labels' header (0 when it cannot be read: reading it later says why)."""
     import SimpleITK as sitk
 
+    from ..quiet import captured_stderr
+
     try:
-        reader = sitk.ImageFileReader()
-        reader.SetFileName(reference_path)
-        reader.ReadImageInformation()
+        with captured_stderr():  # ITK's readers complain on the console; reading it later says why
+            reader = sitk.ImageFileReader()
+            reader.SetFileName(reference_path)
+            reader.ReadImageInformation()
     except RuntimeError:
         return 0
     voxels = 1

@@ -7,7 +7,8 @@ one of two ways:
 (a) a clear error: exit status 2, stderr exactly one line "taoreg: error: ..." naming the
     offending file or option, no traceback, and the output folder either absent or holding only
     what a previous complete run left there;
-(b) a correct run: exit status 0 and a summary.json.
+(b) a finished run: a summary.json, and exit status 0, or 4 when its map inverts elements
+    (written, flagged not physically valid).
 
 Never a crash (a signal), a hang, a traceback, or a half-written output folder.  Cases marked
 must_fail are inputs that are certainly wrong, for which (b) is a silently wrong result.
@@ -607,14 +608,14 @@ def test_corrupt_input_ends_cleanly(ws, tmp_path, name):
         problems.append(f"no end within {TIME_LIMIT} s (a hang)")
     elif rc < 0:
         problems.append(f"killed by signal {-rc} (a crash)")
-    elif rc == 0 and must_fail:
-        problems.append("exit status 0 for an input that is certainly wrong (a silently wrong run)")
-    elif rc == 0:
+    elif rc in (0, 4) and must_fail:
+        problems.append(f"exit status {rc} for an input that is certainly wrong (a silently wrong run)")
+    elif rc in (0, 4):
         summary = out / "summary.json"
         if not summary.exists():
-            problems.append("exit status 0 but no summary.json")
-        else:
-            json.loads(summary.read_text())
+            problems.append(f"exit status {rc} but no summary.json")
+        elif json.loads(summary.read_text()).get("physically_valid", True) != (rc == 0):
+            problems.append(f"exit status {rc} but physically_valid is not {rc == 0}")
     else:
         if rc != 2:
             problems.append(f"exit status {rc}, not 2")
