@@ -234,18 +234,31 @@ def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=No
     arrays = [points, tets, *point_data.values(), *cell_data.values(),
               *(v for g in (groups or {}).values() for v in g.values())]
     check_room(h5_path, hdf5_bytes(arrays))
-    with h5py.File(h5_path, "w") as h5:
-        h5.create_dataset("mesh/points", data=np.asarray(points, dtype=np.float64))
-        h5.create_dataset("mesh/tetrahedra", data=np.asarray(tets, dtype=np.int64))
-        for kind, data in (("point_data", point_data), ("cell_data", cell_data)):
-            for name, v in data.items():
-                h5.create_dataset(f"{kind}/{name}", data=np.asarray(v))
-        for group, data in (groups or {}).items():
-            for name, v in data.items():
-                h5.create_dataset(f"{group}/{name}", data=np.asarray(v))
-        for k, v in (attrs or {}).items():
-            h5.attrs[k] = v
+    datasets = {"mesh/points": np.asarray(points, dtype=np.float64), "mesh/tetrahedra": np.asarray(tets, dtype=np.int64)}
+    for kind, data in (("point_data", point_data), ("cell_data", cell_data)):
+        datasets.update({f"{kind}/{name}": np.asarray(v) for name, v in data.items()})
+    for group, data in (groups or {}).items():
+        datasets.update({f"{group}/{name}": np.asarray(v) for name, v in data.items()})
+    try:
+        with h5py.File(h5_path, "w") as h5:
+            for name, v in datasets.items():
+                h5.create_dataset(name, data=v)
+            for k, v in (attrs or {}).items():
+                h5.attrs[k] = v
+        # read back: every dataset there, of its shape and values (h5py may swallow a write
+        # error at close)
+        with h5py.File(h5_path, "r") as h5:
+            for name, v in datasets.items():
+                if name not in h5 or h5[name].shape != v.shape or not _same(h5[name][()], v):
+                    raise OSError(f"{name} does not read back")
+    except (OSError, RuntimeError) as exc:
+        raise InputError(f"cannot write {h5_path}: {str(exc).splitlines()[0] if str(exc) else 'write failed'}") from None
     _write_xdmf(xdmf_path, os.path.basename(h5_path), len(points), len(tets), point_data, cell_data)
+
+
+def _same(a, b):
+    """Equal arrays, NaN equal to NaN in floating-point ones."""
+    return np.array_equal(a, b, equal_nan=np.issubdtype(np.asarray(b).dtype, np.floating))
 
 
 def _dataitem(h5name, path, array, n):

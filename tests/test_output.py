@@ -113,3 +113,19 @@ def test_an_output_folder_without_room_is_refused_before_any_work(tmp_path, monk
     with pytest.raises(InputError, match=r"the results need about 100 MB, and .* has 1 MB free"):
         modes.check_output(world(), str(tmp_path / "out"), 100 * 2 ** 20)
     assert not (tmp_path / "out").exists()
+
+
+def test_an_hdf5_write_error_is_one_line_and_nan_reads_back(tmp_path, monkeypatch):
+    import h5py
+    import numpy as np
+
+    pts, tets = np.zeros((4, 3)), np.array([[0, 1, 2, 3]])
+    output.write_result(str(tmp_path / "r.h5"), str(tmp_path / "r.xdmf"), pts, tets,
+                        groups={"history": {"objective": np.array([1.0, np.nan])}})  # NaN is data, not damage
+
+    def fails(self, name, **kw):
+        raise RuntimeError("Can't decrement id ref count (unable to extend file properly)")
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", fails)
+    with pytest.raises(InputError, match=r"cannot write .*s.h5: Can't decrement id ref count"):
+        output.write_result(str(tmp_path / "s.h5"), str(tmp_path / "s.xdmf"), pts, tets)
