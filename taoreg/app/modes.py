@@ -233,7 +233,7 @@ def run_image_registration(comm, opts):
                           comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
     res.write(folder, report=report, render=stop_render(opts, res))
-    log(f"taoreg: wrote {folder}/: displacement.nii.gz, warped_labels.nii.gz"
+    log(f"taoreg: wrote {folder}/: displacement.nii.gz, transform.h5, jacobian.nii.gz, warped_labels.nii.gz"
         f"{', warped_image.nii.gz' if moving_image is not None else ''}"
         f"{', landmarks.csv' if landmarks is not None else ''}, result.h5, result.xdmf, "
         f"moving_mesh.xdmf, {'report.png, ' if report else ''}summary.json "

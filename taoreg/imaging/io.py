@@ -338,3 +338,19 @@ def write_image(image, path, compress=True):
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def write_transform(field, path):
+    """The displacement field as an ITK DisplacementFieldTransform file (.h5): what
+    SimpleITK's ReadTransform, 3D Slicer and antsApplyTransforms load as a transform, in the
+    field's convention (reference point y -> moving point y + D(y)).  Written atomically."""
+    def write(tmp):
+        # the transform takes its image over (leaving the argument empty): give it a copy
+        transform = sitk.DisplacementFieldTransform(sitk.Cast(field, sitk.sitkVectorFloat64))
+        try:
+            with captured_stderr():
+                sitk.WriteTransform(transform, tmp)
+        except RuntimeError as exc:
+            raise InputError(f"cannot write transform {path}: {_sitk_reason(exc)}") from None
+
+    write_atomically(path, ".h5", write)

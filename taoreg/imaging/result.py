@@ -56,7 +56,10 @@ class ImageRegistration(Registration):
         return on_root(self.comm, self._write_images, folder, report, render)
 
     def _write_images(self, folder, report, render):
-        from .io import write_image
+        import SimpleITK as sitk
+
+        from .io import write_image, write_transform
+        from .metrics import jacobian_determinant
         from .landmarks import write_landmarks
 
         t = time.perf_counter()
@@ -64,6 +67,8 @@ class ImageRegistration(Registration):
         with output.Staging(folder) as st:
             self.write_into(st, render)
             write_image(self.field, st.path("displacement.nii.gz"))
+            write_transform(self.field, st.path("transform.h5"))
+            write_image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), st.path("jacobian.nii.gz"))
             write_image(self.warped_labels, st.path("warped_labels.nii.gz"))
             output.write_result(st.path("moving_mesh.h5"), st.path("moving_mesh.xdmf"), mesh.points, mesh.tets,
                                 cell_data={"region": mesh.regions})

@@ -58,9 +58,20 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
                                  "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "6"]
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-3000:]
-    for name in ("displacement.nii.gz", "warped_labels.nii.gz", "warped_image.nii.gz", "landmarks.csv",
-                 "result.h5", "result.xdmf", "moving_mesh.xdmf", "moving_mesh.h5", "report.png", "summary.json"):
+    for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz",
+                 "warped_image.nii.gz", "landmarks.csv", "result.h5", "result.xdmf", "moving_mesh.xdmf",
+                 "moving_mesh.h5", "report.png", "summary.json"):
         assert (out / name).exists(), name
+    # the transform file is the field: SimpleITK reads it as a transform and maps points alike
+    field_tx = sitk.DisplacementFieldTransform(sitk.Cast(sitk.ReadImage(str(out / "displacement.nii.gz")),
+                                                         sitk.sitkVectorFloat64))
+    tx = sitk.ReadTransform(str(out / "transform.h5"))
+    ref_img = sitk.ReadImage(str(phantom / "reference_labels.nii.gz"))
+    for index in ((20, 20, 8), (30, 25, 10), (10, 35, 5)):
+        y = ref_img.TransformIndexToPhysicalPoint(index)
+        assert np.allclose(tx.TransformPoint(y), field_tx.TransformPoint(y), atol=1e-9)
+    jac = sitk.ReadImage(str(out / "jacobian.nii.gz"))
+    assert jac.GetSize() == ref_img.GetSize() and 0.2 < np.median(sitk.GetArrayViewFromImage(jac)) < 5
     s = json.loads((out / "summary.json").read_text())
     for organ, m in s["organs"].items():
         assert m["dice_after"] > m["dice_before"], organ
