@@ -9,6 +9,7 @@ import os
 import sys
 
 HELP_FLAGS = ("-help", "--help", "-h")
+VERSION_FLAGS = ("-version", "--version")
 MAX_DEPTH = 10
 
 
@@ -48,6 +49,12 @@ def check_options_file(path, depth=0, seen=()):
 
 
 def check_arguments(argv):
+    if len(argv) > 1 and not argv[1].startswith("-"):
+        # "taoreg run.opts": every argument is an option (PETSc's database would ignore it);
+        # shown escaped (taoreg.app.options.printable would import PETSc before its start)
+        shown = argv[1].encode("unicode_escape").decode("ascii")[:60]
+        raise StartupError(f"unexpected argument '{shown}': arguments are options (-name value); "
+                           f"an options file is given as -options_file FILE")
     for i, a in enumerate(argv[1:], start=1):
         try:
             a.encode("utf-8")
@@ -59,11 +66,28 @@ def check_arguments(argv):
             check_options_file(argv[i + 1])
 
 
+def version_text(program="taoreg"):
+    """'taoreg 0.1.0 (petsc4py 3.18.5, Python 3.11.2)': the versions, without starting PETSc."""
+    import platform
+    from importlib import metadata
+
+    def version(dist):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "unknown"
+
+    return f"{program} {version('taoreg')} (petsc4py {version('petsc4py')}, Python {platform.python_version()})"
+
+
 def init_petsc(argv=None, program="taoreg"):
     """Initialize PETSc from the command line; returns True when -help was asked for."""
     import petsc4py
 
     argv = list(sys.argv if argv is None else argv)
+    if any(a in VERSION_FLAGS for a in argv[1:]):
+        print(version_text(program), flush=True)
+        sys.exit(0)
     try:
         check_arguments(argv)
     except StartupError as exc:

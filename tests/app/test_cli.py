@@ -151,3 +151,18 @@ def test_a_misspelt_petsc_option_is_said(tmp_path, taoreg_cli):
     assert r.returncode == 0, r.stderr
     assert "WARNING: option -elast_ksp_rtoll was not used by this run" in r.stderr
     assert "log_view" not in r.stderr  # PETSc's own, read at its finalize
+
+
+def test_version_console_command_and_a_positional_argument(tmp_path):
+    import subprocess
+    import sys
+
+    taoreg = os.path.join(os.path.dirname(sys.executable), "taoreg")  # the console command pip made
+    for cmd in ([taoreg, "-version"], [sys.executable, "-m", "taoreg", "--version"]):
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith("taoreg 0.") and "petsc4py 3." in r.stdout, r.stderr
+    r = subprocess.run([taoreg, "run.opts", "-taoreg_mode", "forward"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=60)
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "taoreg: error: unexpected argument 'run.opts': arguments are options (-name value); "
+        "an options file is given as -options_file FILE")
