@@ -79,8 +79,9 @@ def sha256(path):
     return h.hexdigest()
 
 
-def _fsync_folder(folder):
-    fd = os.open(folder, os.O_RDONLY)
+def fsync(path):
+    """Flush a file's (or a folder's: its entries) data to disk."""
+    fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
@@ -104,7 +105,7 @@ def roll_forward(folder):
         if os.path.exists(os.path.join(tmp, name)):
             os.replace(os.path.join(tmp, name), os.path.join(folder, name))
     shutil.rmtree(tmp, ignore_errors=True)
-    _fsync_folder(folder)
+    fsync(folder)
     os.remove(journal)
 
 
@@ -133,14 +134,13 @@ class Staging:
     def commit(self):
         names = sorted(os.listdir(self.tmp), key=lambda n: (n == LAST, n))
         for name in names:
-            with open(self.path(name), "rb") as fh:
-                os.fsync(fh.fileno())
+            fsync(self.path(name))
         write_atomically(os.path.join(self.folder, JOURNAL), ".json",
                          lambda tmp: write_json(tmp, {"staging": os.path.basename(self.tmp), "files": names}))
         for name in names:
             os.replace(self.path(name), os.path.join(self.folder, name))
         os.rmdir(self.tmp)
-        _fsync_folder(self.folder)
+        fsync(self.folder)
         os.remove(os.path.join(self.folder, JOURNAL))
         self._unlock()
 
@@ -188,8 +188,7 @@ def write_atomically(path, ext, write):
     try:
         write(tmp)
         os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())  # on disk before its name is
+        fsync(tmp)  # on disk before its name is
         os.replace(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None

@@ -124,8 +124,7 @@ def write(path, state, settings=None):
             h5["history"] = json.dumps(state.history)
             h5["reasons"] = json.dumps(state.reasons)
             h5["settings"] = json.dumps(settings)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
+        output.fsync(tmp)
         read(tmp, what=f"checkpoint {path} as written")  # checks the checksum
         os.replace(tmp, path)
     except (OSError, InputError) as exc:

@@ -7,6 +7,8 @@ import shutil
 import tempfile
 import time
 
+import numpy as np
+
 from .. import output
 from ..errors import InputError, SolverError
 from ..fem import boundary
@@ -103,21 +105,15 @@ RESULT_BYTES_BESIDES = 50 * 2**20
 def results_size(reference_path):
     """Rank 0: an upper bound of the bytes the image results take, from the reference
     labels' header (0 when it cannot be read: reading it later says why)."""
-    import SimpleITK as sitk
-
+    from ..imaging.io import header_size
     from ..quiet import captured_stderr
 
     try:
         with captured_stderr():  # ITK's readers complain on the console; reading it later says why
-            reader = sitk.ImageFileReader()
-            reader.SetFileName(reference_path)
-            reader.ReadImageInformation()
+            size, _ = header_size(reference_path)
     except RuntimeError:
         return 0
-    voxels = 1
-    for n in reader.GetSize():
-        voxels *= n
-    return voxels * RESULT_BYTES_PER_VOXEL + RESULT_BYTES_BESIDES
+    return int(np.prod(size, dtype=np.float64)) * RESULT_BYTES_PER_VOXEL + RESULT_BYTES_BESIDES
 
 
 def stop_render(opts, res):

@@ -59,22 +59,15 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         if exc.ierr not in PETSC_INPUT_ERRORS:
             raise
         # A bad value or type in the options database (-tao_max_it abc, -elast_ksp_type
-        # bogus): PETSc's own reason, without its call stack.
-        where = f" (rank {comm.rank})" if comm.size > 1 else ""
-        print(f"{prefix.rstrip('_')}: error{where}: PETSc refused an option: {printable(petsc_reason(exc), None)}",
-              file=sys.stderr, flush=True)
-        if comm.size > 1:
-            comm.Abort(2)  # every rank reads the same options, but may not fail at the same call
-        return 2
+        # bogus): PETSc's own reason, without its call stack.  Every rank reads the same
+        # options, but may not fail at the same call: this rank ends the job.
+        return stop_job(comm, f"{prefix.rstrip('_')}: error{{where}}: PETSc refused an option: "
+                              f"{printable(petsc_reason(exc), None)}", 2)
     except KeyboardInterrupt:
         # SIGINT, from a terminal or a scheduler, may reach one rank only: the others would
         # wait in a collective for ever, so this rank ends the whole job.
-        where = f" (rank {comm.rank})" if comm.size > 1 else ""
-        print(f"{prefix.rstrip('_')}: interrupted{where}; the last checkpoint, if any, is intact "
-              f"(resume with -{prefix}restart)", file=sys.stderr, flush=True)
-        if comm.size > 1:
-            comm.Abort(INTERRUPTED)
-        return INTERRUPTED
+        return stop_job(comm, f"{prefix.rstrip('_')}: interrupted{{where}}; the last checkpoint, if any, is "
+                              f"intact (resume with -{prefix}restart)", INTERRUPTED)
     except Exception:
         # A bug or a failure on this rank only: say where, and stop every rank (no hang).
         traceback.print_exc()
@@ -82,6 +75,16 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         if comm.size > 1:
             comm.Abort(1)
         return 1
+
+
+def stop_job(comm, line, status):
+    """Print line on this rank ({where} in it: the rank, under MPI) and end the whole job
+    with status (MPI_Abort on several ranks); returns status on one."""
+    # replace, not format: the line may quote braces (a path, PETSc's reason)
+    print(line.replace("{where}", f" (rank {comm.rank})" if comm.size > 1 else ""), file=sys.stderr, flush=True)
+    if comm.size > 1:
+        comm.Abort(status)
+    return status
 
 
 def warn_unused(comm, prefix):

@@ -122,13 +122,14 @@ def unused_petsc_options():
     import ctypes
     import re
 
+    import numpy as np
     from petsc4py import PETSc
 
     try:
         with open("/proc/self/maps") as fh:
             lib = sorted(set(re.findall(r"(/\S*libpetsc\S*\.so\S*)", fh.read())))[0]
         petsc = ctypes.CDLL(lib)
-        int_t = ctypes.c_int64 if np_itemsize(PETSc.IntType) == 8 else ctypes.c_int
+        int_t = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int
         n, names, values = int_t(), ctypes.POINTER(ctypes.c_char_p)(), ctypes.POINTER(ctypes.c_char_p)()
         args = [ctypes.c_void_p, ctypes.POINTER(int_t), ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p)),
                 ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p))]
@@ -140,9 +141,3 @@ def unused_petsc_options():
     except (OSError, IndexError, AttributeError):
         return []
     return ["-" + name for name in left if not name.startswith(READ_BY_PETSC)]
-
-
-def np_itemsize(dtype):
-    import numpy as np
-
-    return np.dtype(dtype).itemsize

@@ -12,7 +12,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError
-from ..output import write_atomically
+from ..output import fsync, write_atomically
 from ..quiet import captured_stderr
 
 # Voxels handled at once when checking labels.
@@ -103,18 +103,25 @@ def _nifti_shortfall(path):
     return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
 
 
-def _check_fits_in_memory(path, what):
-    """Refuse, from its header, an image whose voxels need more memory than the machine has
-    available (/proc/meminfo MemAvailable; nothing is checked where that is unknown)."""
+def header_size(path):
+    """(size, bytes of its voxels) of an image file from its header alone; RuntimeError
+    (SimpleITK's) for a file it cannot read."""
     reader = sitk.ImageFileReader()
     reader.SetFileName(path)
     reader.ReadImageInformation()
-    voxels = int(np.prod(reader.GetSize(), dtype=np.float64))
+    size = reader.GetSize()
     pixel = sitk.Image([1] * reader.GetDimension(), reader.GetPixelID(), reader.GetNumberOfComponents())
-    need = voxels * reader.GetNumberOfComponents() * pixel.GetSizeOfPixelComponent()
+    voxels = int(np.prod(size, dtype=np.float64))
+    return size, voxels * reader.GetNumberOfComponents() * pixel.GetSizeOfPixelComponent()
+
+
+def _check_fits_in_memory(path, what):
+    """Refuse, from its header, an image whose voxels need more memory than the machine has
+    available (/proc/meminfo MemAvailable; nothing is checked where that is unknown)."""
+    size, need = header_size(path)
     free = _available_memory()
     if free is not None and need > free:
-        raise InputError(f"cannot read {what} image {path}: its header says {reader.GetSize()} voxels "
+        raise InputError(f"cannot read {what} image {path}: its header says {size} voxels "
                          f"({need / 2**30:.1f} GB), more than the {free / 2**30:.1f} GB of memory available")
 
 
@@ -296,15 +303,7 @@ def verify_written(image, tmp, path):
     folder = os.path.dirname(os.path.abspath(tmp))
     # a two-file format sits alone in its temporary folder: its header and its data
     for name in os.listdir(folder) if _image_ext(tmp) in TWO_FILE else [os.path.basename(tmp)]:
-        _fsync(os.path.join(folder, name))
-
-
-def _fsync(path):
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        fsync(os.path.join(folder, name))
 
 
 def write_image(image, path, compress=True):

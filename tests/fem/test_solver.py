@@ -45,6 +45,15 @@ def _model_and_rhs(comm):
     return m, m.scatter_nodal(F)
 
 
+def _solved(comm, E=(10.0, 30.0)):
+    """The model, its right-hand side and the solution for E, with the factor of E built."""
+    m, f = _model_and_rhs(comm)
+    m.set_E(np.asarray(E))
+    u = m.vec()
+    m.solve(f, u)
+    return m, f, u
+
+
 def _fresh_solution(m, f, E):
     """The solution for E by a model that has never seen another E."""
     m.solver.lag(False)
@@ -56,11 +65,7 @@ def _fresh_solution(m, f, E):
 
 
 def test_lagged_factor_gives_the_solution_within_the_bound(comm):
-    m, f = _model_and_rhs(comm)
-    E0 = np.array([10.0, 30.0])
-    m.set_E(E0)
-    u = m.vec()
-    m.solve(f, u)
+    m, f, u = _solved(comm)
     s = m.solver
     rebuilds = s.rebuilds
     s.lag(True, max_its=1000)  # never refactor: the factor of E0 is kept
@@ -75,10 +80,7 @@ def test_lagged_factor_gives_the_solution_within_the_bound(comm):
 
 
 def test_lagged_factor_is_rebuilt_past_the_iteration_limit(comm):
-    m, f = _model_and_rhs(comm)
-    m.set_E([10.0, 30.0])
-    u = m.vec()
-    m.solve(f, u)
+    m, f, u = _solved(comm)
     s = m.solver
     s.lag(True, max_its=15)
     rebuilds = s.rebuilds
@@ -96,11 +98,8 @@ def test_lagged_factor_is_rebuilt_past_the_iteration_limit(comm):
 def test_a_lagged_solve_whose_warm_start_diverges_is_solved_again_from_zero(comm):
     # E up 10^4 and a right-hand side 100x smaller: the previous solution, as a start, has a
     # residual 10^6 ||b||, past PETSc's dtol (DIVERGED_DTOL after 0 iterations).
-    m, f = _model_and_rhs(comm)
+    m, f, u = _solved(comm)
     E0 = np.array([10.0, 30.0])
-    m.set_E(E0)
-    u = m.vec()
-    m.solve(f, u)
     s = m.solver
     s.lag(True)
     b = f.copy()
@@ -173,10 +172,7 @@ def test_a_failed_factorization_says_what_mumps_said(comm, petsc_options):
 
 
 def test_refresh_refactors_once_for_a_batch_of_solves(comm):
-    m, f = _model_and_rhs(comm)
-    m.set_E([10.0, 30.0])
-    u = m.vec()
-    m.solve(f, u)
+    m, f, u = _solved(comm)
     s = m.solver
     s.lag(True, max_its=1000)  # the old factor would be kept
     m.set_E([10.0, 36.0])
