@@ -96,24 +96,31 @@ def check_output(comm, folder, need_bytes=0):
     on_root(comm, check)
 
 
-# Bytes per reference voxel of the image results, uncompressed (an upper bound): the field
-# (3 float64), the warped labels (int32) and image (float64); and the rest (meshes, result.h5).
-RESULT_BYTES_PER_VOXEL = 40
+# Bytes per voxel of the image results, uncompressed (an upper bound).  Per reference voxel:
+# the field and transform.h5 (3 float64 each), the Jacobian (float32), the warped labels
+# (int32) and image (float64), the mask (uint8); per moving voxel: the inverse field and
+# inverse_transform.h5, its mask.  And the rest (meshes, result.h5).
+RESULT_BYTES_PER_VOXEL = {"reference": 65, "moving": 49}
 RESULT_BYTES_BESIDES = 50 * 2**20
 
 
-def results_size(reference_path):
-    """Rank 0: an upper bound of the bytes the image results take, from the reference
-    labels' header (0 when it cannot be read: reading it later says why)."""
+def results_size(reference_path, moving_path):
+    """Rank 0: an upper bound of the bytes the image results take, from the label images'
+    headers (0 when one cannot be read: reading it later says why)."""
     from ..imaging.io import header_size
     from ..quiet import captured_stderr
 
-    try:
-        with captured_stderr():  # ITK's readers complain on the console; reading it later says why
-            size, _ = header_size(reference_path)
-    except RuntimeError:
-        return 0
-    return int(np.prod(size, dtype=np.float64)) * RESULT_BYTES_PER_VOXEL + RESULT_BYTES_BESIDES
+    total = RESULT_BYTES_BESIDES
+    for which, path in (("reference", reference_path), ("moving", moving_path)):
+        if path is None:
+            continue
+        try:
+            with captured_stderr():  # ITK's readers complain on the console; reading it later says why
+                size, _ = header_size(path)
+        except RuntimeError:
+            return 0
+        total += int(np.prod(size, dtype=np.float64)) * RESULT_BYTES_PER_VOXEL[which]
+    return total
 
 
 def stop_render(opts, res):
@@ -217,22 +224,19 @@ def run_image_registration(comm, opts):
     meshing = opts.settings(MeshingSettings)
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
-    surfaces, report = opts["reference_surfaces"], opts["report"]
+    surfaces, report, outside = opts["reference_surfaces"], opts["report"], opts["outside_mesh"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder, on_root(comm, results_size, reference))
+    check_output(comm, folder, on_root(comm, results_size, reference, moving))
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
-                          comm=comm, log=log, on_phase_end=save, resume=resume)
+                          comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside)
     hint_after_solver_failure(log, res)
-    res.write(folder, report=report, render=stop_render(opts, res))
-    log(f"taoreg: wrote {folder}/: displacement.nii.gz, transform.h5, jacobian.nii.gz, warped_labels.nii.gz"
-        f"{', warped_image.nii.gz' if moving_image is not None else ''}"
-        f"{', landmarks.csv' if landmarks is not None else ''}, result.h5, result.xdmf, "
-        f"moving_mesh.xdmf, {'report.png, ' if report else ''}summary.json "
+    written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res)), root=0)
+    log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res
 

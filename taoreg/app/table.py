@@ -5,7 +5,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import PARTITIONS, ModelSettings
-from ..imaging.result import ImageRegistration
+from ..imaging.result import OUTSIDE_MESH, ImageRegistration
 from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings
 from ..inverse.settings import GRADIENTS, INITS, WEIGHTS, RegistrationSettings
@@ -56,7 +56,8 @@ def taoreg_options():
     t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
     t.add(i, "reference_labels", "path", "label image of the reference anatomy")
     t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
-    t.add(i, "landmarks", "path", "CSV with header x,y,z: points in the moving image (mm) to carry over")
+    t.add(i, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
+          "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
     t.add(i, "organs", "labels", "labels matched and estimated (with a mesh: which of the reference surfaces)",
           default_text="all labels except tissue and fixed (with a mesh: every reference surface)",
           sets=(R, "organs"))
@@ -73,6 +74,8 @@ def taoreg_options():
           "aims at (0: improve for as long as it can, slower)", sets=(G, "exude_bound"))
     t.add(i, "report", "bool", "write report.png (slices before and after, convergence)",
           sets=(ImageRegistration.write, "report"))
+    t.add(i, "outside_mesh", "choice", "the displacement fields beyond the mesh: the nearest simulated "
+          "voxel's displacement (continuous), or zero", OUTSIDE_MESH[0], OUTSIDE_MESH)
 
     r = "registration"
     t.add(r, "reference_surfaces", "namemap", "closed reference surface of each organ, LABEL:FILE pairs, "

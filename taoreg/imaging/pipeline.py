@@ -28,7 +28,7 @@ from ..parallel import bcast_on_root, on_root, print0, world
 from . import fields as maps
 from . import grid, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
-from .result import ImageRegistration
+from .result import OUTSIDE_MESH, ImageRegistration
 
 
 @dataclass
@@ -40,6 +40,7 @@ class Inputs:
     moving_image: object
     landmarks: np.ndarray
     landmark_rows: list
+    landmark_format: str
     mesh: TetMesh
     reference_surfaces: dict
     organs: list
@@ -50,7 +51,7 @@ class Inputs:
 
 def register_images(moving_labels, reference_labels, settings=None, *, meshing=None, moving_image=None,
                     landmarks=None, moving_mesh=None, reference_surfaces=None, region_key=None, comm=None,
-                    log=None, on_phase_end=None, resume=None, **changes):
+                    log=None, on_phase_end=None, resume=None, outside_mesh=OUTSIDE_MESH[0], **changes):
     """Register the moving label image to the reference one (each a file name or a SimpleITK
     image, on rank 0).
 
@@ -60,7 +61,8 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     array, mm); moving_mesh: a tetrahedral mesh (TetMesh or file; region_key as for read_mesh)
     to use instead of meshing the moving labels; reference_surfaces: {label: Surface or file} to
     use instead of the surfaces of the reference labels.  log, on_phase_end, resume: as for
-    register_mesh.  Returns an ImageRegistration.
+    register_mesh.  outside_mesh: what the displacement fields hold beyond the mesh (see
+    imaging.fields: "extend" or "identity").  Returns an ImageRegistration.
     """
     started = time.perf_counter()
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
@@ -83,7 +85,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     settings = settings.replace(tissue_label=tissue, organs=tuple(organs))
     reg = register_mesh(inputs.mesh if inputs else None, inputs.reference_surfaces if inputs else None, settings,
                         comm=comm, log=log, on_phase_end=on_phase_end, resume=resume)
-    images, where = on_root(comm, resample, inputs, reg.displacement) or ({}, None)
+    images, where = on_root(comm, resample, inputs, reg.displacement, outside_mesh) or ({}, None)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs),
                                label_names=settings.label_names, **images)
     summary = result.summary
@@ -111,7 +113,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
                          f"do not overlap in physical space (check their origin and direction)")
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
-    points, rows = landmarks_input(landmark_points)
+    points, rows, fmt = landmarks_input(landmark_points)
     if moving_mesh is None:
         mesh = mesh_from_labels(ml_img, organs, tissue, meshing, extra_labels=settings.model.fixed_labels)
     elif isinstance(moving_mesh, TetMesh):
@@ -125,7 +127,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     missing = sorted(set(organs) - set(reference))
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
-    return Inputs(ml_img, rl_img, image, points, rows, mesh, {l: reference[l] for l in organs}, organs, tissue,
+    return Inputs(ml_img, rl_img, image, points, rows, fmt, mesh, {l: reference[l] for l in organs}, organs, tissue,
                   moving_mesh is None, quality(mesh))
 
 
@@ -160,33 +162,45 @@ def _name(image, which):
 
 
 def landmarks_input(points):
-    """(points (k, 3), rows of their other columns) from a CSV file or an array; (None, None)."""
+    """(points (k, 3), rows of their other columns, format) from a landmark file (any of
+    landmarks.FORMATS) or an array (format "csv"); (None, None, None)."""
     if points is None:
-        return None, None
+        return None, None, None
     if isinstance(points, (str, bytes)) or hasattr(points, "__fspath__"):
-        return landmarks.read_landmarks(points)
+        return (*landmarks.read_landmarks(points), landmarks.landmark_format(points))
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return p, [{} for _ in p]
+    return p, [{} for _ in p], "csv"
 
 
-def resample(inputs, U):
-    """Rank 0: the displacement field on the reference grid, the warped labels and image, the
-    moving labels on the reference grid, and the carried landmarks; and where the map
-    reached: the fraction of reference voxels inside the deformed mesh, the landmarks
-    outside the mesh."""
+def resample(inputs, U, outside):
+    """Rank 0: the displacement field on the reference grid and its inverse on the moving
+    grid (filled beyond the mesh as `outside` says, with the masks of the voxels the mesh
+    covers), the warped labels and image, the moving labels on the reference grid, and the
+    carried landmarks; and where the map reached: the fraction of reference voxels inside
+    the deformed mesh, the landmarks outside the mesh."""
     mesh, ml_img, rl_img = inputs.mesh, inputs.moving_labels, inputs.reference_labels
-    field, inside = maps.displacement_field(rl_img, mesh.points, mesh.tets, U)
-    out = dict(field=field, warped_labels=maps.warp(ml_img, field, "nearest"),
+    field, inside, mask = maps.displacement_field(rl_img, mesh.points, mesh.tets, U, outside=outside)
+    inverse, _, inverse_mask = maps.inverse_displacement_field(ml_img, mesh.points, mesh.tets, U, outside=outside)
+    out = dict(field=field, field_mask=mask, inverse_field=inverse, inverse_field_mask=inverse_mask,
+               warped_labels=maps.warp(ml_img, field, "nearest"),
                moving_on_reference=sitk.Resample(ml_img, rl_img, sitk.Transform(), sitk.sitkNearestNeighbor, 0),
                moving_labels=ml_img, reference_labels=rl_img, moving_image=inputs.moving_image)
-    where = dict(inside=inside)
+    where = dict(inside=inside, outside=outside)
     if inputs.moving_image is not None:
         out["warped_image"] = maps.warp(inputs.moving_image, field, "linear", default=-1000)
     if inputs.landmarks is not None:
         out["landmarks"], where["landmarks_outside"] = maps.transport_points(inputs.landmarks, mesh.points,
                                                                              mesh.tets, U)
-        out["landmark_rows"] = inputs.landmark_rows
+        out.update(landmarks_moving=inputs.landmarks, landmark_rows=inputs.landmark_rows,
+                   landmark_format=inputs.landmark_format, landmarks_inside=~where["landmarks_outside"])
     return out, where
+
+
+OUTSIDE_SAYS = {
+    "extend": "extended: a voxel outside the deformed mesh takes the displacement of the nearest voxel inside "
+              "(field_mask.nii.gz: 1 where the simulation reaches)",
+    "identity": "identity (zero displacement) for voxels outside the deformed mesh (field_mask.nii.gz: 1 where the "
+                "simulation reaches)"}
 
 
 def image_summary(result, where, mesh_quality):
@@ -197,7 +211,7 @@ def image_summary(result, where, mesh_quality):
                organ_labels=list(result.organs),
                map=dict(min_jacobian=s["min_jacobian"], inverted_elements=s["inverted_elements"],
                         reference_voxels_inside_mesh=where["inside"],
-                        outside_mesh="identity (zero displacement) for reference voxels outside the deformed mesh"),
+                        outside_mesh=OUTSIDE_SAYS[where["outside"]]),
                mesh_quality=mesh_quality)
     if "landmarks_outside" in where:
         out["landmarks_outside_mesh"] = int(where["landmarks_outside"].sum())

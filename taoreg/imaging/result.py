@@ -19,16 +19,23 @@ from ..errors import plain
 from ..inverse.result import Registration
 from ..parallel import on_root
 
+# What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
+OUTSIDE_MESH = ("extend", "identity")
+
 
 @dataclass
 class ImageRegistration(Registration):
     """A finished registration of label images: the Registration of the mesh made from the
     moving labels, and its images and points on rank 0 (None on the other ranks).
 
-    field: the ITK displacement field on the reference grid (sitkVectorFloat64);
+    field: the ITK displacement field on the reference grid (sitkVectorFloat64, reference ->
+    moving); inverse_field: the FE map on the moving grid (moving -> reference); field_mask,
+    inverse_field_mask: 1 where the simulation reaches (the fields are filled beyond);
     warped_labels, warped_image: the moving labels (nearest) and image (linear, None without
     a moving image) resampled through it; landmarks: the moving landmarks carried by the FE
-    map, x + u(x) ((k, 3), None without landmarks), landmark_rows: their other columns;
+    map, x + u(x) ((k, 3), None without landmarks), landmarks_moving: the input points,
+    landmark_rows: their other columns, landmark_format: the input file's format (see
+    imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh;
     moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
     moving labels on the reference grid (the "before" of the metrics); organs: the matched
     labels; label_names: {label: name} for the report.  summary adds, per
@@ -37,10 +44,16 @@ class ImageRegistration(Registration):
     """
 
     field: object = None
+    field_mask: object = None
+    inverse_field: object = None
+    inverse_field_mask: object = None
     warped_labels: object = None
     warped_image: object = None
     landmarks: object = None
+    landmarks_moving: object = None
     landmark_rows: list = None
+    landmark_format: str = "csv"
+    landmarks_inside: object = None
     moving_labels: object = None
     reference_labels: object = None
     moving_image: object = None
@@ -60,7 +73,7 @@ class ImageRegistration(Registration):
 
         from .io import write_image, write_transform
         from .metrics import jacobian_determinant
-        from .landmarks import write_landmarks
+        from . import landmarks
 
         t = time.perf_counter()
         mesh = self.mesh
@@ -68,6 +81,10 @@ class ImageRegistration(Registration):
             self.write_into(st, render)
             write_image(self.field, st.path("displacement.nii.gz"))
             write_transform(self.field, st.path("transform.h5"))
+            write_image(self.field_mask, st.path("field_mask.nii.gz"))
+            write_image(self.inverse_field, st.path("inverse_displacement.nii.gz"))
+            write_transform(self.inverse_field, st.path("inverse_transform.h5"))
+            write_image(self.inverse_field_mask, st.path("inverse_field_mask.nii.gz"))
             write_image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), st.path("jacobian.nii.gz"))
             write_image(self.warped_labels, st.path("warped_labels.nii.gz"))
             output.write_result(st.path("moving_mesh.h5"), st.path("moving_mesh.xdmf"), mesh.points, mesh.tets,
@@ -75,14 +92,24 @@ class ImageRegistration(Registration):
             if self.warped_image is not None:
                 write_image(self.warped_image, st.path("warped_image.nii.gz"))
             if self.landmarks is not None:
-                rows = self.landmark_rows or [{}] * len(self.landmarks)
-                names = [r.get("name") for r in rows] if any("name" in r for r in rows) else None
-                write_landmarks(st.path("landmarks.csv"), self.landmarks, names)
+                self._write_landmarks(st, landmarks)
             if report:
                 self._report_or_say_why(st.path("report.png"))
             self.write_summary(st, render, t)
             written = sorted(os.listdir(st.tmp))
         return written
+
+    def _write_landmarks(self, st, landmarks):
+        """landmarks.csv (id, the input's columns, moved and moving points, displacement,
+        inside_mesh) and, for a Slicer or elastix input, the moved points in its format."""
+        k = len(self.landmarks)
+        rows = self.landmark_rows or [{} for _ in range(k)]
+        inside = self.landmarks_inside if self.landmarks_inside is not None else [True] * k
+        moving = self.landmarks_moving if self.landmarks_moving is not None else self.landmarks
+        landmarks.write_moved(st.path("landmarks.csv"), moving, self.landmarks, rows, inside)
+        if self.landmark_format != "csv":
+            ext = landmarks.FORMATS[self.landmark_format][2]
+            landmarks.write_landmarks(st.path("landmarks" + ext), self.landmarks, extra=rows)
 
     def _report_or_say_why(self, path):
         """report.png, or, when drawing it fails (matplotlib refuses a label name such as
@@ -100,13 +127,6 @@ class ImageRegistration(Registration):
                   flush=True)
 
     def _write_report(self, path):
-        import SimpleITK as sitk
+        from .report import write_qa_report
 
-        from .report import shown_organ, write_report
-
-        names = self.label_names or {}
-        shown = self.moving_image if self.moving_image is not None else self.moving_labels
-        after = self.warped_image if self.warped_image is not None else self.warped_labels
-        write_report(path, sitk.Resample(shown, self.reference_labels, sitk.Transform()), after,
-                     self.reference_labels, self.moving_on_reference, self.warped_labels,
-                     shown_organ(self.organs, names), self.organs, self.history, names, E_sd=self.E_sd)
+        write_qa_report(path, self)

@@ -4,7 +4,7 @@ import pytest
 import SimpleITK as sitk
 
 from taoreg.errors import InputError
-from taoreg.imaging.fields import displacement_field, transport_points, warp
+from taoreg.imaging.fields import displacement_field, inverse_displacement_field, transport_points, warp
 from taoreg.imaging.grid import voxel_centres
 from taoreg.imaging.io import read_image, write_image
 from taoreg.imaging.landmarks import read_landmarks, write_landmarks
@@ -25,7 +25,8 @@ def affine_case():
     mesh = box_mesh((6, 6, 6), (40.0, 40.0, 40.0), origin=(-20.0, -20.0, -20.0))
     U = mesh.points @ A.T + C
     ref = reference_image()
-    field, inside = displacement_field(ref, mesh.points, mesh.tets, U, chunk=97)
+    field, inside, mask = displacement_field(ref, mesh.points, mesh.tets, U, chunk=97)
+    assert sitk.GetArrayViewFromImage(mask).all()
     return mesh, U, ref, field, inside
 
 
@@ -60,17 +61,49 @@ def test_displacement_field_is_the_affine_preimage(affine_case, tmp_path):
     np.testing.assert_allclose(got, preimage(y), atol=1e-6)
 
 
-def test_field_outside_the_mesh_is_identity():
+@pytest.mark.parametrize("outside", ["identity", "extend"])
+def test_field_outside_the_mesh(outside):
     mesh = box_mesh((2, 2, 2), (4.0, 4.0, 4.0), origin=(-2.0, -2.0, -2.0))
     ref = sitk.Image((10, 10, 10), sitk.sitkUInt8)
     ref.SetOrigin((-4.5, -4.5, -4.5))
-    field, inside = displacement_field(ref, mesh.points, mesh.tets, 0.1 * np.ones_like(mesh.points))
+    U = 0.1 * np.ones_like(mesh.points) + 0.05 * mesh.points  # not uniform: the fill is seen
+    field, inside, mask = displacement_field(ref, mesh.points, mesh.tets, U, outside=outside)
     d = sitk.GetArrayFromImage(field).reshape(-1, 3)
     y = voxel_centres(ref)
-    inner = np.all(np.abs(y - 0.1) <= 2, axis=1)
+    inner = np.all(np.abs(y - 0.1) <= 2.1 - 1e-9, axis=1)  # the deformed box: 1.05 (x + 0.1)
     assert inside == pytest.approx(inner.mean())
-    np.testing.assert_allclose(d[inner], -0.1, atol=1e-12)
-    assert np.all(d[~inner] == 0)
+    assert np.array_equal(sitk.GetArrayFromImage(mask).reshape(-1).astype(bool), inner)
+    np.testing.assert_allclose(d[inner], (y[inner] - 0.1) / 1.05 - y[inner], atol=1e-12)
+    if outside == "identity":
+        assert np.all(d[~inner] == 0)
+    else:  # each outer voxel has the value of its nearest inner voxel: no jump at the edge
+        yi, di = y[inner], d[inner]
+        for k in np.flatnonzero(~inner)[::7]:
+            dist = np.linalg.norm(yi - y[k], axis=1)
+            assert np.any(np.all(di[dist <= dist.min() + 1e-9] == d[k], axis=1)), k
+    with pytest.raises(InputError, match="outside_mesh must be one of extend, identity"):
+        displacement_field(ref, mesh.points, mesh.tets, U, outside="zero")
+
+
+def test_inverse_field_is_the_fe_map_and_undoes_the_field(affine_case):
+    mesh, U, ref, field, _ = affine_case
+    moving = reference_image()
+    inverse, inside, _ = inverse_displacement_field(moving, mesh.points, mesh.tets, U, chunk=101)
+    assert inside == 1.0 and inverse.GetSize() == moving.GetSize()
+    x = voxel_centres(moving)
+    d = sitk.GetArrayFromImage(inverse).reshape(-1, 3)
+    np.testing.assert_allclose(d, x @ A.T + C, atol=1e-9)
+    # SimpleITK maps a moving point to the reference with it, and the field maps it back
+    forward = sitk.DisplacementFieldTransform(sitk.Image(field))
+    backward = sitk.DisplacementFieldTransform(sitk.Image(inverse))
+    checked = 0
+    for p in x[RNG.choice(len(x), 60, replace=False)]:
+        q = backward.TransformPoint(tuple(p))
+        index = np.array(ref.TransformPhysicalPointToContinuousIndex(q))
+        if np.all(index >= 0) and np.all(index <= np.array(ref.GetSize()) - 1):  # the field is there
+            np.testing.assert_allclose(forward.TransformPoint(q), p, atol=1e-6)
+            checked += 1
+    assert checked >= 10
 
 
 def test_transport_points_and_landmark_files(affine_case, tmp_path):

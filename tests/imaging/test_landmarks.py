@@ -29,3 +29,109 @@ def test_read_landmarks_missing_or_binary(tmp_path):
     (tmp_path / "bin.csv").write_bytes(bytes([0xFF, 0xFE, 0x00, 0x81]) * 10)
     with pytest.raises(InputError, match="bin.csv is not a text CSV file"):
         read_landmarks(str(tmp_path / "bin.csv"))
+
+
+# --- the other formats: Slicer .fcsv and .mrk.json, elastix point files ----------------------
+
+import json  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from taoreg.imaging.landmarks import landmark_format, write_landmarks, write_moved  # noqa: E402
+
+FCSV = """# Markups fiducial file version = 4.11
+# CoordinateSystem = {system}
+# columns = id,x,y,z,ow,ox,oy,oz,vis,sel,lock,label,desc,associatedNodeID
+vtkMRMLMarkupsFiducialNode_0,10.5,-20,30,0,0,0,1,1,1,0,apex,"base, left",vtkMRMLScalarVolumeNode1
+vtkMRMLMarkupsFiducialNode_1,1,2,3,0,0,0,1,1,1,0,F-2,,
+"""
+
+
+@pytest.mark.parametrize("system, sign", [("RAS", -1), ("0", -1), ("LPS", 1), ("1", 1)])
+def test_fcsv_in_either_coordinate_system(tmp_path, system, sign):
+    path = tmp_path / "marks.fcsv"
+    path.write_text(FCSV.format(system=system))
+    p, extra = read_landmarks(str(path))
+    np.testing.assert_array_equal(p, [[10.5 * sign, -20 * sign, 30], [1 * sign, 2 * sign, 3]])
+    assert extra[0]["label"] == "apex" and extra[0]["desc"] == "base, left"
+    assert extra[0]["id"] == "vtkMRMLMarkupsFiducialNode_0"
+    # written back in LPS with every column, and read back the same
+    write_landmarks(str(tmp_path / "out.fcsv"), p, extra=extra)
+    assert "# CoordinateSystem = LPS" in (tmp_path / "out.fcsv").read_text()
+    q, extra2 = read_landmarks(str(tmp_path / "out.fcsv"))
+    np.testing.assert_array_equal(q, p)
+    assert extra2 == extra
+
+
+def test_fcsv_of_old_slicer_without_header_lines_is_ras(tmp_path):
+    (tmp_path / "old.fcsv").write_text("F-1,1,2,3,0,0,0,1,1,1,0,F-1,,\n")
+    p, extra = read_landmarks(str(tmp_path / "old.fcsv"))
+    assert p.tolist() == [[-1, -2, 3]] and extra[0]["label"] == "F-1"
+
+
+def test_mrk_json_round_trip_and_ras(tmp_path):
+    doc = {"@schema": "x", "markups": [{"type": "Fiducial", "coordinateSystem": "RAS", "controlPoints": [
+        {"id": "1", "label": "apex", "description": "d", "position": [1.0, 2.0, 3.0], "selected": True},
+        {"id": "2", "label": "base", "position": [-4.0, 5.5, 6.0]}]}]}
+    (tmp_path / "a.mrk.json").write_text(json.dumps(doc))
+    p, extra = read_landmarks(str(tmp_path / "a.mrk.json"))
+    assert p.tolist() == [[-1, -2, 3], [4, -5.5, 6]]
+    assert extra[0] == {"id": "1", "label": "apex", "description": "d", "selected": True}
+    write_landmarks(str(tmp_path / "b.mrk.json"), p + 1, extra=extra)
+    out = json.loads((tmp_path / "b.mrk.json").read_text())
+    m = out["markups"][0]
+    assert m["coordinateSystem"] == "LPS" and m["controlPoints"][0]["label"] == "apex"
+    assert m["controlPoints"][0]["selected"] is True
+    q, _ = read_landmarks(str(tmp_path / "b.mrk.json"))
+    np.testing.assert_array_equal(q, p + 1)
+
+
+def test_elastix_point_files(tmp_path):
+    (tmp_path / "p.txt").write_text("point\n2\n1.5 2 3\n-4 5 6e1\n")
+    p, extra = read_landmarks(str(tmp_path / "p.txt"))
+    assert p.tolist() == [[1.5, 2, 3], [-4, 5, 60]] and extra == [{}, {}]
+    write_landmarks(str(tmp_path / "q.pts"), p * 2)
+    assert (tmp_path / "q.pts").read_text().splitlines()[:2] == ["point", "2"]
+    q, _ = read_landmarks(str(tmp_path / "q.pts"))
+    np.testing.assert_array_equal(q, p * 2)
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("a.txt", "index\n1\n1 2 3\n", "holds voxel indices"),
+    ("a.txt", "point\n3\n1 2 3\n", "announces 3 points but holds 1"),
+    ("a.txt", "point\n1\n1 2\n", "line 3: '1 2' is not three finite numbers"),
+    ("a.txt", "1 2 3\n", "the first line must be .point."),
+    ("a.fcsv", "# CoordinateSystem = IJK\nF,1,2,3,0,0,0,1,1,1,0,F,,\n", "line 1: coordinate system"),
+    ("a.fcsv", "F,1,2,x,0,0,0,1,1,1,0,F,,\n", "line 1: position .* is not three"),
+    ("a.fcsv", "# columns = id,x,y\nF,1,2\n", "has no column z"),
+    ("a.fcsv", "# only comments\n", "holds no point"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": [{"label": "F-1", "positionStatus": "missing"}]}]}',
+     "control point F-1 has no position"),
+    ("a.mrk.json", "{not json", "not valid JSON"),
+    ("a.mrk.json", '{"nodes": []}', "no 'markups' list"),
+    ("a.xyz", "1 2 3\n", "unknown extension"),
+])
+def test_bad_landmark_files_of_every_format(tmp_path, name, text, message):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(InputError, match=f"landmark file .*{name}.*{message}"):
+        read_landmarks(str(path))
+
+
+def test_format_from_extension():
+    assert [landmark_format(n) for n in ("a.CSV", "b.fcsv", "c.mrk.json", "d.txt", "e.pts")] == \
+        ["csv", "fcsv", "mrk.json", "elastix", "elastix"]
+
+
+def test_moved_table_keeps_the_columns_and_says_the_displacement(tmp_path):
+    moving = np.array([[1.0, 2, 3], [4, 5, 6]])
+    moved = moving + [[0.5, 0, -1], [0, 0, 0]]
+    extra = [{"ID": "a7", "name": "apex", "x": "ignored"}, {"ID": "b", "name": "base"}]
+    write_moved(str(tmp_path / "m.csv"), moving, moved, extra, [True, False])
+    text = (tmp_path / "m.csv").read_text().splitlines()
+    assert text[0] == "id,name,x,y,z,moving_x,moving_y,moving_z,dx,dy,dz,inside_mesh"
+    assert text[1].startswith("a7,apex,1.5,2.0,2.0,1.0,2.0,3.0,0.5,0.0,-1.0,1")
+    assert text[2].endswith(",0")
+    p, rows = read_landmarks(str(tmp_path / "m.csv"))  # a landmark file of the moved points
+    np.testing.assert_array_equal(p, moved)
+    assert rows[1]["id"] == "b" and rows[1]["inside_mesh"] == "0"

@@ -59,6 +59,7 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz",
+                 "inverse_displacement.nii.gz", "inverse_transform.h5", "field_mask.nii.gz", "inverse_field_mask.nii.gz",
                  "warped_image.nii.gz", "landmarks.csv", "result.h5", "result.xdmf", "moving_mesh.xdmf",
                  "moving_mesh.h5", "report.png", "summary.json"):
         assert (out / name).exists(), name
@@ -81,12 +82,29 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     truth, _ = read_landmarks(str(phantom / "landmarks_reference.csv"))
     start, _ = read_landmarks(str(phantom / "landmarks_moving.csv"))
     assert np.linalg.norm(moved - truth, axis=1).mean() < np.linalg.norm(start - truth, axis=1).mean()
+    # landmarks.csv: the input's columns, the moving point and the displacement beside the moved one
+    _, rows = read_landmarks(str(out / "landmarks.csv"))
+    _, rows_in = read_landmarks(str(phantom / "landmarks_moving.csv"))
+    assert [r["name"] for r in rows] == [r["name"] for r in rows_in]
+    moving = np.array([[float(r[f"moving_{c}"]) for c in "xyz"] for r in rows])
+    shift = np.array([[float(r[f"d{c}"]) for c in "xyz"] for r in rows])
+    assert np.array_equal(moving, start) and np.allclose(moving + shift, moved, atol=1e-9)
+    assert all(r["inside_mesh"] == "1" for r in rows)
+    # the inverse field is the FE map on the moving grid: SimpleITK carries the moving points
+    # as the mesh did (to its linear interpolation between voxels), and the field brings them back
+    inverse = sitk.ReadTransform(str(out / "inverse_transform.h5"))
+    carried = np.array([inverse.TransformPoint(tuple(p)) for p in start])
+    assert np.abs(carried - moved).max() < 0.2
+    back = np.array([tx.TransformPoint(tuple(p)) for p in moved])
+    assert np.abs(back - start).max() < 0.2
+    mask = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "field_mask.nii.gz")))
     # the displacement field is an ITK transform on the reference grid
     field = sitk.ReadImage(str(out / "displacement.nii.gz"))
     ref = sitk.ReadImage(str(phantom / "reference_labels.nii.gz"))
     assert field.GetPixelID() == sitk.sitkVectorFloat64 and field.GetSize() == ref.GetSize()
     sitk.DisplacementFieldTransform(sitk.Cast(field, sitk.sitkVectorFloat64))
-    assert s["map"]["reference_voxels_inside_mesh"] > 0.1
+    assert s["map"]["reference_voxels_inside_mesh"] == pytest.approx(mask.mean())
+    assert s["map"]["outside_mesh"].startswith("extended")
     assert "min_jacobian" in s["map"] and s["mesh_quality"]["inverted"] == 0
     # the mesh can be reused, and gives the same registration: it reads back as the mesh that
     # was registered, and a run on it follows the same path (its first cycle here)
@@ -96,15 +114,15 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
         assert np.array_equal(saved.regions, h5["cell_data/region"][:])
         first = h5["history/objective"][:][h5["history/cycle"][:] == 1]
     again = tmp_path / "again"
-    # and a label name that matplotlib refuses (mathtext) costs the report only
+    # and a label name that matplotlib would read as mathtext is drawn as it is
     args2 = base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"), "-taoreg_alternate_cycles", "1"]
     args2[args2.index("-taoreg_label_names") + 1] = "1:tissue,2:$\\bad{$,3:bladder,4:rectum,5:bone"
     r2 = run_taoreg(args2)
     assert r2.returncode == 0, r2.stderr[-2000:]
-    assert "WARNING: report.png not written" in r2.stderr and "Traceback" not in r2.stderr
-    assert not (again / "report.png").exists() and (again / "displacement.nii.gz").exists()
+    assert "WARNING" not in r2.stderr and "Traceback" not in r2.stderr
+    assert (again / "report.png").exists() and (again / "displacement.nii.gz").exists()
     s2 = json.loads((again / "summary.json").read_text())
-    assert s2["report"].startswith("not written")
+    assert s2["report"] == "report.png"
     assert s2["surface_rms_before_mm"] == s["surface_rms_before_mm"]
     with h5py.File(again / "result.h5") as h5:
         np.testing.assert_allclose(h5["history/objective"][:], first, rtol=1e-6)
@@ -161,12 +179,15 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     # the moving labels as their own reference: within half a voxel everywhere, so there is
     # nothing to fit; no loads, E as given, no iteration
     out = tmp_path / "same"
-    # and a landmark far outside the mesh: not moved, and said
-    marks = (phantom / "landmarks_moving.csv").read_text().rstrip("\n").splitlines()
-    n_cols = len(marks[0].split(","))
-    marks.append(",".join(["9999"] * 3 + ["far"] * (n_cols - 3)))
-    (tmp_path / "marks.csv").write_text("\n".join(marks) + "\n")
-    args = base(phantom, out) + ["-taoreg_report", "0", "-taoreg_landmarks", str(tmp_path / "marks.csv")]
+    # and the landmarks as a 3D Slicer markups file in RAS, one far outside the mesh: not
+    # moved, and said
+    start, rows_in = read_landmarks(str(phantom / "landmarks_moving.csv"))
+    points = [{"id": str(k), "label": r["name"], "position": [-p[0], -p[1], p[2]]}
+              for k, (p, r) in enumerate(zip(start.tolist(), rows_in))]
+    points.append({"id": "far", "label": "far", "position": [9999.0] * 3})
+    doc = {"markups": [{"type": "Fiducial", "coordinateSystem": "RAS", "controlPoints": points}]}
+    (tmp_path / "marks.mrk.json").write_text(json.dumps(doc))
+    args = base(phantom, out) + ["-taoreg_report", "0", "-taoreg_landmarks", str(tmp_path / "marks.mrk.json")]
     args[args.index("-taoreg_reference_labels") + 1] = str(phantom / "moving_labels.nii.gz")
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -174,3 +195,10 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert "nothing to register" in s["stop_reason"] and s["converged"] and s["iterations"] == 0
     assert s["E"]["2"] == 10.0 and s["inverted_elements"] == 0 and s["landmarks_outside_mesh"] == 1
+    # nothing moved: the moved points are the input's, in LPS, in both files, with their fields
+    moved, rows = read_landmarks(str(out / "landmarks.csv"))
+    again, fields = read_landmarks(str(out / "landmarks.mrk.json"))
+    np.testing.assert_allclose(moved, np.vstack([start, [[-9999.0, -9999.0, 9999.0]]]), atol=1e-9)
+    np.testing.assert_array_equal(again, moved)
+    assert [r["inside_mesh"] for r in rows] == ["1"] * len(start) + ["0"]
+    assert [f["label"] for f in fields] == [r["name"] for r in rows_in] + ["far"]

@@ -1,15 +1,16 @@
-"""Landmark files: CSV with a header naming the columns x, y, z (physical mm, LPS)."""
+"""CSV landmark files: a header naming the columns x, y, z (physical mm, LPS), any other
+columns kept as text."""
 import csv
 import math
 import os
 
 import numpy as np
 
-from ..errors import InputError
-from ..output import write_atomically
+from ...errors import InputError
+from ...output import write_atomically
 
 
-def read_landmarks(path):
+def read_csv(path):
     """Landmarks from a CSV file with a header holding columns x, y, z (physical mm, LPS),
     in any order and any case; other columns (e.g. name) are kept.
 
@@ -81,23 +82,25 @@ def _is_number(text):
         return False
 
 
-def write_landmarks(path, points, names=None):
-    """Write landmarks (k, 3) as CSV x,y,z[,name], atomically, with digits enough to read
-    back the same doubles."""
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"landmarks must have shape (k, 3), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise ValueError(f"{int((~np.all(np.isfinite(p), axis=1)).sum())} landmarks are not finite")
-    if names is not None and len(names) != len(p):
-        raise ValueError(f"{len(names)} names for {len(p)} landmarks")
+def write_table(path, header, rows):
+    """Write a CSV table (header: column names; rows: lists of values, floats written with
+    digits enough to read back the same doubles), atomically."""
+    def cell(v):
+        return repr(float(v)) if isinstance(v, (float, np.floating)) else str(v)
 
     def write(tmp):
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh, lineterminator="\n")
-            w.writerow(["x", "y", "z"] + (["name"] if names is not None else []))
-            for k, row in enumerate(p):
-                name = [str(names[k])] if names is not None else []
-                w.writerow([repr(float(v)) for v in row] + name)
+            w.writerow(header)
+            for row in rows:
+                w.writerow([cell(v) for v in row])
 
     write_atomically(path, ".csv", write)
+
+
+def write_csv(path, points, extra):
+    """Landmarks as CSV: x, y, z, then their other columns (the union of extra's keys, in
+    order of appearance; empty where a landmark has none)."""
+    others = list(dict.fromkeys(k for row in extra for k in row if k.lower() not in ("x", "y", "z")))
+    write_table(path, ["x", "y", "z"] + others,
+                [[float(v) for v in p] + [row.get(k, "") for k in others] for p, row in zip(points, extra)])

@@ -1,0 +1,159 @@
+"""3D Slicer's markups: the point list files `.fcsv` (CSV behind `#` header lines) and
+`.mrk.json` (the markups JSON schema).
+
+Both may hold RAS or LPS coordinates (the file says which; an `.fcsv` that does not is
+RAS, Slicer's convention before 4.11); points are returned in LPS mm, and written in LPS
+with the coordinate system stated.  Every column or control-point field other than the
+position is kept as text (fcsv) or JSON value (mrk.json) and written back unchanged.
+"""
+import csv
+import io
+import json
+import math
+import os
+
+import numpy as np
+
+from ...errors import InputError
+from ...output import write_atomically
+
+# the columns of Slicer's fcsv files since 4.6, assumed when a file does not list them
+FCSV_COLUMNS = ["id", "x", "y", "z", "ow", "ox", "oy", "oz", "vis", "sel", "lock", "label", "desc",
+                "associatedNodeID"]
+# how Slicer names the coordinate systems (numbers in files of Slicer < 4.11)
+SYSTEMS = {"ras": "RAS", "0": "RAS", "lps": "LPS", "1": "LPS"}
+RAS_TO_LPS = np.array([-1.0, -1.0, 1.0])  # its own inverse
+
+
+def _system(text, where):
+    system = SYSTEMS.get(str(text).strip().lower())
+    if system is None:
+        raise InputError(f"{where}: coordinate system {text!r} is not RAS or LPS (voxel indices are not read)")
+    return system
+
+
+def _finite(values, where, what):
+    try:
+        p = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {what} {list(values)!r} is not three numbers") from None
+    if len(p) != 3 or not all(math.isfinite(v) for v in p):
+        raise InputError(f"{where}: {what} {list(values)!r} is not three finite numbers")
+    return p
+
+
+def read_fcsv(path):
+    """(points (k, 3) LPS, extra): a Slicer .fcsv file; extra holds each point's other
+    columns (id, label, desc, ...)."""
+    where = f"landmark file {path}"
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            text = fh.read()
+    except UnicodeDecodeError:
+        raise InputError(f"{where} is not a text .fcsv file") from None
+    columns, system, body = FCSV_COLUMNS, "RAS", []
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.startswith("#"):
+            key, _, value = line[1:].partition("=")
+            key = key.strip().lower()
+            if key == "coordinatesystem":
+                system = _system(value, f"{where}, line {n}")
+            elif key == "columns":
+                columns = [c.strip() for c in value.split(",")]
+        elif line.strip():
+            body.append((n, line))
+    missing = [c for c in "xyz" if c not in columns]
+    if missing:
+        raise InputError(f"{where}: its '# columns =' line has no column {', '.join(missing)}")
+    if not body:
+        raise InputError(f"{where} holds no point")
+    cols = [columns.index(c) for c in "xyz"]
+    points, extra = [], []
+    for n, line in body:
+        try:
+            row = next(csv.reader(io.StringIO(line)))
+        except csv.Error as exc:
+            raise InputError(f"{where}, line {n}: malformed ({exc})") from None
+        if len(row) != len(columns):
+            raise InputError(f"{where}, line {n}: {len(row)} fields, but the columns are {len(columns)}")
+        points.append(_finite([row[i] for i in cols], f"{where}, line {n}", "position"))
+        extra.append({c: row[i] for i, c in enumerate(columns) if i not in cols})
+    p = np.array(points)
+    return (p * RAS_TO_LPS if system == "RAS" else p), extra
+
+
+def write_fcsv(path, points, extra):
+    """Points (k, 3, LPS) as a Slicer .fcsv file in LPS; extra: each point's other columns
+    (Slicer's defaults where a column is missing: visible, unselected, unlocked, labels
+    F-1, F-2, ...)."""
+    def default(k, column):
+        return {"id": str(k + 1), "ow": "0", "ox": "0", "oy": "0", "oz": "1", "vis": "1", "sel": "1", "lock": "0",
+                "label": f"F-{k + 1}"}.get(column, "")
+
+    def write(tmp):
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            fh.write("# Markups fiducial file version = 4.11\n# CoordinateSystem = LPS\n")
+            fh.write("# columns = " + ",".join(FCSV_COLUMNS) + "\n")
+            w = csv.writer(fh, lineterminator="\n")
+            for k, (p, row) in enumerate(zip(points, extra)):
+                values = dict(zip("xyz", (repr(float(v)) for v in p)))
+                w.writerow([values[c] if c in values else row.get(c, default(k, c)) for c in FCSV_COLUMNS])
+
+    write_atomically(path, ".fcsv", write)
+
+
+def read_mrk_json(path):
+    """(points (k, 3) LPS, extra): the control points of every markup of a Slicer
+    .mrk.json file; extra holds each point's fields other than its position."""
+    where = f"landmark file {path}"
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            doc = json.load(fh)
+    except UnicodeDecodeError:
+        raise InputError(f"{where} is not a text .mrk.json file") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    markups = doc.get("markups") if isinstance(doc, dict) else None
+    if not isinstance(markups, list):
+        raise InputError(f"{where}: no 'markups' list (is it a 3D Slicer markups file?)")
+    points, extra = [], []
+    for m, markup in enumerate(markups):
+        system = _system(markup.get("coordinateSystem", "LPS"), f"{where}, markup {m + 1}")
+        for c, cp in enumerate(markup.get("controlPoints") or []):
+            name = f"{where}, markup {m + 1}, control point {cp.get('label') or c + 1}"
+            if "position" not in cp:
+                raise InputError(f"{name} has no position (positionStatus {cp.get('positionStatus', '?')})")
+            p = _finite(cp["position"], name, "position")
+            points.append(p if system == "LPS" else list(np.array(p) * RAS_TO_LPS))
+            extra.append({k: v for k, v in cp.items() if k != "position"})
+    if not points:
+        raise InputError(f"{where} holds no control point")
+    return np.array(points), extra
+
+
+SCHEMA = ("https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/"
+          "markups-schema-v1.0.3.json#")
+
+
+def write_mrk_json(path, points, extra):
+    """Points (k, 3, LPS) as a Slicer .mrk.json point list in LPS; extra: each point's other
+    fields (id, label, description, ...), kept as they are."""
+    control = []
+    for k, (p, row) in enumerate(zip(points, extra)):
+        cp = {"id": str(k + 1), "label": f"F-{k + 1}", "positionStatus": "defined"}
+        cp.update({key: value for key, value in row.items() if key != "position"})
+        cp["position"] = [float(v) for v in p]
+        control.append(cp)
+    doc = {"@schema": SCHEMA, "markups": [{"type": "Fiducial", "coordinateSystem": "LPS", "coordinateUnits": "mm",
+                                           "controlPoints": control}]}
+
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+
+    write_atomically(path, ".json", write)
+
+
+def is_mrk_json(path):
+    return os.fspath(path).lower().endswith(".mrk.json")
