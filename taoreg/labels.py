@@ -21,10 +21,11 @@ def label_text(label, names):
     return f"{label} ({names[label]})" if label in names else str(label)
 
 
-def check_label(value, what):
-    """A positive integer label, or an InputError naming `what`."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise InputError(f"{what} must be a positive integer label (got {value!r})")
+def check_label(value, what, zero=False):
+    """A positive integer label (zero=True: or 0, which the tissue may be), or an
+    InputError naming `what`."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < (0 if zero else 1):
+        raise InputError(f"{what} must be a {'non-negative' if zero else 'positive'} integer label (got {value!r})")
     return int(value)
 
 

@@ -133,15 +133,18 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
 
 def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
     """The organs (given, or every label but 0, the tissue and the fixed ones) and the tissue
-    (given, or the most frequent label of the moving image that is neither), checked to be
-    in both images."""
+    (given, or the most frequent label of the moving image that is neither; label 0 when
+    that would leave no organ, as in a mask of 0 and 1), checked to be in both images.
+    Voxels of label 0 are always meshed as tissue."""
     mcount = {int(k): int(v) for k, v in zip(*np.unique(ml, return_counts=True))}
     rcount = {int(k): int(v) for k, v in zip(*np.unique(rl, return_counts=True))}
     fixed = set(settings.model.fixed_labels)
     given = settings.tissue_label
     if settings.organs is None:
-        counts = {k: v for k, v in mcount.items() if k != 0}
-        tissue = given if given is not None else largest_label(counts, exclude=fixed)
+        counts = {k: v for k, v in mcount.items() if k != 0 and k not in fixed}
+        tissue = given
+        if tissue is None:
+            tissue = 0 if len(counts) == 1 and 0 in mcount else largest_label(counts, exclude=fixed)
         organs = sorted(l for l in set(mcount) | set(rcount) if l not in (0, tissue) and l not in fixed)
     else:
         organs = sorted(settings.organs)

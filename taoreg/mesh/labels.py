@@ -103,7 +103,8 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
 
     label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
-    tissue_label: region id given to every other voxel inside the ROI.  settings:
+    tissue_label: region id given to every other voxel inside the ROI (0 included: label 0
+    is tissue wherever it is not the tissue's own label).  settings:
     MeshingSettings, with `changes` applied by name (e.g. size_mm=3.0).  extra_labels: labels
     kept as regions of their own where they occur inside the ROI (bone), without enlarging
     the ROI and without being required.
@@ -119,7 +120,7 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     if label_image.GetDimension() != 3 or label_image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError("mesh_from_labels: the label image must be a 3-D scalar image")
     organs = check_labels(labels, "mesh_from_labels")
-    tissue = check_label(tissue_label, "tissue_label")
+    tissue = check_label(tissue_label, "tissue_label", zero=True)
     spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
     arr = label_array_xyz(label_image)
     missing = [lab for lab, here in _present(arr, organs).items() if not here]

@@ -202,3 +202,36 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     np.testing.assert_array_equal(again, moved)
     assert [r["inside_mesh"] for r in rows] == ["1"] * len(start) + ["0"]
     assert [f["label"] for f in fields] == [r["name"] for r in rows_in] + ["far"]
+
+
+def test_a_mask_whose_label_0_is_the_tissue(phantom, tmp_path):
+    """A lung-style mask (1 the organ, 0 everything else): label 0 is taken as the tissue by
+    default, meshed and kept at E0, and the organ is registered."""
+    for which in ("moving", "reference"):
+        img = sitk.ReadImage(str(phantom / f"{which}_labels.nii.gz"))
+        mask = sitk.Cast(img == 2, sitk.sitkUInt8)
+        sitk.WriteImage(mask, str(tmp_path / f"{which}_mask.nii.gz"))
+    out = tmp_path / "mask"
+    r = run_taoreg(["-taoreg_moving_labels", str(tmp_path / "moving_mask.nii.gz"), "-taoreg_reference_labels",
+                    str(tmp_path / "reference_mask.nii.gz"), "-taoreg_fix_outer_boundary", "-taoreg_mesh_size", "4",
+                    "-taoreg_alternate_cycles", "2", "-taoreg_report", "0", "-taoreg_output", str(out)])
+    finished(r, out)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["tissue_label"] == 0 and s["organ_labels"] == [1] and s["E"]["0"] == 10.0
+    assert s["organs"]["1"]["dice_after"] > s["organs"]["1"]["dice_before"] + 0.05
+    with h5py.File(out / "result.h5") as h5:
+        assert set(np.unique(h5["cell_data/region"][:])) == {0, 1}
+
+
+def test_organs_and_tissue_defaults():
+    from taoreg.imaging.pipeline import organs_and_tissue
+    from taoreg.inverse.settings import RegistrationSettings
+
+    s = RegistrationSettings()
+    a = np.array([0, 0, 0, 1, 1, 2, 3, 3, 3, 3, 3])
+    assert organs_and_tissue(a, a, s, "m", "r") == ([1, 2], 3)  # the largest label but 0
+    m = np.array([0, 0, 0, 1])
+    assert organs_and_tissue(m, m, s, "m", "r") == ([1], 0)  # a mask: 0 is the tissue
+    assert organs_and_tissue(a, a, s.replace(tissue_label=0), "m", "r") == ([1, 2, 3], 0)
+    b = np.array([0, 0, 5, 5, 5, 5, 1])  # and bone, fixed, is no organ
+    assert organs_and_tissue(b, b, s.replace(fixed_labels=(5,)), "m", "r") == ([1], 0)

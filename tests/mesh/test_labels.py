@@ -170,8 +170,10 @@ def test_bad_input(labels):
         mesh_from_labels(empty, [2], TISSUE, **OPTS)
     with pytest.raises(InputError, match="no labels given"):
         mesh_from_labels(img, [], TISSUE, **OPTS)
-    with pytest.raises(InputError, match="tissue_label must be a positive integer"):
-        mesh_from_labels(img, [2], 0, **OPTS)
+    with pytest.raises(InputError, match="tissue_label must be a non-negative integer"):
+        mesh_from_labels(img, [2], -1, **OPTS)
+    with pytest.raises(InputError, match="label must be a positive integer"):
+        mesh_from_labels(img, [0, 2], TISSUE, **OPTS)
     with pytest.raises(InputError, match="size_mm must be a positive"):
         mesh_from_labels(img, [2], TISSUE, margin_mm=5.0, size_mm=0.0)
     with pytest.raises(InputError, match="must be a SimpleITK image"):
