@@ -286,6 +286,17 @@ def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data):
         fh.write("\n".join(lines) + "\n")
 
 
+LOG = "taoreg.log"
+
+
+def write_log(staging, console):
+    """taoreg.log into a staging folder: console(), the run's console so far (nothing when
+    console is None)."""
+    if console is not None:
+        with open(staging.path(LOG), "w", encoding="utf-8", errors="replace") as fh:
+            fh.write(console() or "")
+
+
 def write_json(path, data):
     with open(path, "w") as fh:
         json.dump(data, fh, indent=2, sort_keys=False, default=_jsonable)

@@ -7,9 +7,12 @@ command line first (startup.init_petsc)."""
 
 
 def main(want_help=False):
-    """taoreg's command line; returns the exit status."""
+    """taoreg's command line; returns the exit status.  Its console is recorded for the
+    taoreg.log the results include (app.console)."""
+    from .console import recording
     from .modes import SOLVER_HINT, dispatch
     from .run import run_app
     from .table import OPTIONS, PREFIX
 
-    return run_app(dispatch, OPTIONS, PREFIX, want_help=want_help, solver_hint=SOLVER_HINT)
+    with recording():
+        return run_app(dispatch, OPTIONS, PREFIX, want_help=want_help, solver_hint=SOLVER_HINT)

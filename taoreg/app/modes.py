@@ -19,6 +19,7 @@ from ..mesh.io import read_mesh
 from ..mesh.labels import MeshingSettings
 from ..parallel import on_root, print0
 from . import checkpoint
+from .console import recorded
 
 # The exit status of a registration whose map inverts elements (written, flagged invalid).
 NOT_PHYSICAL = 4
@@ -160,7 +161,7 @@ def run_forward(comm, opts):
         regions = ", ".join(label_text(l, names) for l in sim.E)
         print(f"taoreg: {mesh.source}: {len(mesh.points)} nodes, {len(mesh.tets)} tetrahedra, regions {regions}; "
               f"{sim.fixed_nodes} fixed nodes; {comm.size} rank(s)", flush=True)
-    sim.write(folder)
+    sim.write(folder, console=recorded)
     if not quiet and comm.rank == 0:
         umax = sim.summary()["max_displacement_mm"]
         print(f"taoreg: solved in {sim.solve_s:.2f} s ({sim.iterations} iterations); max |u| = {umax:.4g} mm")
@@ -209,7 +210,7 @@ def run_mesh_registration(comm, opts):
         print_notes(comm, mesh)
     res = register_mesh(mesh, reference, settings, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
-    res.write(folder, render=stop_render(opts, res))
+    res.write(folder, render=stop_render(opts, res), console=recorded)
     log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf and summary.json "
         f"in {time.perf_counter() - res.started:.1f} s")
     return res
@@ -235,7 +236,7 @@ def run_image_registration(comm, opts):
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside)
     hint_after_solver_failure(log, res)
-    written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res)), root=0)
+    written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded), root=0)
     log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res

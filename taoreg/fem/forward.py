@@ -205,17 +205,19 @@ class Simulation:
             "solver_iterations": self.iterations, "time_setup_s": self.setup_s, "time_solve_s": self.solve_s,
         }
 
-    def write(self, folder):
-        """forward.h5, forward.xdmf (ParaView) and summary.json into folder, staged.  Collective:
-        rank 0 writes; an error there is raised on every rank."""
-        return on_root(self.comm, self._write, folder)
+    def write(self, folder, console=None):
+        """forward.h5, forward.xdmf (ParaView), taoreg.log (console(), the run's console so
+        far, if given) and summary.json into folder, staged.  Collective: rank 0 writes; an
+        error there is raised on every rank."""
+        return on_root(self.comm, self._write, folder, console)
 
-    def _write(self, folder):
+    def _write(self, folder, console):
         mesh = self.mesh
         with output.Staging(folder) as st:
             output.write_result(st.path("forward.h5"), st.path("forward.xdmf"), mesh.points, mesh.tets,
                                 point_data={"displacement": self.displacement, "force": self.forces},
                                 cell_data={"region": mesh.regions, "E": self.E_cells})
+            output.write_log(st, console)
             output.write_json(st.path("summary.json"), self.summary())
 
 

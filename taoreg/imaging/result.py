@@ -61,14 +61,15 @@ class ImageRegistration(Registration):
     organs: tuple = ()
     label_names: dict = None
 
-    def write(self, folder, report=True, render=plain):
+    def write(self, folder, report=True, render=plain, console=None):
         """Write every result into folder (created if missing), all under temporary names and
-        renamed together at the end; returns the names written.  report: also report.png.
+        renamed together at the end; returns the names written.  report: also report.png;
+        console: as for Registration.write (taoreg.log).
 
         Collective: rank 0 writes; an error there is raised on every rank."""
-        return on_root(self.comm, self._write_images, folder, report, render)
+        return on_root(self.comm, self._write_images, folder, report, render, console)
 
-    def _write_images(self, folder, report, render):
+    def _write_images(self, folder, report, render, console):
         import SimpleITK as sitk
 
         from .io import write_image, write_transform
@@ -95,7 +96,7 @@ class ImageRegistration(Registration):
                 self._write_landmarks(st, landmarks)
             if report:
                 self._report_or_say_why(st.path("report.png"))
-            self.write_summary(st, render, t)
+            self.write_summary(st, render, t, console)
             written = sorted(os.listdir(st.tmp))
         return written
 

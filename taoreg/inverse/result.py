@@ -57,21 +57,22 @@ class Registration:
         """True when a diverged solve ended the optimization (the best parameters are kept)."""
         return self.summary["solver_failure"]
 
-    def write(self, folder, render=plain):
+    def write(self, folder, render=plain, console=None):
         """Write result.h5, result.xdmf (ParaView) and summary.json into folder (created if
         missing), all under temporary names and renamed together at the end; returns the
-        names written.
+        names written.  console: a callable giving the run's console so far, written as
+        taoreg.log (the command line passes it).
 
         Collective: rank 0 writes; an error there (a full disk, a folder that cannot be
         made) is raised on every rank.  render(text): how the parameter names in the stop
         reason are shown (the command line shows its option names)."""
-        return on_root(self.comm, self._write, folder, render)
+        return on_root(self.comm, self._write, folder, render, console)
 
-    def _write(self, folder, render):
+    def _write(self, folder, render, console):
         t = time.perf_counter()
         with output.Staging(folder) as st:
             self.write_into(st, render)
-            self.write_summary(st, render, t)
+            self.write_summary(st, render, t, console)
             written = sorted(os.listdir(st.tmp))
         return written
 
@@ -87,8 +88,10 @@ class Registration:
                     "history": history_arrays(self.history)},
             attrs={"objective": self.summary["objective"], "stop_reason": render(self.stop_reason)})
 
-    def write_summary(self, staging, render, started_output):
-        """summary.json, last, with the time of the output and of the whole run (rank 0)."""
+    def write_summary(self, staging, render, started_output, console=None):
+        """taoreg.log (console(), if given) and summary.json, last, with the time of the
+        output and of the whole run (rank 0)."""
+        output.write_log(staging, console)
         s = self.summary
         s["stop_reason"] = render(self.stop_reason)
         s["timing"]["output_s"] = time.perf_counter() - started_output

@@ -60,9 +60,14 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz",
                  "inverse_displacement.nii.gz", "inverse_transform.h5", "field_mask.nii.gz", "inverse_field_mask.nii.gz",
+                 "taoreg.log",
                  "warped_image.nii.gz", "landmarks.csv", "result.h5", "result.xdmf", "moving_mesh.xdmf",
                  "moving_mesh.h5", "report.png", "summary.json"):
         assert (out / name).exists(), name
+    # taoreg.log: the console of the run, up to the writing of its results
+    log = (out / "taoreg.log").read_text().splitlines()
+    said = [l for l in r.stdout.splitlines() if not l.startswith("taoreg: wrote")]
+    assert said == [l for l in log if l in said] and len(said) > 10 and any(" Phi " in l for l in log)
     # the transform file is the field: SimpleITK reads it as a transform and maps points alike
     field_tx = sitk.DisplacementFieldTransform(sitk.Cast(sitk.ReadImage(str(out / "displacement.nii.gz")),
                                                          sitk.sitkVectorFloat64))

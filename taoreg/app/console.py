@@ -1,0 +1,56 @@
+"""The console of a run, kept for taoreg.log: every line taoreg prints (progress, warnings,
+errors; stdout and stderr interleaved as printed) is also recorded in memory, on every rank
+(rank 0's is what is written).  Only Python-level writes are seen: what PETSc or CGAL print
+from C (-elast_ksp_monitor, ...) goes to the console only."""
+import contextlib
+import io
+import sys
+import threading
+
+
+class _Tee:
+    """A text stream that writes to the stream it replaces and to a shared buffer."""
+
+    def __init__(self, stream, buffer, lock):
+        self._stream, self._buffer, self._lock = stream, buffer, lock
+
+    def write(self, text):
+        with self._lock:
+            self._buffer.write(text)
+        return self._stream.write(text)
+
+    def __getattr__(self, name):  # flush, fileno, isatty, encoding, ...: the real stream's
+        return getattr(self._stream, name)
+
+
+class Recording:
+    """What was printed since recording() began: text()."""
+
+    def __init__(self):
+        self._buffer, self._lock = io.StringIO(), threading.Lock()
+
+    def text(self):
+        with self._lock:
+            return self._buffer.getvalue()
+
+
+_active = []  # the recordings under way, innermost last
+
+
+@contextlib.contextmanager
+def recording():
+    """Record sys.stdout and sys.stderr (still printed) until the block ends; yields the Recording."""
+    rec = Recording()
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = (_Tee(s, rec._buffer, rec._lock) for s in saved)
+    _active.append(rec)
+    try:
+        yield rec
+    finally:
+        _active.remove(rec)
+        sys.stdout, sys.stderr = saved
+
+
+def recorded():
+    """The text printed since the innermost recording began (None outside any)."""
+    return _active[-1].text() if _active else None
