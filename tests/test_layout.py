@@ -15,8 +15,8 @@ PREFIXES = ("-taoreg_", "-phantom_", "-compare_", "-bench_")
 def modules(names):
     for name in names:
         path = os.path.join(PACKAGE, name)
-        if os.path.isdir(path):
-            yield from sorted(os.path.join(path, f) for f in os.listdir(path) if f.endswith(".py"))
+        if os.path.isdir(path):  # and its sub-packages (imaging/landmarks/)
+            yield from sorted(os.path.join(d, f) for d, _, files in os.walk(path) for f in files if f.endswith(".py"))
         else:
             yield path
 

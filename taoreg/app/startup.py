@@ -48,7 +48,30 @@ def check_options_file(path, depth=0, seen=()):
                                seen + (os.path.abspath(path),))
 
 
+def shipped_dirs():
+    """Where the options files shipped with taoreg are: share/taoreg of the installed package
+    (setup.cfg's data_files) and the checkout the package runs from, each holding options/."""
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return [os.path.join(sys.prefix, "share", "taoreg"), here]
+
+
+def resolve_options_file(path):
+    """path itself when it exists; else, for a relative path such as options/demo.opts, the
+    file shipped with taoreg under that name (so the README's commands work from anywhere);
+    else path (check_options_file then says it does not exist)."""
+    if os.path.exists(path) or os.path.isabs(path):
+        return path
+    for folder in shipped_dirs():
+        for candidate in (os.path.join(folder, path), os.path.join(folder, "options", path)):
+            if os.path.isfile(candidate):
+                return candidate
+    return path
+
+
 def check_arguments(argv):
+    """Refuse a command line PETSc would misread; returns it with each -options_file
+    resolved (resolve_options_file)."""
+    argv = list(argv)
     if len(argv) > 1 and not argv[1].startswith("-"):
         # "taoreg run.opts": every argument is an option (PETSc's database would ignore it);
         # shown escaped (taoreg.app.options.printable would import PETSc before its start)
@@ -63,7 +86,9 @@ def check_arguments(argv):
         if a == "-options_file":
             if i + 1 >= len(argv):
                 raise StartupError("-options_file needs a file name")
+            argv[i + 1] = resolve_options_file(argv[i + 1])
             check_options_file(argv[i + 1])
+    return argv
 
 
 def version_text(program="taoreg"):
@@ -89,7 +114,7 @@ def init_petsc(argv=None, program="taoreg"):
         print(version_text(program), flush=True)
         sys.exit(0)
     try:
-        check_arguments(argv)
+        argv = check_arguments(argv)
     except StartupError as exc:
         print(f"{program}: error: {exc}", file=sys.stderr, flush=True)
         sys.exit(2)

@@ -14,6 +14,8 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage
 
+from ..errors import InputError
+
 from . import BLADDER, BONE, CENTRAL, IMAGE_LABEL, PROSTATE, RECTUM, TISSUE
 
 HU = {TISSUE: 40.0, PROSTATE: 45.0, BLADDER: 10.0, RECTUM: -120.0, BONE: 700.0, CENTRAL: 45.0}
@@ -149,4 +151,5 @@ def place_landmarks(mesh, count, rng, clearance=4.0):
                 chosen.append(q)
             if len(chosen) == count:
                 return np.array(chosen)
-    raise RuntimeError("could not place the landmarks in the prostate")
+    raise InputError(f"could not place {count} landmarks {clearance:g} mm inside the prostate and "
+                     f"{2 * clearance:g} mm apart (found {len(chosen)}): ask for fewer `landmarks` or a larger `scale`")
