@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import tempfile
+from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -222,11 +223,28 @@ def hdf5_bytes(arrays):
     return int(sum(np.asarray(a).nbytes + 4096 for a in arrays) * 1.05) + 2**16
 
 
+# What the arrays of the result files hold, with their units and directions: the attribute
+# `about` of each HDF5 dataset and an Information element of each XDMF attribute.
+ABOUT = {
+    "mesh/points": "node coordinates, mm, LPS (ITK's physical coordinates)",
+    "mesh/tetrahedra": "node indices (0-based) of each tetrahedron, positively oriented",
+    "displacement": "u(x), mm: the node x of the moving mesh goes to x + u(x) (moving -> reference)",
+    "force": "nodal force, mN (1 kPa on 1 mm^2 is 1 mN)",
+    "region": "region label of the tetrahedron (the label image's value)",
+    "E": "Young's modulus of the tetrahedron, kPa",
+}
+UNITS = "lengths mm, moduli kPa, forces mN; coordinates LPS"
+QUOTE = {'"': "&quot;"}  # escape()'s entities for an attribute value
+
+
 def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=None, groups=None,
-                 attrs=None):
+                 attrs=None, region_names=None):
     """Mesh and fields in one self-describing HDF5 file, and an XDMF file that lets ParaView
     (or meshio) open it: /mesh/{points,tetrahedra}, /point_data/NAME, /cell_data/NAME, plus
-    any `groups` {group: {name: array}} and root attributes."""
+    any `groups` {group: {name: array}} and root attributes (and `units`); each dataset
+    named in ABOUT says what it holds in its attribute `about` (the XDMF in a comment), and
+    region_names {label: name} go to cell_data/region's attribute `names` (JSON) and to the
+    XDMF as meshio's field_data."""
     import h5py
 
     point_data, cell_data = point_data or {}, cell_data or {}
@@ -242,6 +260,13 @@ def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=No
         with h5py.File(h5_path, "w") as h5:
             for name, v in datasets.items():
                 h5.create_dataset(name, data=v)
+                field = name.split("/", 1)[1] if name.startswith(("point_data/", "cell_data/")) else name
+                about = ABOUT.get(field)
+                if about:
+                    h5[name].attrs["about"] = about
+            if region_names and "cell_data/region" in h5:
+                h5["cell_data/region"].attrs["names"] = json.dumps({str(k): v for k, v in sorted(region_names.items())})
+            h5.attrs["units"] = UNITS
             for k, v in (attrs or {}).items():
                 h5.attrs[k] = v
         # read back: every dataset there, of its shape and values (h5py may swallow a write
@@ -252,7 +277,7 @@ def write_result(h5_path, xdmf_path, points, tets, point_data=None, cell_data=No
                     raise OSError(f"{name} does not read back")
     except (OSError, RuntimeError) as exc:
         raise InputError(f"cannot write {h5_path}: {str(exc).splitlines()[0] if str(exc) else 'write failed'}") from None
-    _write_xdmf(xdmf_path, os.path.basename(h5_path), len(points), len(tets), point_data, cell_data)
+    _write_xdmf(xdmf_path, os.path.basename(h5_path), len(points), len(tets), point_data, cell_data, region_names)
 
 
 def _same(a, b):
@@ -268,8 +293,22 @@ def _dataitem(h5name, path, array, n):
             f'Format="HDF">{h5name}:{path}</DataItem>')
 
 
-def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data):
+def _comment(text):
+    return text.replace("--", "- -")  # "--" may not appear in an XML comment
+
+
+def _names_information(names):
+    """The region names as meshio's field_data (name -> [label, dimension 3]), which meshio
+    reads from the Grid's Information element; VTK's reader skips it."""
+    if not names:
+        return []
+    maps = "".join(f'<map key="{escape(str(n), QUOTE)}" dim="3">{int(l)}</map>' for l, n in sorted(names.items()))
+    return [f'<Information Name="Information" Value="{len(names)}"><![CDATA[<main>{maps}</main>]]></Information>']
+
+
+def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data, region_names=None):
     lines = ['<?xml version="1.0"?>', '<Xdmf Version="3.0"><Domain><Grid Name="taoreg" GridType="Uniform">',
+             f"<!-- taoreg: {_comment(UNITS)} -->", *_names_information(region_names),
              f'<Topology TopologyType="Tetrahedron" NumberOfElements="{n_cells}">',
              _dataitem(h5name, "/mesh/tetrahedra", np.zeros((1, 4), dtype=np.int64), n_cells),
              "</Topology>", '<Geometry GeometryType="XYZ">',
@@ -279,11 +318,21 @@ def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data):
         for name, v in data.items():
             a = np.asarray(v)
             kind = "Vector" if a.ndim == 2 and a.shape[1] == 3 else "Scalar"
-            lines += [f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">',
+            # what it holds as a comment: meshio refuses any element in an Attribute but its DataItem
+            about = [f"<!-- {name}: {_comment(ABOUT[name])} -->"] if name in ABOUT else []
+            lines += [*about, f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">',
                       _dataitem(h5name, f"/{group}/{name}", a, n), "</Attribute>"]
     lines.append("</Grid></Domain></Xdmf>")
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
+
+
+def write_stl(path, vertices, triangles):
+    """A triangle surface as binary STL (meshio; into a staging folder)."""
+    import meshio
+
+    meshio.Mesh(np.asarray(vertices, dtype=np.float64), [("triangle", np.asarray(triangles))]).write(
+        path, file_format="stl", binary=True)
 
 
 LOG = "taoreg.log"

@@ -201,7 +201,7 @@ def run_mesh_registration(comm, opts):
         raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
                          collective=True)
     settings, folder, save, resume = registration_inputs(comm, opts)
-    log = progress(comm, opts)
+    log, vtu = progress(comm, opts), opts["vtu"]
     opts.check_used()
     check_output(comm, folder)
     mesh = on_root(comm, read_mesh, path, key)
@@ -210,7 +210,7 @@ def run_mesh_registration(comm, opts):
         print_notes(comm, mesh)
     res = register_mesh(mesh, reference, settings, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
-    res.write(folder, render=stop_render(opts, res), console=recorded)
+    res.write(folder, render=stop_render(opts, res), console=recorded, vtu=vtu)
     log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf and summary.json "
         f"in {time.perf_counter() - res.started:.1f} s")
     return res
@@ -225,7 +225,7 @@ def run_image_registration(comm, opts):
     meshing = opts.settings(MeshingSettings)
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
-    surfaces, report, outside = opts["reference_surfaces"], opts["report"], opts["outside_mesh"]
+    surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
     opts.check_used()
@@ -236,7 +236,8 @@ def run_image_registration(comm, opts):
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside)
     hint_after_solver_failure(log, res)
-    written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded), root=0)
+    written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
+                                   vtu=vtu), root=0)
     log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res

@@ -74,6 +74,8 @@ def taoreg_options():
           "aims at (0: improve for as long as it can, slower)", sets=(G, "exude_bound"))
     t.add(i, "report", "bool", "write report.png (slices before and after, convergence)",
           sets=(ImageRegistration.write, "report"))
+    t.add(i, "vtu", "bool", "also write result.vtu: the mesh and its fields in one VTK file",
+          sets=(ImageRegistration.write, "vtu"))
     t.add(i, "outside_mesh", "choice", "the displacement fields beyond the mesh: the nearest simulated "
           "voxel's displacement (continuous), or zero", OUTSIDE_MESH[0], OUTSIDE_MESH)
 

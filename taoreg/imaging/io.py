@@ -306,12 +306,16 @@ def verify_written(image, tmp, path):
         fsync(os.path.join(folder, name))
 
 
-def write_image(image, path, compress=True):
+def write_image(image, path, compress=True, notes=None):
     """Write an image atomically: under a temporary name in the same folder, then renamed.
 
-    Formats with separate header and data files (.mhd, .hdr, .nhdr) are written into a
-    temporary folder under their final names, then moved, the header last."""
+    notes: what the image holds (units, direction), set as its ITK_FileNotes, which NIfTI
+    files keep in their `descrip` field (80 characters).  Formats with separate header and
+    data files (.mhd, .hdr, .nhdr) are written into a temporary folder under their final
+    names, then moved, the header last."""
     ext = _image_ext(path)
+    if notes:
+        image.SetMetaData("ITK_FileNotes", notes[:80])
 
     def write(tmp):
         try:

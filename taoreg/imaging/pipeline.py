@@ -86,8 +86,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     reg = register_mesh(inputs.mesh if inputs else None, inputs.reference_surfaces if inputs else None, settings,
                         comm=comm, log=log, on_phase_end=on_phase_end, resume=resume)
     images, where = on_root(comm, resample, inputs, reg.displacement, outside_mesh) or ({}, None)
-    result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs),
-                               label_names=settings.label_names, **images)
+    result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs), **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
     summary.update(bcast_on_root(comm, image_summary, result, where, q))
@@ -187,7 +186,8 @@ def resample(inputs, U, outside):
     out = dict(field=field, field_mask=mask, inverse_field=inverse, inverse_field_mask=inverse_mask,
                warped_labels=maps.warp(ml_img, field, "nearest"),
                moving_on_reference=sitk.Resample(ml_img, rl_img, sitk.Transform(), sitk.sitkNearestNeighbor, 0),
-               moving_labels=ml_img, reference_labels=rl_img, moving_image=inputs.moving_image)
+               moving_labels=ml_img, reference_labels=rl_img, moving_image=inputs.moving_image,
+               reference_surfaces=inputs.reference_surfaces)
     where = dict(inside=inside, outside=outside)
     if inputs.moving_image is not None:
         out["warped_image"] = maps.warp(inputs.moving_image, field, "linear", default=-1000)

@@ -14,6 +14,8 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from .. import output
 from ..errors import plain
 from ..inverse.result import Registration
@@ -21,6 +23,21 @@ from ..parallel import on_root
 
 # What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
 OUTSIDE_MESH = ("extend", "identity")
+# What each image holds, in its NIfTI header's description (80 characters at most).
+NOTES = {
+    "displacement": "taoreg D(y), mm, LPS: reference point y -> moving point y + D(y)",
+    "inverse_displacement": "taoreg u(x), mm, LPS: moving point x -> reference point x + u(x)",
+    "field_mask": "taoreg: 1 where the FE simulation reaches, 0 where its field is extended",
+    "jacobian": "taoreg det(I + grad D) of displacement.nii.gz (1: volume kept, <= 0: folded)",
+    "warped_labels": "taoreg: moving labels on the reference grid (nearest), through D",
+    "warped_image": "taoreg: moving image on the reference grid (linear), through D",
+}
+
+
+def surface_stem(label, names):
+    """surface_2_prostate (surface_2 without a name; the name kept to letters, digits, - and _)."""
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in str((names or {}).get(int(label), "")))
+    return f"surface_{int(label)}" + (f"_{name}" if name else "")
 
 
 @dataclass
@@ -58,18 +75,18 @@ class ImageRegistration(Registration):
     reference_labels: object = None
     moving_image: object = None
     moving_on_reference: object = None
+    reference_surfaces: dict = None
     organs: tuple = ()
-    label_names: dict = None
 
-    def write(self, folder, report=True, render=plain, console=None):
+    def write(self, folder, report=True, render=plain, console=None, vtu=False):
         """Write every result into folder (created if missing), all under temporary names and
         renamed together at the end; returns the names written.  report: also report.png;
-        console: as for Registration.write (taoreg.log).
+        console: as for Registration.write (taoreg.log); vtu: also result.vtu.
 
         Collective: rank 0 writes; an error there is raised on every rank."""
-        return on_root(self.comm, self._write_images, folder, report, render, console)
+        return on_root(self.comm, self._write_images, folder, report, render, console, vtu)
 
-    def _write_images(self, folder, report, render, console):
+    def _write_images(self, folder, report, render, console, vtu):
         import SimpleITK as sitk
 
         from .io import write_image, write_transform
@@ -80,18 +97,23 @@ class ImageRegistration(Registration):
         mesh = self.mesh
         with output.Staging(folder) as st:
             self.write_into(st, render)
-            write_image(self.field, st.path("displacement.nii.gz"))
+            write_image(self.field, st.path("displacement.nii.gz"), notes=NOTES["displacement"])
             write_transform(self.field, st.path("transform.h5"))
-            write_image(self.field_mask, st.path("field_mask.nii.gz"))
-            write_image(self.inverse_field, st.path("inverse_displacement.nii.gz"))
+            write_image(self.field_mask, st.path("field_mask.nii.gz"), notes=NOTES["field_mask"])
+            write_image(self.inverse_field, st.path("inverse_displacement.nii.gz"),
+                        notes=NOTES["inverse_displacement"])
             write_transform(self.inverse_field, st.path("inverse_transform.h5"))
-            write_image(self.inverse_field_mask, st.path("inverse_field_mask.nii.gz"))
-            write_image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), st.path("jacobian.nii.gz"))
-            write_image(self.warped_labels, st.path("warped_labels.nii.gz"))
+            write_image(self.inverse_field_mask, st.path("inverse_field_mask.nii.gz"), notes=NOTES["field_mask"])
+            write_image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), st.path("jacobian.nii.gz"),
+                        notes=NOTES["jacobian"])
+            write_image(self.warped_labels, st.path("warped_labels.nii.gz"), notes=NOTES["warped_labels"])
             output.write_result(st.path("moving_mesh.h5"), st.path("moving_mesh.xdmf"), mesh.points, mesh.tets,
-                                cell_data={"region": mesh.regions})
+                                cell_data={"region": mesh.regions}, region_names=self.label_names)
+            self._write_surfaces(st)
+            if vtu:
+                self.write_vtu(st.path("result.vtu"))
             if self.warped_image is not None:
-                write_image(self.warped_image, st.path("warped_image.nii.gz"))
+                write_image(self.warped_image, st.path("warped_image.nii.gz"), notes=NOTES["warped_image"])
             if self.landmarks is not None:
                 self._write_landmarks(st, landmarks)
             if report:
@@ -99,6 +121,23 @@ class ImageRegistration(Registration):
             self.write_summary(st, render, t, console)
             written = sorted(os.listdir(st.tmp))
         return written
+
+    def _write_surfaces(self, st):
+        """Per organ, its surface in STL (LPS mm, which 3D Slicer assumes for STL): the moving
+        mesh's (moving), the same moved by u (registered) and the target (reference)."""
+        from ..inverse.surfaces import organ_faces
+
+        for organ in self.organs:
+            used, triangles = np.unique(organ_faces(self.mesh, organ), return_inverse=True)
+            triangles = triangles.reshape(-1, 3)
+            stages = [("moving", self.mesh.points[used], triangles),
+                      ("registered", self.mesh.points[used] + self.displacement[used], triangles)]
+            ref = (self.reference_surfaces or {}).get(organ)
+            if ref is not None:
+                stages.append(("reference", ref.vertices, ref.triangles))
+            stem = surface_stem(organ, self.label_names)
+            for stage, vertices, tris in stages:
+                output.write_stl(st.path(f"{stem}_{stage}.stl"), vertices, tris)
 
     def _write_landmarks(self, st, landmarks):
         """landmarks.csv (id, the input's columns, moved and moving points, displacement,

@@ -314,7 +314,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     return Registration(mesh=mesh, E={int(l): float(e) for l, e in zip(labels, E)},
                         estimated=tuple(int(l) for l in roles.estimate), displacement=U, forces=F,
                         E_cells=E_cells, history=opt.history, summary=summary, stop_reason=stop, comm=comm,
-                        started=started, E_sd={int(labels[r]): float(E_sd[k]) for k, r in enumerate(params.est)})
+                        started=started, E_sd={int(labels[r]): float(E_sd[k]) for k, r in enumerate(params.est)},
+                        label_names=dict(settings.label_names))
 
 
 def E_uncertainty(comm, problem, x, contour_uncertainty):

@@ -23,7 +23,8 @@ class Registration:
 
     E: {label: Young's modulus in kPa} of every region; estimated: the labels whose E was
     estimated, E_sd their standard deviations (kPa, a lower bound: see
-    inverse.register.E_uncertainty); history: one record per optimizer iteration (phase, cycle, iteration,
+    inverse.register.E_uncertainty); label_names: {label: name} (messages, reports, the
+    XDMF's region names); history: one record per optimizer iteration (phase, cycle, iteration,
     objective in mm^2, RMS surface distances, E, ...); summary: everything above that is
     not an array, with the objective, the surface distances before and after, the solver's
     counts and times (what summary.json holds); stop_reason: why the optimization stopped,
@@ -42,6 +43,7 @@ class Registration:
     comm: object = field(repr=False, default=None)
     started: float = field(repr=False, default_factory=time.perf_counter)
     E_sd: dict = None
+    label_names: dict = None
 
     @property
     def converged(self):
@@ -57,21 +59,23 @@ class Registration:
         """True when a diverged solve ended the optimization (the best parameters are kept)."""
         return self.summary["solver_failure"]
 
-    def write(self, folder, render=plain, console=None):
+    def write(self, folder, render=plain, console=None, vtu=False):
         """Write result.h5, result.xdmf (ParaView) and summary.json into folder (created if
         missing), all under temporary names and renamed together at the end; returns the
         names written.  console: a callable giving the run's console so far, written as
-        taoreg.log (the command line passes it).
+        taoreg.log (the command line passes it); vtu: also result.vtu.
 
         Collective: rank 0 writes; an error there (a full disk, a folder that cannot be
         made) is raised on every rank.  render(text): how the parameter names in the stop
         reason are shown (the command line shows its option names)."""
-        return on_root(self.comm, self._write, folder, render, console)
+        return on_root(self.comm, self._write, folder, render, console, vtu)
 
-    def _write(self, folder, render, console):
+    def _write(self, folder, render, console, vtu):
         t = time.perf_counter()
         with output.Staging(folder) as st:
             self.write_into(st, render)
+            if vtu:
+                self.write_vtu(st.path("result.vtu"))
             self.write_summary(st, render, t, console)
             written = sorted(os.listdir(st.tmp))
         return written
@@ -86,7 +90,18 @@ class Registration:
             groups={"parameters": {"labels": labels, "E": np.array([self.E[l] for l in labels]),
                                    "estimated": np.asarray(self.estimated)},
                     "history": history_arrays(self.history)},
-            attrs={"objective": self.summary["objective"], "stop_reason": render(self.stop_reason)})
+            attrs={"objective": self.summary["objective"], "stop_reason": render(self.stop_reason)},
+            region_names=self.label_names)
+
+    def write_vtu(self, path):
+        """The mesh and its fields as one VTK unstructured grid (meshio), for the tools that
+        read VTU rather than XDMF: displacement, force (point data), region, E (cell data)."""
+        import meshio
+
+        mesh = self.mesh
+        meshio.Mesh(mesh.points, [("tetra", mesh.tets)],
+                    point_data={"displacement": self.displacement, "force": self.forces},
+                    cell_data={"region": [mesh.regions], "E": [self.E_cells]}).write(path, binary=True)
 
     def write_summary(self, staging, render, started_output, console=None):
         """taoreg.log (console(), if given) and summary.json, last, with the time of the

@@ -3,9 +3,11 @@ import json
 import os
 
 import h5py
+import meshio
 import numpy as np
 import pytest
 import SimpleITK as sitk
+from scipy.spatial import cKDTree
 
 from taoreg.imaging.landmarks import read_landmarks
 from taoreg.mesh.io import read_mesh
@@ -55,15 +57,39 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     out = tmp_path / "reg"
     args = base(phantom, out) + ["-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
                                  "-taoreg_landmarks", str(phantom / "landmarks_moving.csv"),
-                                 "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "6"]
+                                 "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "6", "-taoreg_vtu"]
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-3000:]
-    for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz",
+    for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz", "result.vtu",
                  "inverse_displacement.nii.gz", "inverse_transform.h5", "field_mask.nii.gz", "inverse_field_mask.nii.gz",
                  "taoreg.log",
                  "warped_image.nii.gz", "landmarks.csv", "result.h5", "result.xdmf", "moving_mesh.xdmf",
                  "moving_mesh.h5", "report.png", "summary.json"):
         assert (out / name).exists(), name
+    # each file says what it holds: the NIfTI description, HDF5 attributes, XDMF region names
+    descrip = {n: sitk.ReadImage(str(out / n)).GetMetaData("descrip") for n in
+               ("displacement.nii.gz", "inverse_displacement.nii.gz", "jacobian.nii.gz", "field_mask.nii.gz")}
+    assert "reference point y -> moving point y + D(y)" in descrip["displacement.nii.gz"]
+    assert "moving point x -> reference point x + u(x)" in descrip["inverse_displacement.nii.gz"]
+    assert "det(I + grad D)" in descrip["jacobian.nii.gz"] and "extended" in descrip["field_mask.nii.gz"]
+    with h5py.File(out / "result.h5") as h5:
+        assert "moving -> reference" in h5["point_data/displacement"].attrs["about"]
+        assert "mm" in h5.attrs["units"] and "kPa" in h5["cell_data/E"].attrs["about"]
+        U = h5["point_data/displacement"][:]
+    xdmf = meshio.read(str(out / "result.xdmf"))
+    assert {n: int(v[0]) for n, v in xdmf.field_data.items()} == {"tissue": 1, "prostate": 2, "bladder": 3,
+                                                                  "rectum": 4, "bone": 5}
+    vtu = meshio.read(str(out / "result.vtu"))
+    assert np.array_equal(vtu.point_data["displacement"], U) and np.array_equal(vtu.points, xdmf.points)
+    # the organ surfaces: the registered one is the moving one moved by u, and lies on the reference
+    for organ, name in ((2, "prostate"), (3, "bladder"), (4, "rectum")):
+        before, after, target = (meshio.read(str(out / f"surface_{organ}_{name}_{stage}.stl"))
+                                 for stage in ("moving", "registered", "reference"))
+        dist, index = cKDTree(xdmf.points).query(before.points)  # STL is float32: the nearest node
+        assert dist.max() < 1e-4
+        np.testing.assert_allclose(after.points, before.points + U[index], atol=1e-4)  # STL is float32
+        gap = np.linalg.norm(after.points[:, None, :] - target.points[None, ::7, :], axis=2).min(axis=1)
+        assert np.median(gap) < 1.5, organ  # the reference vertices are ~1 mm apart: a sample of them
     # taoreg.log: the console of the run, up to the writing of its results
     log = (out / "taoreg.log").read_text().splitlines()
     said = [l for l in r.stdout.splitlines() if not l.startswith("taoreg: wrote")]
@@ -76,6 +102,11 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     for index in ((20, 20, 8), (30, 25, 10), (10, 35, 5)):
         y = ref_img.TransformIndexToPhysicalPoint(index)
         assert np.allclose(tx.TransformPoint(y), field_tx.TransformPoint(y), atol=1e-9)
+    # SimpleITK's Resample through the transform file gives warped_labels.nii.gz
+    moving_img = sitk.ReadImage(str(phantom / "moving_labels.nii.gz"))
+    again = sitk.Resample(moving_img, ref_img, tx, sitk.sitkNearestNeighbor, 0)
+    warped = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "warped_labels.nii.gz")))
+    assert np.mean(sitk.GetArrayFromImage(again) != warped) < 1e-3  # ties at voxel faces aside
     jac = sitk.ReadImage(str(out / "jacobian.nii.gz"))
     assert jac.GetSize() == ref_img.GetSize() and 0.2 < np.median(sitk.GetArrayViewFromImage(jac)) < 5
     s = json.loads((out / "summary.json").read_text())
