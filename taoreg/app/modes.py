@@ -225,6 +225,7 @@ def run_image_registration(comm, opts):
     meshing = opts.settings(MeshingSettings)
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
+    truth = opts["reference_landmarks"]
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
@@ -234,7 +235,8 @@ def run_image_registration(comm, opts):
     check_output(comm, folder, on_root(comm, results_size, reference, moving))
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
-                          comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside)
+                          comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,
+                          reference_landmarks=truth)
     hint_after_solver_failure(log, res)
     written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
                                    vtu=vtu), root=0)

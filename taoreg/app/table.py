@@ -58,6 +58,8 @@ def taoreg_options():
     t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
     t.add(i, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
+    t.add(i, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
+          "to measure the registration's error at them (not used by the fit)")
     t.add(i, "organs", "labels", "labels matched and estimated (with a mesh: which of the reference surfaces)",
           default_text="all labels except tissue and fixed (with a mesh: every reference surface)",
           sets=(R, "organs"))

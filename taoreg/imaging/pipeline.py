@@ -41,6 +41,7 @@ class Inputs:
     landmarks: np.ndarray
     landmark_rows: list
     landmark_format: str
+    reference_landmarks: np.ndarray
     mesh: TetMesh
     reference_surfaces: dict
     organs: list
@@ -51,7 +52,8 @@ class Inputs:
 
 def register_images(moving_labels, reference_labels, settings=None, *, meshing=None, moving_image=None,
                     landmarks=None, moving_mesh=None, reference_surfaces=None, region_key=None, comm=None,
-                    log=None, on_phase_end=None, resume=None, outside_mesh=OUTSIDE_MESH[0], **changes):
+                    log=None, on_phase_end=None, resume=None, outside_mesh=OUTSIDE_MESH[0], reference_landmarks=None,
+                    **changes):
     """Register the moving label image to the reference one (each a file name or a SimpleITK
     image, on rank 0).
 
@@ -62,7 +64,10 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     to use instead of meshing the moving labels; reference_surfaces: {label: Surface or file} to
     use instead of the surfaces of the reference labels.  log, on_phase_end, resume: as for
     register_mesh.  outside_mesh: what the displacement fields hold beyond the mesh (see
-    imaging.fields: "extend" or "identity").  Returns an ImageRegistration.
+    imaging.fields: "extend" or "identity").  reference_landmarks: the same landmarks in the
+    reference image (a file or a (k, 3) array, in the order of `landmarks`), for evaluation
+    only (the registration does not see them): their distances to the carried landmarks go
+    to landmarks.csv and the summary.  Returns an ImageRegistration.
     """
     started = time.perf_counter()
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
@@ -71,7 +76,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     inputs = on_root(comm, read_inputs, moving_labels, reference_labels, settings, meshing, moving_image,
-                     landmarks, moving_mesh, reference_surfaces, region_key)
+                     landmarks, moving_mesh, reference_surfaces, region_key, reference_landmarks)
     organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, inputs.quality, inputs.made_mesh)
                                          if comm.rank == 0 else None, root=0)
     log(f"taoreg: {'meshed the moving labels' if made else 'read the moving mesh'}: "
@@ -102,7 +107,7 @@ def split_changes(settings, meshing, changes):
 
 
 def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image, landmark_points, moving_mesh,
-                reference_surfaces, region_key):
+                reference_surfaces, region_key, reference_landmarks=None):
     """Rank 0: read and check the images, choose the organs and the tissue, make (or read)
     the mesh and the reference surfaces."""
     ml_img, ml = io.labels_input(moving_labels, "moving labels")
@@ -113,6 +118,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
     points, rows, fmt = landmarks_input(landmark_points)
+    truth = reference_landmarks_input(reference_landmarks, points)
     if moving_mesh is None:
         mesh = mesh_from_labels(ml_img, organs, tissue, meshing, extra_labels=settings.model.fixed_labels)
     elif isinstance(moving_mesh, TetMesh):
@@ -126,7 +132,7 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     missing = sorted(set(organs) - set(reference))
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
-    return Inputs(ml_img, rl_img, image, points, rows, fmt, mesh, {l: reference[l] for l in organs}, organs, tissue,
+    return Inputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, {l: reference[l] for l in organs}, organs, tissue,
                   moving_mesh is None, quality(mesh))
 
 
@@ -174,6 +180,20 @@ def landmarks_input(points):
     return p, [{} for _ in p], "csv"
 
 
+def reference_landmarks_input(truth, points):
+    """The reference landmarks, checked against the moving ones (same count); None."""
+    if truth is None:
+        return None
+    if points is None:
+        raise InputError("`reference_landmarks` needs `landmarks` (the same points in the moving image)")
+    p, _, _ = landmarks_input(truth)
+    if len(p) != len(points):
+        where = f"landmark file {truth}" if isinstance(truth, (str, bytes)) or hasattr(truth, "__fspath__") \
+            else "`reference_landmarks`"
+        raise InputError(f"{where} has {len(p)} points, but `landmarks` has {len(points)}: they pair in order")
+    return p
+
+
 def resample(inputs, U, outside):
     """Rank 0: the displacement field on the reference grid and its inverse on the moving
     grid (filled beyond the mesh as `outside` says, with the masks of the voxels the mesh
@@ -195,7 +215,8 @@ def resample(inputs, U, outside):
         out["landmarks"], where["landmarks_outside"] = maps.transport_points(inputs.landmarks, mesh.points,
                                                                              mesh.tets, U)
         out.update(landmarks_moving=inputs.landmarks, landmark_rows=inputs.landmark_rows,
-                   landmark_format=inputs.landmark_format, landmarks_inside=~where["landmarks_outside"])
+                   landmark_format=inputs.landmark_format, landmarks_inside=~where["landmarks_outside"],
+                   landmarks_reference=inputs.reference_landmarks)
     return out, where
 
 
@@ -218,7 +239,18 @@ def image_summary(result, where, mesh_quality):
                mesh_quality=mesh_quality)
     if "landmarks_outside" in where:
         out["landmarks_outside_mesh"] = int(where["landmarks_outside"].sum())
+    if result.landmarks_reference is not None:
+        out["landmark_error_mm"] = landmark_errors(result.landmarks_moving, result.landmarks, result.landmarks_reference)
     return out
+
+
+def landmark_errors(moving, moved, reference):
+    """Distances (mm) of the moving and of the carried landmarks to the reference ones:
+    mean, RMS and max before and after, and the count."""
+    before = np.linalg.norm(moving - reference, axis=1)
+    after = np.linalg.norm(moved - reference, axis=1)
+    stats = lambda d: dict(mean=float(d.mean()), rms=float(np.sqrt((d ** 2).mean())), max=float(d.max()))  # noqa: E731
+    return dict(count=len(after), before=stats(before), after=stats(after))
 
 
 def log_outcome(log, summary, names):
@@ -228,6 +260,10 @@ def log_outcome(log, summary, names):
             f"mean surface distance {m['surface_mean_mm_before']:.2f} -> {m['surface_mean_mm_after']:.2f} mm")
     log(f"taoreg: map: min det(I + grad u) {summary['map']['min_jacobian']:.3f}, "
         f"{summary['map']['inverted_elements']} inverted elements")
+    if "landmark_error_mm" in summary:
+        e = summary["landmark_error_mm"]
+        log(f"taoreg: landmark error ({e['count']} reference landmarks): mean {e['before']['mean']:.2f} -> "
+            f"{e['after']['mean']:.2f} mm, max {e['before']['max']:.2f} -> {e['after']['max']:.2f} mm")
     if summary.get("landmarks_outside_mesh"):
         log(f"taoreg: WARNING: {summary['landmarks_outside_mesh']} landmark(s) lie outside the mesh and were "
             f"not moved (landmarks.csv keeps them where they were; see summary.json landmarks_outside_mesh)")

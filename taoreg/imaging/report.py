@@ -250,8 +250,8 @@ def identifiable(E, sd):
 
 def summary_lines(reg, names):
     """The sheet's numbers as (text, colour) lines: per organ Dice and mean surface distance
-    before -> after, E ± sd of the estimated labels, the map's quality, the landmarks left
-    outside the mesh."""
+    before -> after, E ± sd of the estimated labels, the map's quality, the landmark error
+    (with reference landmarks), the landmarks left outside the mesh."""
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
 
@@ -284,6 +284,11 @@ def summary_lines(reg, names):
     count = "? inverted elements" if inverted is None else _count(inverted, "inverted element")
     lines.append((f"map: min det(I + grad u) {f(mp.get('min_jacobian'), '.3f')}, {count}",
                   "red" if inverted else "black"))
+    error = s.get("landmark_error_mm")
+    if error:
+        lines.append((f"landmark error ({error['count']}): mean {error['before']['mean']:.2f} -> "
+                      f"{error['after']['mean']:.2f} mm, max {error['before']['max']:.2f} -> "
+                      f"{error['after']['max']:.2f} mm", "black"))
     outside = s.get("landmarks_outside_mesh")
     if outside is not None:
         lines.append((f"landmarks outside the mesh: {outside}", "red" if outside else "black"))

@@ -52,7 +52,8 @@ class ImageRegistration(Registration):
     a moving image) resampled through it; landmarks: the moving landmarks carried by the FE
     map, x + u(x) ((k, 3), None without landmarks), landmarks_moving: the input points,
     landmark_rows: their other columns, landmark_format: the input file's format (see
-    imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh;
+    imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh,
+    landmarks_reference: the same points in the reference (evaluation only) or None;
     moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
     moving labels on the reference grid (the "before" of the metrics); organs: the matched
     labels; label_names: {label: name} for the report.  summary adds, per
@@ -71,6 +72,7 @@ class ImageRegistration(Registration):
     landmark_rows: list = None
     landmark_format: str = "csv"
     landmarks_inside: object = None
+    landmarks_reference: object = None
     moving_labels: object = None
     reference_labels: object = None
     moving_image: object = None
@@ -146,7 +148,8 @@ class ImageRegistration(Registration):
         rows = self.landmark_rows or [{} for _ in range(k)]
         inside = self.landmarks_inside if self.landmarks_inside is not None else [True] * k
         moving = self.landmarks_moving if self.landmarks_moving is not None else self.landmarks
-        landmarks.write_moved(st.path("landmarks.csv"), moving, self.landmarks, rows, inside)
+        landmarks.write_moved(st.path("landmarks.csv"), moving, self.landmarks, rows, inside,
+                              reference=self.landmarks_reference)
         if self.landmark_format != "csv":
             ext = landmarks.FORMATS[self.landmark_format][2]
             landmarks.write_landmarks(st.path("landmarks" + ext), self.landmarks, extra=rows)

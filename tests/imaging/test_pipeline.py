@@ -57,6 +57,7 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     out = tmp_path / "reg"
     args = base(phantom, out) + ["-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
                                  "-taoreg_landmarks", str(phantom / "landmarks_moving.csv"),
+                                 "-taoreg_reference_landmarks", str(phantom / "landmarks_reference.csv"),
                                  "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "6", "-taoreg_vtu"]
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -126,6 +127,12 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     shift = np.array([[float(r[f"d{c}"]) for c in "xyz"] for r in rows])
     assert np.array_equal(moving, start) and np.allclose(moving + shift, moved, atol=1e-9)
     assert all(r["inside_mesh"] == "1" for r in rows)
+    # the error at the reference landmarks: per landmark, and in the summary and the console
+    error = np.array([float(r["error_mm"]) for r in rows])
+    np.testing.assert_allclose(error, np.linalg.norm(moved - truth, axis=1), atol=1e-9)
+    e = s["landmark_error_mm"]
+    assert e["count"] == len(truth) and e["after"]["mean"] == pytest.approx(error.mean())
+    assert e["after"]["mean"] < e["before"]["mean"] and "taoreg: landmark error (" in r.stdout
     # the inverse field is the FE map on the moving grid: SimpleITK carries the moving points
     # as the mesh did (to its linear interpolation between voxels), and the field brings them back
     inverse = sitk.ReadTransform(str(out / "inverse_transform.h5"))
@@ -185,6 +192,10 @@ def test_label_images_one_and_two_ranks(phantom, tmp_path):
 
 def test_bad_image_inputs(phantom, tmp_path):
     b = base(phantom, tmp_path / "x")
+    (tmp_path / "two.csv").write_text("x,y,z\n0,0,0\n1,1,1\n")
+    r = run_taoreg(b + ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"),
+                        "-taoreg_reference_landmarks", str(tmp_path / "two.csv")])
+    assert r.returncode == 2 and "two.csv has 2 points, but -taoreg_landmarks has 3" in r.stderr
     r = run_taoreg(b + ["-taoreg_organs", "2,7"])
     assert r.returncode == 2 and "organ label 7 is missing" in r.stderr
     shifted = tmp_path / "far.nii.gz"
