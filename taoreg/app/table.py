@@ -4,7 +4,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 (sets=...), so these defaults are the library's.  The others are the command line's own:
 its inputs, its outputs and its console.
 """
-from ..fem.forward import PARTITIONS, ModelSettings
+from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
 from ..imaging.result import OUTSIDE_MESH, ImageRegistration
 from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings
@@ -48,6 +48,8 @@ def taoreg_options():
     t.add(p, "E0", "labelmap", "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, "
           "e.g. 10,3:30", sets=(M, "E0"))
     t.add(p, "poisson", "labelmap", "Poisson ratio per region, same syntax as -taoreg_E0", sets=(M, "poisson"))
+    t.add(p, "material", "choice", "linear elasticity, or a compressible neo-Hookean material (finite "
+          "strain; Newton by PETSc SNES, its options under -hyper_)", choices=MATERIALS, sets=(M, "material"))
     t.add(p, "fixed_labels", "labels", "regions whose nodes do not move (bone), e.g. 5,6", sets=(M, "fixed_labels"))
     t.add(p, "fix_outer_boundary", "bool", "also fix the nodes of the outer boundary of the mesh",
           sets=(M, "fix_outer_boundary"))

@@ -22,6 +22,7 @@ from .solver import DIRECT_MAX_TETS, ElasticSolver
 from .stiffness import Stiffness
 
 PARTITIONS = ("petsc", "rcb")
+MATERIALS = ("linear", "neohookean")  # the first is the default (taoreg.fem.hyperelastic)
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,8 @@ class ModelSettings:
     the nodes of the mesh's outer boundary do not move either.  partition: how nodes are
     split over ranks ("petsc": PETSc's MatPartitioning, "rcb": recursive coordinate
     bisection).  direct_max_tets: meshes up to this size are solved with a Cholesky factor
-    by default, larger ones with CG + GAMG.
+    by default, larger ones with CG + GAMG.  material: "linear" (K(E) u = F) or
+    "neohookean" (finite strain, taoreg.fem.hyperelastic).
     """
 
     E0: dict = field(default_factory=lambda: {None: 10.0})
@@ -43,12 +45,28 @@ class ModelSettings:
     fix_outer_boundary: bool = False
     partition: str = PARTITIONS[0]
     direct_max_tets: int = DIRECT_MAX_TETS
+    material: str = MATERIALS[0]
 
     def __post_init__(self):
+        if self.material not in MATERIALS:
+            raise InputError(f"`material` must be one of {', '.join(MATERIALS)} (got {self.material!r})",
+                             collective=True)
         if self.partition not in PARTITIONS:
             raise InputError(f"`partition` must be one of {', '.join(PARTITIONS)} (got {self.partition!r})",
                              collective=True)
         object.__setattr__(self, "fixed_labels", tuple(int(l) for l in self.fixed_labels))
+
+
+def make_model(comm, mesh, fixed, settings, variable_poisson=()):
+    """The forward model of settings.material (collective; mesh and fixed on rank 0)."""
+    if settings.material == "neohookean":
+        from .hyperelastic import HyperelasticModel
+
+        cls = HyperelasticModel
+    else:
+        cls = ForwardModel
+    return cls(comm, mesh, fixed, settings.poisson, settings.partition, settings.direct_max_tets,
+               variable_poisson=variable_poisson)
 
 
 class ForwardModel:
@@ -129,6 +147,19 @@ class ForwardModel:
         """K(E) u = f with the fixed dofs of f taken as zero."""
         self.zero_fixed(f)
         return self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
+
+    def refresh(self):
+        """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh)."""
+        return self.solver.refresh(self.stiffness.coefficients)
+
+    def derivative_products(self, lam, u, entries):
+        """[lam^T (dK/dtheta) u] for the material entries (r, "E") or (r, "nu"): what the
+        adjoint gradient needs, dR/dtheta of the residual R = K u - f."""
+        return self.stiffness.derivative_products(lam, u, entries)
+
+    def derivative_apply(self, entry, u, out):
+        """out = (dK/dtheta) u for one material entry."""
+        return self.stiffness.derivative_apply(entry, u, out)
 
     def solve_prescribed(self, nodes, d, f, u, prefix="prescribed_"):
         """K u = f with u = d at the dofs of `nodes` (and 0 at fixed nodes).
@@ -222,7 +253,7 @@ class Simulation:
 
 
 def simulate(mesh, forces, settings=None, *, comm=None, **changes):
-    """Solve K(E) u = F once: E from settings.E0, the supports from settings.fixed_labels and
+    """Solve K(E) u = F once (or the neo-Hookean equilibrium, settings.material): E from settings.E0, the supports from settings.fixed_labels and
     fix_outer_boundary (a model that nothing holds in place is refused).
 
     Collective.  mesh: TetMesh and forces: (n, 3) nodal forces (mN) in its node order, both
@@ -234,7 +265,7 @@ def simulate(mesh, forces, settings=None, *, comm=None, **changes):
     settings = replace(settings or ModelSettings(), **changes)
     comm = world() if comm is None else comm
     fixed = on_root(comm, boundary.fixed_nodes, mesh, settings.fixed_labels, settings.fix_outer_boundary)
-    model = ForwardModel(comm, mesh, fixed, settings.poisson, settings.partition, settings.direct_max_tets)
+    model = make_model(comm, mesh, fixed, settings)
     try:
         E = region_values(model.labels, settings.E0, "E0", 0.0)
         setup_s = time.perf_counter() - t0

@@ -86,7 +86,7 @@ class RegistrationProblem:
         if self.beta:
             # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
             self.lam.axpy(0.5 * self.beta, self.u)
-        dE = -self.forward.stiffness.derivative_products(self.lam, self.u, p.materials)
+        dE = -self.forward.derivative_products(self.lam, self.u, p.materials)
         dc = p.loads.gradient(self.lam, self.u, 0.5 * self.beta, self.alpha, p.load_values(x))
         p.gradient(g, dE, dc + p.loads.prior_gradient(p.load_values(x)))
 
@@ -110,7 +110,7 @@ class RegistrationProblem:
         start = sum(counts[:fw.comm.rank])
         dc = np.array(dc_all[start:start + counts[fw.comm.rank]])
         if self.beta:
-            dE = dE - 0.5 * self.beta * fw.stiffness.derivative_products(self.u, self.u, p.materials)
+            dE = dE - 0.5 * self.beta * fw.derivative_products(self.u, self.u, p.materials)
         rhs.set(0.0)  # the penalties' part: B^T (beta u + alpha F), as in the adjoint route with lambda = 0
         dc = dc + p.loads.gradient(rhs, self.u, self.beta, self.alpha, p.load_values(x))
         dc = dc + p.loads.prior_gradient(p.load_values(x))
@@ -121,7 +121,7 @@ class RegistrationProblem:
     def _sensitivity(self, entry, scale, rhs, out):
         """out = du/dtheta * scale = -scale K^-1 (dK/dtheta) u at the current state for the
         material entry (r, "E") or (r, "nu") (one solve; rhs: work Vec)."""
-        self.forward.stiffness.derivative_apply(entry, self.u, rhs)
+        self.forward.derivative_apply(entry, self.u, rhs)
         rhs.scale(-scale)
         out.set(0.0)  # another column's solution is no useful initial guess
         self.forward.solve(rhs, out, "sensitivity")
@@ -149,7 +149,7 @@ class RegistrationProblem:
         rhs = fw.vec()
         # one factor of this K for all the columns: with the lagged factor of an earlier E
         # each column took 5-15 CG iterations, together more than a factorization
-        fw.solver.refresh(fw.stiffness.coefficients)
+        fw.refresh()
         try:
             for k, entry in enumerate(p.materials[:n_E]):
                 self._sensitivity(entry, p.material_scale[k], rhs, J[k])

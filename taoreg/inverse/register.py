@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError, plain
 from ..fem import boundary
 from ..fem.element import deformation_jacobians
-from ..fem.forward import ForwardModel
+from ..fem.forward import make_model
 from ..labels import label_name, region_values
 from ..mesh.tetmesh import signed_volumes
 from ..parallel import bcast_on_root, on_root, print0, world
@@ -82,8 +82,9 @@ def build(comm, settings, mesh, reference_surfaces):
     prescribed = on_root(comm, lambda: closest_point_field(mesh, nodes["organ_nodes"], maps, settings.init_smoothing)
                          if need_F0 else None)
     m = settings.model
-    model = ForwardModel(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m.poisson, m.partition,
-                         m.direct_max_tets, variable_poisson=roles.poisson)
+    if m.material != "linear" and settings.energy_penalty:
+        raise InputError("`energy_penalty` needs the linear material (it is u^T K u / 2)", collective=True)
+    model = make_model(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m, variable_poisson=roles.poisson)
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     misfit = SurfaceMisfit(model.lm, organ_nodes, maps)

@@ -241,3 +241,26 @@ def test_gauss_newton_in_E_and_nu_is_JtJ_of_the_residuals(comm):
     H = s.problem.gauss_newton(x, "E")
     expected = fd_gauss_newton(comm, s, x, s.params.n_E)
     np.testing.assert_allclose(H, expected, rtol=1e-5, atol=1e-9 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("loads", ["nodal", "pressure"])
+def test_neohookean_gradient_adjoint_jacobian_and_taylor(comm, loads):
+    """Finite strain: the adjoint through the tangent at the converged state, dR/dE_r the
+    region's internal forces at unit E; against the one-solve-per-parameter route, and
+    Taylor rates of 2 (Newton solved to 1e-10)."""
+    s = tiny_setup(comm, loads=loads, force_penalty=0.3, material="neohookean")
+    assert type(s.problem.forward).__name__ == "HyperelasticModel"
+    x, dx = perturbed_point(s)
+    g_adj, g_jac = x.duplicate(), x.duplicate()
+    f1 = s.problem.objective_gradient(x, g_adj)
+    s.problem.gradient_method = "jacobian"
+    f2 = s.problem.objective_gradient(x, g_jac)
+    assert f1 == pytest.approx(f2, rel=1e-10) and f1 > 0
+    d = g_adj.copy()
+    d.axpy(-1.0, g_jac)
+    assert d.norm() < 1e-6 * g_adj.norm()
+    s.problem.gradient_method = "adjoint"
+    eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
+    assert rem[0] > 1e-10 and np.all(rates >= 1.9), rates
+    # and the state is not the linear one: the material is nonlinear at this load
+    assert s.problem.forward.newton_iterations > 2 * s.problem.forward.newton_solves

@@ -1,0 +1,319 @@
+"""Finite strain: a compressible neo-Hookean material, total Lagrangian P1 tetrahedra.
+
+    W(F) = mu/2 (tr F^T F - 3) - mu ln J + lambda/2 (ln J)^2,      J = det F,  F = I + grad u
+    P = dW/dF = mu (F - F^-T) + lambda ln J F^-T                   (first Piola-Kirchhoff)
+    A_iJkL = dP_iJ/dF_kL = mu d_ik d_JL + (mu - lambda ln J) Finv_Li Finv_Jk + lambda Finv_Ji Finv_Lk
+
+lambda and mu are the Lamé parameters of E and nu (element.lame), so that at F = I, A is
+the linear elasticity tensor and the tangent is K(E): for small displacements the model is
+the linear one.  W grows without bound as J -> 0: no load folds an element.
+
+Equilibrium with dead loads (the load model's nodal forces f, given in the moving anatomy):
+    R(u) = f_int(u) - f = 0,    f_int,a = sum_e V_e P_e G_e,a      (G: shape gradients)
+solved by PETSc SNES (Newton with a backtracking line search), the tangent dR/du assembled
+per element in parallel and solved by the elasticity solver's choices (-elast_ksp_*,
+-elast_pc_*); SNES's own options are under -hyper_ (-hyper_snes_monitor, -hyper_snes_rtol).
+A Newton solve that fails from the previous state is retried from zero in load steps.
+
+R is linear in E_r (mu and lambda are), so dR/dE_r = f_int,r(u) / E_r, the internal forces
+of region r at unit modulus: the adjoint gradient is that of the linear model with K_r u
+replaced by it and K by the tangent at the converged u (taoreg.inverse.problem).
+
+Units: mm, kPa, mN.  Collective unless said otherwise.
+"""
+import numpy as np
+from petsc4py import PETSc
+
+from ..errors import InputError, SolverError
+from . import element
+from .forward import ForwardModel
+from .solver import ElasticSolver, reason_name
+
+KERNEL_CHUNK = 2000
+NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test needs accurate states
+NEWTON_MAX_IT = 50
+LOAD_STEPS = (0.25, 0.5, 0.75, 1.0)  # when Newton fails from the previous state
+ZERO_PIVOT = 81  # PETSC_ERR_MAT_CH_ZRPVT: CHOLMOD met a tangent that is not positive definite
+
+
+def deformation_gradients(G, ue):
+    """F = I + grad u per element (n, 3, 3) from shape gradients G (n, 4, 3) and nodal u (n, 4, 3)."""
+    F = np.einsum("eai,eaj->eij", ue, G)
+    F[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    return F
+
+
+def piola(F, lam, mu):
+    """(P (n, 3, 3), J (n,), Finv (n, 3, 3)); P is NaN where J <= 0 (no such state)."""
+    J = np.linalg.det(F)
+    bad = J <= 0.0
+    Finv = np.linalg.inv(np.where(bad[:, None, None], np.eye(3), F))
+    FinvT = Finv.transpose(0, 2, 1)
+    logJ = np.log(np.where(bad, 1.0, J))
+    P = mu[:, None, None] * (F - FinvT) + (lam * logJ)[:, None, None] * FinvT
+    P[bad] = np.nan
+    return P, J, Finv
+
+
+def internal_forces(G, V, lam, mu, ue):
+    """Element internal forces (n, 4, 3): f_a,i = V P_iJ G_aJ; and J (n,)."""
+    P, J, _ = piola(deformation_gradients(G, ue), lam, mu)
+    return np.einsum("e,eij,eaj->eai", V, P, G), J
+
+
+def tangent_blocks(G, V, lam, mu, ue):
+    """The element tangents d f_int / d u as 3x3 blocks (n, 4, 4, 3, 3): [e, a, b, i, k] =
+    V G_aJ A_iJkL G_bL."""
+    F = deformation_gradients(G, ue)
+    J = np.linalg.det(F)
+    Finv = np.linalg.inv(F)
+    logJ = np.log(np.maximum(J, 1e-300))
+    # Finv^T G_a: the spatial gradients' pull-back, h[e, a, i] = Finv_Ji G_aJ
+    h = np.einsum("eji,eaj->eai", Finv, G)
+    GG = np.einsum("eaj,ebj->eab", G, G)
+    vm = (V * mu)[:, None, None, None, None]
+    c1 = (V * (mu - lam * logJ))[:, None, None, None, None]
+    vl = (V * lam)[:, None, None, None, None]
+    # mu d_ik G_a.G_b
+    K = np.zeros((len(V), 4, 4, 3, 3))
+    for i in range(3):
+        K[:, :, :, i, i] += vm[:, :, :, 0, 0] * GG
+    # (mu - lambda ln J) Finv_Li Finv_Jk G_aJ G_bL = c1 h_b,i h_a,k
+    K += c1 * h[:, None, :, :, None] * h[:, :, None, None, :]
+    # lambda Finv_Ji Finv_Lk G_aJ G_bL = lambda h_a,i h_b,k
+    K += vl * h[:, :, None, :, None] * h[:, None, :, None, :]
+    return K
+
+
+class HyperelasticModel(ForwardModel):
+    """The forward model with a neo-Hookean material: solve() of the state is Newton's
+    method on R(u) = f_int(u) - f; the adjoint and sensitivity solves use the tangent at the
+    last converged state.  K (the linear stiffness, the tangent at u = 0) stays, for the
+    linear solves of the initial guess (solve_prescribed)."""
+
+    def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=None, variable_poisson=()):
+        if variable_poisson:
+            raise InputError("estimating Poisson ratios (`estimate_poisson`) is not available with the "
+                             "neo-Hookean material", collective=True)
+        kwargs = {} if direct_max_tets is None else {"direct_max_tets": direct_max_tets}
+        super().__init__(comm, mesh, fixed, poisson, partition, **kwargs)
+        self.K.setOption(PETSc.Mat.Option.SPD, True)
+        lm = self.lm
+        self._gl = lm.l2g[lm.tets]
+        self._rid = np.searchsorted(self.labels, lm.regions)
+        self._G, self._V = element.shape_gradients(lm.coords[lm.tets])
+        self._l1, self._m1, _, _ = element.lame_per_E(self.poisson[self._rid])
+        # u at the local elements' nodes (owned and ghosts)
+        self._local = PETSc.Vec().createSeq(3 * len(lm.l2g), comm=PETSc.COMM_SELF)
+        iset = PETSc.IS().createBlock(3, lm.l2g.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
+        self._gather = PETSc.Scatter().create(self.K.createVecRight(), iset, self._local, None)
+        iset.destroy()
+        st = self.stiffness
+        n = 3 * lm.n_owned
+        T = PETSc.Mat().createAIJ(size=((n, 3 * lm.n_nodes), (n, 3 * lm.n_nodes)), bsize=3,
+                                  csr=(st.indptr, st.indices), comm=PETSc.COMM_WORLD)
+        T.setOptionsPrefix("elast_")
+        T.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        T.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.T = T
+        owned = np.flatnonzero(st.fixed_owned)
+        self._fixed_rows = (3 * (owned + lm.lo)[:, None] + np.arange(3)).ravel().astype(PETSc.IntType)
+        self._fixed_diag = 1.0  # set with E (set_moduli): the scale of K's diagonal
+        self.solver = _TangentSolver(T, lm.owned_coords, direct=self.direct)
+        self._E_el = None
+        self._f = self.vec()
+        self._tangent_state = None  # the state vector the tangent was assembled at (a copy)
+        self.state = self.vec()  # the last converged state
+        self.newton_iterations = 0
+        self.newton_solves = 0
+        self.snes = self._make_snes()
+
+    # ---------------------------------------------------------------- materials
+    def set_E(self, E):
+        return self.set_moduli(E)
+
+    def set_moduli(self, E, nu=None):
+        if nu is not None and not np.array_equal(np.asarray(nu, dtype=np.float64), self.poisson):
+            raise InputError("the neo-Hookean model keeps its Poisson ratios", collective=True)
+        changed = super().set_moduli(E, None)
+        E = np.asarray(E, dtype=np.float64)
+        self._E_el = E[self._rid]
+        d = self.K.getDiagonal()
+        self._fixed_diag = d.sum() / d.getSize()
+        d.destroy()
+        if changed:
+            self._tangent_state = None
+        return changed
+
+    def _lame(self, unit=False):
+        if unit:
+            return self._l1, self._m1
+        return self._l1 * self._E_el, self._m1 * self._E_el
+
+    # ---------------------------------------------------------------- element loops
+    def _element_u(self, u):
+        self._gather.scatter(u, self._local, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        return self._local.getArray(readonly=True).reshape(-1, 3)[self.lm.tets]
+
+    def internal_force(self, u, out, elements=None, unit=False):
+        """out = f_int(u) (with the fixed dofs zeroed); elements: a mask of the local
+        elements to sum (a region's), unit: at E = 1.  Returns min J over them (this rank)."""
+        ue = self._element_u(u)
+        lam, mu = self._lame(unit)
+        sel = np.arange(len(ue)) if elements is None else np.flatnonzero(elements)
+        out.zeroEntries()
+        jmin = np.inf
+        for s in range(0, len(sel), KERNEL_CHUNK):
+            e = sel[s:s + KERNEL_CHUNK]
+            fe, J = internal_forces(self._G[e], self._V[e], lam[e], mu[e], ue[e])
+            jmin = min(jmin, float(J.min()))
+            out.setValuesBlocked(self._gl[e].ravel().astype(PETSc.IntType), fe.ravel(), PETSc.InsertMode.ADD_VALUES)
+        out.assemblyBegin()
+        out.assemblyEnd()
+        self.zero_fixed(out)
+        return jmin
+
+    def assemble_tangent(self, u):
+        """T = d f_int / du at u, with the fixed dofs' rows and columns zeroed (diagonal kept
+        at the scale of K's)."""
+        T = self.T
+        T.zeroEntries()
+        ue = self._element_u(u)
+        lam, mu = self._lame()
+        a, b = np.repeat(np.arange(4), 4), np.tile(np.arange(4), 4)
+        for s in range(0, len(ue), KERNEL_CHUNK):
+            e = slice(s, s + KERNEL_CHUNK)
+            blocks = tangent_blocks(self._G[e], self._V[e], lam[e], mu[e], ue[e]).reshape(-1, 16, 9)
+            gl = self._gl[e]
+            rows = gl[:, a].reshape(-1, 1).astype(PETSc.IntType)
+            cols = gl[:, b].reshape(-1, 1).astype(PETSc.IntType)
+            T.setValuesBlockedRCV(rows, cols, blocks.reshape(-1, 9), PETSc.InsertMode.ADD_VALUES)
+        T.assemblyBegin()
+        T.assemblyEnd()
+        T.zeroRowsColumns(self._fixed_rows, diag=self._fixed_diag)
+        self._tangent_state = u.copy() if self._tangent_state is None else self._tangent_state
+        u.copy(self._tangent_state)
+
+    # ---------------------------------------------------------------- Newton
+    def _make_snes(self):
+        snes = PETSc.SNES().create(comm=PETSc.COMM_WORLD)
+        snes.setOptionsPrefix("hyper_")
+        snes.setType(PETSc.SNES.Type.NEWTONLS)  # its default line search is backtracking (bt)
+        r = self.vec()
+        snes.setFunction(self._residual, r)
+        snes.setJacobian(self._jacobian, self.T, self.T)
+        snes.setKSP(self.solver.ksp)
+        snes.setTolerances(rtol=NEWTON_RTOL, atol=1e-12, stol=0.0, max_it=NEWTON_MAX_IT)
+        snes.setFromOptions()
+        self._r = r
+        return snes
+
+    def _residual(self, snes, x, F):
+        jmin = self.internal_force(x, F)
+        if self.comm.allreduce(jmin) <= 0.0:
+            # a folded element has no energy: say so by a residual the line search backs off from
+            F.set(1e30)
+            return
+        F.axpy(-1.0, self._f)
+        a = F.getArray().reshape(-1, 3)
+        a[self.stiffness.fixed_owned] = self._fixed_diag * x.getArray(readonly=True).reshape(-1, 3)[
+            self.stiffness.fixed_owned]
+
+    def _jacobian(self, snes, x, J, P):
+        self.assemble_tangent(x)
+
+    def _newton(self, f, u):
+        """Newton from u (the previous state); False when it did not converge."""
+        f.copy(self._f)
+        try:
+            self.snes.solve(None, u)
+        except PETSc.Error as exc:
+            if exc.ierr != ZERO_PIVOT:
+                raise
+            # CHOLMOD refuses a tangent that is not positive definite (zero pivot, error 81):
+            # a state beyond a limit point of the dead loads; the load steps may avoid it
+            self.newton_solves += 1
+            return False
+        its = self.snes.getIterationNumber()
+        self.newton_iterations += its
+        self.newton_solves += 1
+        return self.snes.getConvergedReason() > 0
+
+    def solve(self, f, u, what="forward"):
+        """The state u of the loads f (what="forward": Newton from u's current values, then
+        from zero in load steps when that fails); otherwise (adjoint, sensitivity) a linear
+        solve with the tangent at the last state."""
+        self.zero_fixed(f)
+        if what != "forward":
+            if self._tangent_state is None:
+                self.assemble_tangent(self.state)
+            return self.solver.solve(f, u, what)
+        start = u.copy()
+        ok = self._newton(f, u)
+        if not ok:
+            u.zeroEntries()
+            g = f.copy()
+            for step in LOAD_STEPS:
+                f.copy(g)
+                g.scale(step)
+                ok = self._newton(g, u)
+                if not ok:
+                    break
+            g.destroy()
+        start.destroy()
+        if not ok:
+            reason = reason_name(PETSc.SNES.ConvergedReason, self.snes.getConvergedReason())
+            raise SolverError(f"the neo-Hookean equilibrium did not converge ({reason}, also in load steps); the "
+                              f"loads may ask for more than the material can take (check -hyper_snes_monitor)",
+                              collective=True)
+        f.copy(self._f)
+        # the tangent at the converged state, for the adjoint and sensitivity solves
+        self.assemble_tangent(u)
+        u.copy(self.state)
+        return self.snes.getIterationNumber()
+
+    def refresh(self):
+        """Before a batch of linear solves at the current state: the tangent is already its."""
+        if self._tangent_state is None:
+            self.assemble_tangent(self.state)
+
+    # ---------------------------------------------------------------- derivatives in E
+    def derivative_products(self, lam, u, entries):
+        """[lam^T dR/dE_r] for the entries (r, "E"): lam^T f_int,r(u) at unit E."""
+        out = np.empty(len(entries))
+        tmp = self.vec()
+        for k, (r, kind) in enumerate(entries):
+            if kind != "E":
+                raise InputError("the neo-Hookean model has no Poisson-ratio derivatives", collective=True)
+            self.internal_force(u, tmp, elements=self._rid == r, unit=True)
+            out[k] = lam.dot(tmp)
+        tmp.destroy()
+        return out
+
+    def derivative_apply(self, entry, u, out):
+        """out = dR/dE_r = f_int,r(u) at unit E."""
+        r, kind = entry
+        if kind != "E":
+            raise InputError("the neo-Hookean model has no Poisson-ratio derivatives", collective=True)
+        self.internal_force(u, out, elements=self._rid == r, unit=True)
+
+    def destroy(self):
+        self.snes.destroy()
+        self.T.destroy()
+        self._gather.destroy()
+        self._local.destroy()
+        super().destroy()
+
+
+class _TangentSolver(ElasticSolver):
+    """The elasticity solver on the tangent: rebuilt whenever the tangent is (it changes at
+    every Newton step), so never lagged."""
+
+    def lag(self, on, max_its=None):
+        return None
+
+    def refresh(self, coefficients):
+        return False
+
+    def solve(self, b, x, what="forward", coefficients=None):
+        return super().solve(b, x, what, coefficients=None)
