@@ -302,7 +302,14 @@ def _names_information(names):
     reads from the Grid's Information element; VTK's reader skips it."""
     if not names:
         return []
-    maps = "".join(f'<map key="{escape(str(n), QUOTE)}" dim="3">{int(l)}</map>' for l, n in sorted(names.items()))
+    keys, seen = {}, set()
+    for l, n in sorted(names.items()):
+        # XML has no control characters, and meshio keeps one label per name
+        key = "".join(c if c.isprintable() else "?" for c in str(n))
+        key = key if key not in seen else f"{key} ({int(l)})"
+        seen.add(key)
+        keys[l] = key
+    maps = "".join(f'<map key="{escape(k, QUOTE)}" dim="3">{int(l)}</map>' for l, k in keys.items())
     return [f'<Information Name="Information" Value="{len(names)}"><![CDATA[<main>{maps}</main>]]></Information>']
 
 
@@ -323,7 +330,7 @@ def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data, region_n
             lines += [*about, f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">',
                       _dataitem(h5name, f"/{group}/{name}", a, n), "</Attribute>"]
     lines.append("</Grid></Domain></Xdmf>")
-    with open(path, "w") as fh:
+    with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
 
 

@@ -19,6 +19,10 @@ class _Tee:
             self._buffer.write(text)
         return self._stream.write(text)
 
+    def writelines(self, lines):
+        for line in lines:
+            self.write(line)
+
     def __getattr__(self, name):  # flush, fileno, isatty, encoding, ...: the real stream's
         return getattr(self._stream, name)
 
@@ -42,7 +46,7 @@ def recording():
     """Record sys.stdout and sys.stderr (still printed) until the block ends; yields the Recording."""
     rec = Recording()
     saved = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = (_Tee(s, rec._buffer, rec._lock) for s in saved)
+    sys.stdout, sys.stderr = (s if s is None else _Tee(s, rec._buffer, rec._lock) for s in saved)
     _active.append(rec)
     try:
         yield rec

@@ -49,22 +49,39 @@ def check_options_file(path, depth=0, seen=()):
 
 
 def shipped_dirs():
-    """Where the options files shipped with taoreg are: share/taoreg of the installed package
-    (setup.cfg's data_files) and the checkout the package runs from, each holding options/."""
+    """Where the options files shipped with taoreg are (each holding options/): share/taoreg
+    under the data path of the installation's scheme (setup.cfg's data_files: the prefix, a
+    --user base, Debian's /usr/local), and the checkout the package runs from."""
+    import sysconfig
+
     here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    return [os.path.join(sys.prefix, "share", "taoreg"), here]
+    bases = [sys.prefix, sysconfig.get_path("data")]
+    try:
+        from importlib import metadata
+
+        bases.append(str(metadata.distribution("taoreg").locate_file("")))
+    except Exception:  # noqa: BLE001 - not installed (a checkout on the path)
+        pass
+    bases.append(os.path.join(os.path.expanduser("~"), ".local"))
+    folders = [os.path.join(b, "share", "taoreg") for b in dict.fromkeys(bases)]
+    return folders + [here]
 
 
 def resolve_options_file(path):
-    """path itself when it exists; else, for a relative path such as options/demo.opts, the
-    file shipped with taoreg under that name (so the README's commands work from anywhere);
-    else path (check_options_file then says it does not exist)."""
-    if os.path.exists(path) or os.path.isabs(path):
+    """path itself when it exists; else, for a relative name of a shipped options file
+    (options/demo.opts, demo.opts), the file shipped with taoreg, said on the console (so the
+    README's commands work from anywhere); else path (check_options_file then says it does
+    not exist)."""
+    if os.path.exists(path) or os.path.isabs(path) or not path.endswith(".opts"):
+        return path
+    name = path[len("options/"):] if path.startswith("options/") else path
+    if os.sep in name or "/" in name:
         return path
     for folder in shipped_dirs():
-        for candidate in (os.path.join(folder, path), os.path.join(folder, "options", path)):
-            if os.path.isfile(candidate):
-                return candidate
+        candidate = os.path.join(folder, "options", name)
+        if os.path.isfile(candidate):
+            print(f"taoreg: {path} is not here: using the shipped {candidate}", file=sys.stderr, flush=True)
+            return candidate
     return path
 
 

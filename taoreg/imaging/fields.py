@@ -113,8 +113,14 @@ def _extend_nearest(field, hit, spacing):
     are physical)."""
     index = ndimage.distance_transform_edt(~hit, sampling=spacing[::-1], return_distances=False,
                                            return_indices=True)
-    out = ~hit
-    field[out] = field[index[0][out], index[1][out], index[2][out]]
+    flat = field.reshape(-1, 3)
+    # a slice at a time, so that the copies are of one slice's outer voxels; the sources are
+    # inside voxels, which no step writes
+    for z in range(hit.shape[0]):
+        out = ~hit[z]
+        if out.any():
+            field[z][out] = flat[np.ravel_multi_index((index[0, z][out], index[1, z][out], index[2, z][out]),
+                                                      hit.shape)]
 
 
 INTERPOLATORS = {"linear": sitk.sitkLinear, "nearest": sitk.sitkNearestNeighbor}

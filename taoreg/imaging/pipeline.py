@@ -8,6 +8,7 @@ displacement field, the warped images, the carried landmarks and the metrics.  I
 nothing; ImageRegistration.write does.  Collective: rank 0 reads, meshes and resamples, every
 rank takes part in the registration.
 """
+import os
 import time
 from dataclasses import dataclass, fields, replace
 
@@ -70,6 +71,9 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     to landmarks.csv and the summary.  Returns an ImageRegistration.
     """
     started = time.perf_counter()
+    if outside_mesh not in OUTSIDE_MESH:
+        raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {outside_mesh!r}",
+                         collective=True)
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
     comm = world() if comm is None else comm
     log = (lambda text: print0(comm, plain(text))) if log is None else log
@@ -153,7 +157,11 @@ def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
         organs = sorted(l for l in set(mcount) | set(rcount) if l not in (0, tissue) and l not in fixed)
     else:
         organs = sorted(settings.organs)
-        tissue = given if given is not None else largest_label(mcount, exclude=set(organs) | fixed)
+        rest = {k: v for k, v in mcount.items() if k not in organs and k not in fixed}
+        tissue = given
+        if tissue is None:  # as above: label 0 only when it is the only candidate
+            tissue = largest_label({k: v for k, v in rest.items() if k != 0}) if set(rest) - {0} else \
+                (0 if 0 in rest else None)
     if not organs:
         raise InputError(f"no organ: {_name(moving_labels, 'moving')} has no label besides the tissue and the "
                          f"fixed ones")
@@ -175,7 +183,8 @@ def landmarks_input(points):
     if points is None:
         return None, None, None
     if isinstance(points, (str, bytes)) or hasattr(points, "__fspath__"):
-        return (*landmarks.read_landmarks(points), landmarks.landmark_format(points))
+        path = os.fsdecode(points)
+        return (*landmarks.read_landmarks(path), landmarks.landmark_format(path))
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return p, [{} for _ in p], "csv"
 

@@ -425,25 +425,29 @@ def _rows(reg, planes):
     return rows
 
 
-def body_window(pixels, labels):
+def body_window(pixels, labels, background=0):
     """One intensity window for slices of intensities (a list of arrays) and their labels (a
-    list of arrays alike): the percentiles of the intensities inside the body (non-zero labels),
-    so that the air around it does not widen the window, or of all of them when no label
-    reaches the slices."""
-    values = np.concatenate([p[l != 0] for p, l in zip(pixels, labels)])
+    list of arrays alike): the percentiles of the intensities inside the body (labels other
+    than `background`), so that the air around it does not widen the window, or of all of
+    them when no label reaches the slices (background None: of all of them; when the
+    tissue is label 0 nothing is background)."""
+    if background is None:
+        values = np.concatenate([p.ravel() for p in pixels])
+    else:
+        values = np.concatenate([p[l != background] for p, l in zip(pixels, labels)])
     if not np.isfinite(values).any():
         values = np.concatenate([p.ravel() for p in pixels])
     return intensity_window(values)
 
 
-def _window(rows):
+def _window(rows, tissue=None):
     """The window of both rows (the same, so that before and after compare), None without
-    intensities."""
+    intensities; label 0 is background unless it is the tissue."""
     rows = [r for r in rows if r["intensity"]]
     if not rows:
         return None
     return body_window([r["pixels"][p] for r in rows for p in r["pixels"]],
-                       [r["labels"][p] for r in rows for p in r["pixels"]])
+                       [r["labels"][p] for r in rows for p in r["pixels"]], None if tissue == 0 else 0)
 
 
 def write_qa_report(path, reg, title=""):
@@ -463,7 +467,7 @@ def write_qa_report(path, reg, title=""):
     planes = [slice_plane(grid, plane, centre) for plane in PLANES]
     reference = {sp.plane: sample(reg.reference_labels, sp, labels=True) for sp in planes}
     rows = _rows(reg, planes)
-    window = _window(rows)
+    window = _window(rows, (reg.summary or {}).get("tissue_label"))
     inverted = inverted_element_centroids(reg.mesh.points, reg.mesh.tets, reg.displacement)
 
     fig = Figure(figsize=FIGSIZE)

@@ -63,6 +63,16 @@ def test_fcsv_in_either_coordinate_system(tmp_path, system, sign):
     assert extra2 == extra
 
 
+def test_fcsv_keeps_its_own_columns_and_quoted_newlines(tmp_path):
+    (tmp_path / "a.fcsv").write_text('# CoordinateSystem = LPS\n# columns = id,x,y,z,label,note\n'
+                                     '1,1,2,3,apex,"two\nlines"\n2,4,5,6,base,plain\n')
+    p, extra = read_landmarks(str(tmp_path / "a.fcsv"))
+    assert p.tolist() == [[1, 2, 3], [4, 5, 6]] and extra[0]["note"] == "two\nlines"
+    write_landmarks(str(tmp_path / "b.fcsv"), p, extra=extra)
+    q, extra2 = read_landmarks(str(tmp_path / "b.fcsv"))
+    assert q.tolist() == p.tolist() and [e["note"] for e in extra2] == ["two\nlines", "plain"]
+
+
 def test_fcsv_of_old_slicer_without_header_lines_is_ras(tmp_path):
     (tmp_path / "old.fcsv").write_text("F-1,1,2,3,0,0,0,1,1,1,0,F-1,,\n")
     p, extra = read_landmarks(str(tmp_path / "old.fcsv"))
@@ -77,6 +87,10 @@ def test_mrk_json_round_trip_and_ras(tmp_path):
     p, extra = read_landmarks(str(tmp_path / "a.mrk.json"))
     assert p.tolist() == [[-1, -2, 3], [4, -5.5, 6]]
     assert extra[0] == {"id": "1", "label": "apex", "description": "d", "selected": True}
+    # an orientation in RAS comes to LPS as Slicer writes it: its x and y rows negated
+    doc["markups"][0]["controlPoints"][0]["orientation"] = [-1, 0, 0, 0, -1, 0, 0, 0, 1]
+    (tmp_path / "o.mrk.json").write_text(json.dumps(doc))
+    assert read_landmarks(str(tmp_path / "o.mrk.json"))[1][0]["orientation"] == [1, 0, 0, 0, 1, 0, 0, 0, 1]
     write_landmarks(str(tmp_path / "b.mrk.json"), p + 1, extra=extra)
     out = json.loads((tmp_path / "b.mrk.json").read_text())
     m = out["markups"][0]
@@ -106,7 +120,16 @@ def test_elastix_point_files(tmp_path):
     ("a.fcsv", "# columns = id,x,y\nF,1,2\n", "has no column z"),
     ("a.fcsv", "# only comments\n", "holds no point"),
     ("a.mrk.json", '{"markups": [{"controlPoints": [{"label": "F-1", "positionStatus": "missing"}]}]}',
-     "control point F-1 has no position"),
+     "control point F-1 is not placed"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": [{"label": "F-2", "position": "", "positionStatus": "undefined"}]}]}',
+     "control point F-2 is not placed .positionStatus undefined"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": [{"label": "F-3", "position": null}]}]}',
+     "F-3: position None is not three numbers"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": [{"label": "F-4", "position": "123"}]}]}',
+     "F-4: position '123' is not three numbers"),
+    ("a.mrk.json", '{"markups": ["x"]}', "markup 1 is not a markup"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": {"a": 1}}]}', "'controlPoints' is not a list"),
+    ("a.mrk.json", '{"markups": [{"controlPoints": [7]}]}', "control point 1 is not a JSON object"),
     ("a.mrk.json", "{not json", "not valid JSON"),
     ("a.mrk.json", '{"nodes": []}', "no 'markups' list"),
     ("a.xyz", "1 2 3\n", "unknown extension"),

@@ -280,5 +280,10 @@ def test_organs_and_tissue_defaults():
     m = np.array([0, 0, 0, 1])
     assert organs_and_tissue(m, m, s, "m", "r") == ([1], 0)  # a mask: 0 is the tissue
     assert organs_and_tissue(a, a, s.replace(tissue_label=0), "m", "r") == ([1, 2, 3], 0)
+    # the organs given: the same rule (0 is background beside a tissue label)
+    c = np.array([0, 0, 0, 0, 1, 1, 2])
+    assert organs_and_tissue(c, c, s, "m", "r") == ([2], 1)
+    assert organs_and_tissue(c, c, s.replace(organs=(2,)), "m", "r") == ([2], 1)
+    assert organs_and_tissue(m, m, s.replace(organs=(1,)), "m", "r") == ([1], 0)
     b = np.array([0, 0, 5, 5, 5, 5, 1])  # and bone, fixed, is no organ
     assert organs_and_tissue(b, b, s.replace(fixed_labels=(5,)), "m", "r") == ([1], 0)

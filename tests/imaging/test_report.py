@@ -226,3 +226,15 @@ def test_a_report_that_fails_costs_only_the_report(tmp_path, capsys):
     assert fake.summary["report"] == "not written: no font for this label"
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "WARNING: report.png not written (no font for this label)" in err
+
+
+def test_with_label_0_as_the_tissue_the_window_spans_it():
+    """A lung mask (1 the lung, 0 the rest, the tissue): the window is not the lung's alone."""
+    lung = np.full((50, 50), -850.0)
+    rest = np.full((50, 50), 40.0)
+    pixels = [np.concatenate([lung, rest])]
+    labels = [np.concatenate([np.ones_like(lung), np.zeros_like(rest)])]
+    lo, hi = report.body_window(pixels, labels)
+    assert hi < -800  # label 0 as background: the lung only
+    lo, hi = report.body_window(pixels, labels, background=None)
+    assert lo <= -850 and hi >= 40

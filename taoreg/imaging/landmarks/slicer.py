@@ -7,7 +7,6 @@ with the coordinate system stated.  Every column or control-point field other th
 position is kept as text (fcsv) or JSON value (mrk.json) and written back unchanged.
 """
 import csv
-import io
 import json
 import math
 import os
@@ -33,12 +32,15 @@ def _system(text, where):
 
 
 def _finite(values, where, what):
+    shown = repr(values)[:60]
+    if not isinstance(values, (list, tuple)):
+        raise InputError(f"{where}: {what} {shown} is not three numbers")
     try:
         p = [float(v) for v in values]
     except (TypeError, ValueError):
-        raise InputError(f"{where}: {what} {list(values)!r} is not three numbers") from None
+        raise InputError(f"{where}: {what} {shown} is not three numbers") from None
     if len(p) != 3 or not all(math.isfinite(v) for v in p):
-        raise InputError(f"{where}: {what} {list(values)!r} is not three finite numbers")
+        raise InputError(f"{where}: {what} {shown} is not three finite numbers")
     return p
 
 
@@ -51,8 +53,9 @@ def read_fcsv(path):
             text = fh.read()
     except UnicodeDecodeError:
         raise InputError(f"{where} is not a text .fcsv file") from None
-    columns, system, body = FCSV_COLUMNS, "RAS", []
-    for n, line in enumerate(text.splitlines(), 1):
+    columns, system = FCSV_COLUMNS, "RAS"
+    lines = text.splitlines(keepends=True)
+    for n, line in enumerate(lines, 1):
         if line.startswith("#"):
             key, _, value = line[1:].partition("=")
             key = key.strip().lower()
@@ -60,8 +63,17 @@ def read_fcsv(path):
                 system = _system(value, f"{where}, line {n}")
             elif key == "columns":
                 columns = [c.strip() for c in value.split(",")]
-        elif line.strip():
-            body.append((n, line))
+    # the rows by the csv module, over the text without its '#' lines: a quoted description
+    # may hold a newline
+    numbered = [(n, line) for n, line in enumerate(lines, 1) if not line.startswith("#")]
+    reader = csv.reader(line for _, line in numbered)
+    body = []
+    try:
+        for row in reader:
+            if row and any(f.strip() for f in row):
+                body.append((numbered[reader.line_num - 1][0], row))
+    except csv.Error as exc:
+        raise InputError(f"{where}: malformed ({exc})") from None
     missing = [c for c in "xyz" if c not in columns]
     if missing:
         raise InputError(f"{where}: its '# columns =' line has no column {', '.join(missing)}")
@@ -69,11 +81,7 @@ def read_fcsv(path):
         raise InputError(f"{where} holds no point")
     cols = [columns.index(c) for c in "xyz"]
     points, extra = [], []
-    for n, line in body:
-        try:
-            row = next(csv.reader(io.StringIO(line)))
-        except csv.Error as exc:
-            raise InputError(f"{where}, line {n}: malformed ({exc})") from None
+    for n, row in body:
         if len(row) != len(columns):
             raise InputError(f"{where}, line {n}: {len(row)} fields, but the columns are {len(columns)}")
         points.append(_finite([row[i] for i in cols], f"{where}, line {n}", "position"))
@@ -93,11 +101,12 @@ def write_fcsv(path, points, extra):
     def write(tmp):
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
             fh.write("# Markups fiducial file version = 4.11\n# CoordinateSystem = LPS\n")
-            fh.write("# columns = " + ",".join(FCSV_COLUMNS) + "\n")
+            columns = FCSV_COLUMNS + list(dict.fromkeys(c for row in extra for c in row if c not in FCSV_COLUMNS))
+            fh.write("# columns = " + ",".join(columns) + "\n")
             w = csv.writer(fh, lineterminator="\n")
             for k, (p, row) in enumerate(zip(points, extra)):
                 values = dict(zip("xyz", (repr(float(v)) for v in p)))
-                w.writerow([values[c] if c in values else row.get(c, default(k, c)) for c in FCSV_COLUMNS])
+                w.writerow([values[c] if c in values else row.get(c, default(k, c)) for c in columns])
 
     write_atomically(path, ".fcsv", write)
 
@@ -118,17 +127,36 @@ def read_mrk_json(path):
         raise InputError(f"{where}: no 'markups' list (is it a 3D Slicer markups file?)")
     points, extra = [], []
     for m, markup in enumerate(markups):
-        system = _system(markup.get("coordinateSystem", "LPS"), f"{where}, markup {m + 1}")
-        for c, cp in enumerate(markup.get("controlPoints") or []):
-            name = f"{where}, markup {m + 1}, control point {cp.get('label') or c + 1}"
-            if "position" not in cp:
-                raise InputError(f"{name} has no position (positionStatus {cp.get('positionStatus', '?')})")
+        here = f"{where}, markup {m + 1}"
+        if not isinstance(markup, dict):
+            raise InputError(f"{here} is not a markup (a JSON object)")
+        system = _system(markup.get("coordinateSystem", "LPS"), here)
+        control = markup.get("controlPoints") or []
+        if not isinstance(control, list):
+            raise InputError(f"{here}: 'controlPoints' is not a list")
+        for c, cp in enumerate(control):
+            if not isinstance(cp, dict):
+                raise InputError(f"{here}, control point {c + 1} is not a JSON object")
+            name = f"{here}, control point {cp.get('label') or c + 1}"
+            status = cp.get("positionStatus", "defined")
+            if "position" not in cp or cp["position"] == "" or status != "defined":
+                # Slicer writes unplaced points (a template's skipped ones) with position ""
+                raise InputError(f"{name} is not placed (positionStatus {status}): place or delete it in "
+                                 f"3D Slicer (landmarks pair by order)")
             p = _finite(cp["position"], name, "position")
             points.append(p if system == "LPS" else list(np.array(p) * RAS_TO_LPS))
-            extra.append({k: v for k, v in cp.items() if k != "position"})
+            row = {k: v for k, v in cp.items() if k != "position"}
+            if system == "RAS" and _is_matrix(row.get("orientation")):
+                # the orientation's columns are directions: RAS -> LPS negates the x and y rows
+                row["orientation"] = [-v if i < 6 else v for i, v in enumerate(row["orientation"])]
+            extra.append(row)
     if not points:
         raise InputError(f"{where} holds no control point")
     return np.array(points), extra
+
+
+def _is_matrix(value):
+    return isinstance(value, list) and len(value) == 9 and all(isinstance(v, (int, float)) for v in value)
 
 
 SCHEMA = ("https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/"
