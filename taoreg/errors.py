@@ -48,6 +48,12 @@ class SolverError(TaoregError):
     exit_status = 3
 
 
+class NoEquilibrium(SolverError):
+    """The nonlinear state equation found no equilibrium for these parameters (loads beyond
+    what the material carries): an optimizer's trial point to back off from, not a failure
+    of the run."""
+
+
 def everywhere(exc):
     """Mark an error as raised on every rank (collective) and return it."""
     exc.collective = True

@@ -148,6 +148,8 @@ class ForwardModel:
         self.zero_fixed(f)
         return self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
 
+    solve_linear = solve  # the linear model's state (HyperelasticModel keeps K for it)
+
     def refresh(self):
         """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh)."""
         return self.solver.refresh(self.stiffness.coefficients)

@@ -11,8 +11,9 @@ the linear one.  W grows without bound as J -> 0: no load folds an element.
 Equilibrium with dead loads (the load model's nodal forces f, given in the moving anatomy):
     R(u) = f_int(u) - f = 0,    f_int,a = sum_e V_e P_e G_e,a      (G: shape gradients)
 solved by PETSc SNES (Newton with a backtracking line search), the tangent dR/du assembled
-per element in parallel and solved by the elasticity solver's choices (-elast_ksp_*,
--elast_pc_*); SNES's own options are under -hyper_ (-hyper_snes_monitor, -hyper_snes_rtol).
+per element in parallel and solved by GMRES preconditioned by the elasticity solver's
+factor (or GAMG) of K(E), the tangent at rest (-elast_pc_*); SNES's own options are under
+-hyper_ (-hyper_snes_monitor, -hyper_snes_rtol).
 A Newton solve that fails from the previous state is retried from zero in load steps.
 
 R is linear in E_r (mu and lambda are), so dR/dE_r = f_int,r(u) / E_r, the internal forces
@@ -22,32 +23,54 @@ replaced by it and K by the tangent at the converged u (taoreg.inverse.problem).
 Units: mm, kPa, mN.  Collective unless said otherwise.
 """
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
-from ..errors import InputError, SolverError
+from ..errors import InputError, NoEquilibrium
 from . import element
 from .forward import ForwardModel
 from .solver import ElasticSolver, reason_name
 
 KERNEL_CHUNK = 2000
 NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test needs accurate states
-NEWTON_MAX_IT = 50
+NEWTON_MAX_IT = 25
 LOAD_STEPS = (0.25, 0.5, 0.75, 1.0)  # when Newton fails from the previous state
-ZERO_PIVOT = 81  # PETSC_ERR_MAT_CH_ZRPVT: CHOLMOD met a tangent that is not positive definite
+TANGENT_MAX_IT = 300
+KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
 
 
 def deformation_gradients(G, ue):
     """F = I + grad u per element (n, 3, 3) from shape gradients G (n, 4, 3) and nodal u (n, 4, 3)."""
-    F = np.einsum("eai,eaj->eij", ue, G)
+    F = np.matmul(ue.transpose(0, 2, 1), G)  # F_ij = sum_a u_a,i G_a,j (matmul: einsum is slow here)
     F[:, [0, 1, 2], [0, 1, 2]] += 1.0
     return F
 
 
+def det_inv(F):
+    """(det F (n,), F^-1 (n, 3, 3)) of 3x3 matrices by cofactors (numpy's batched inv is
+    several times slower on small matrices); the inverse is NaN where det F = 0."""
+    a = F
+    c = np.empty_like(F)
+    c[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
+    c[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
+    c[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
+    c[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
+    c[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
+    c[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
+    c[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
+    c[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
+    c[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+    det = a[:, 0, 0] * c[:, 0, 0] + a[:, 0, 1] * c[:, 1, 0] + a[:, 0, 2] * c[:, 2, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c /= det[:, None, None]
+    return det, c
+
+
 def piola(F, lam, mu):
     """(P (n, 3, 3), J (n,), Finv (n, 3, 3)); P is NaN where J <= 0 (no such state)."""
-    J = np.linalg.det(F)
+    J, Finv = det_inv(F)
     bad = J <= 0.0
-    Finv = np.linalg.inv(np.where(bad[:, None, None], np.eye(3), F))
+    Finv[bad] = np.eye(3)
     FinvT = Finv.transpose(0, 2, 1)
     logJ = np.log(np.where(bad, 1.0, J))
     P = mu[:, None, None] * (F - FinvT) + (lam * logJ)[:, None, None] * FinvT
@@ -58,19 +81,17 @@ def piola(F, lam, mu):
 def internal_forces(G, V, lam, mu, ue):
     """Element internal forces (n, 4, 3): f_a,i = V P_iJ G_aJ; and J (n,)."""
     P, J, _ = piola(deformation_gradients(G, ue), lam, mu)
-    return np.einsum("e,eij,eaj->eai", V, P, G), J
+    return V[:, None, None] * np.matmul(G, P.transpose(0, 2, 1)), J
 
 
 def tangent_blocks(G, V, lam, mu, ue):
     """The element tangents d f_int / d u as 3x3 blocks (n, 4, 4, 3, 3): [e, a, b, i, k] =
     V G_aJ A_iJkL G_bL."""
-    F = deformation_gradients(G, ue)
-    J = np.linalg.det(F)
-    Finv = np.linalg.inv(F)
+    J, Finv = det_inv(deformation_gradients(G, ue))
     logJ = np.log(np.maximum(J, 1e-300))
     # Finv^T G_a: the spatial gradients' pull-back, h[e, a, i] = Finv_Ji G_aJ
-    h = np.einsum("eji,eaj->eai", Finv, G)
-    GG = np.einsum("eaj,ebj->eab", G, G)
+    h = np.matmul(G, Finv)
+    GG = np.matmul(G, G.transpose(0, 2, 1))
     vm = (V * mu)[:, None, None, None, None]
     c1 = (V * (mu - lam * logJ))[:, None, None, None, None]
     vl = (V * lam)[:, None, None, None, None]
@@ -119,7 +140,12 @@ class HyperelasticModel(ForwardModel):
         owned = np.flatnonzero(st.fixed_owned)
         self._fixed_rows = (3 * (owned + lm.lo)[:, None] + np.arange(3)).ravel().astype(PETSc.IntType)
         self._fixed_diag = 1.0  # set with E (set_moduli): the scale of K's diagonal
-        self.solver = _TangentSolver(T, lm.owned_coords, direct=self.direct)
+        self.linear_solver = self.solver  # on K: solve_linear
+        # the preconditioner's matrix: the tangent at the last converged state (K at first),
+        # factored once per state; the next state's Newton steps are near it
+        self.P = self.K.duplicate(copy=True)
+        self.P.setOption(PETSc.Mat.Option.SPD, False)
+        self.solver = _TangentSolver(T, self.P, lm.owned_coords, direct=self.direct)
         self._E_el = None
         self._f = self.vec()
         self._tangent_state = None  # the state vector the tangent was assembled at (a copy)
@@ -135,7 +161,10 @@ class HyperelasticModel(ForwardModel):
     def set_moduli(self, E, nu=None):
         if nu is not None and not np.array_equal(np.asarray(nu, dtype=np.float64), self.poisson):
             raise InputError("the neo-Hookean model keeps its Poisson ratios", collective=True)
+        first = self._E_el is None
         changed = super().set_moduli(E, None)
+        if first:  # no converged state yet: precondition with K(E), the tangent at rest
+            self._precondition_with(self.K)
         E = np.asarray(E, dtype=np.float64)
         self._E_el = E[self._rid]
         d = self.K.getDiagonal()
@@ -201,12 +230,35 @@ class HyperelasticModel(ForwardModel):
         snes.setType(PETSc.SNES.Type.NEWTONLS)  # its default line search is backtracking (bt)
         r = self.vec()
         snes.setFunction(self._residual, r)
-        snes.setJacobian(self._jacobian, self.T, self.T)
+        snes.setJacobian(self._jacobian, self.T, self.P)
         snes.setKSP(self.solver.ksp)
         snes.setTolerances(rtol=NEWTON_RTOL, atol=1e-12, stol=0.0, max_it=NEWTON_MAX_IT)
+        snes.setLineSearchPreCheck(self._keep_elements)
         snes.setFromOptions()
+        self.solver.krylov()  # SNES's set-up read -elast_ksp_type again
         self._r = r
         return snes
+
+    def _keep_elements(self, x, y):
+        """The line search's pre-check: shorten the Newton step (the trial is x - y) until
+        no element loses more than KEEP_J of its volume ratio J in it, so that the line
+        search starts from a state that exists (a folded element has no energy) and takes
+        the full step near equilibrium.  Returns whether y changed."""
+        ux = self._element_u(x).copy()
+        uy = self._element_u(y).copy()
+        G = self._G
+        J0 = det_inv(deformation_gradients(G, ux))[0]
+        scale = 1.0
+        for _ in range(30):
+            J1 = det_inv(deformation_gradients(G, ux - scale * uy))[0]
+            ok = self.comm.allreduce(bool(np.all(J1 >= KEEP_J * J0)), op=MPI.LAND)
+            if ok:
+                break
+            scale *= 0.5
+        if scale < 1.0:
+            y.scale(scale)
+            return True
+        return False
 
     def _residual(self, snes, x, F):
         jmin = self.internal_force(x, F)
@@ -222,18 +274,17 @@ class HyperelasticModel(ForwardModel):
     def _jacobian(self, snes, x, J, P):
         self.assemble_tangent(x)
 
+    def _precondition_with(self, M):
+        """The preconditioner's matrix := M (the tangent, or K); rebuilt at the next solve."""
+        M.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+
     def _newton(self, f, u):
         """Newton from u (the previous state); False when it did not converge."""
         f.copy(self._f)
-        try:
-            self.snes.solve(None, u)
-        except PETSc.Error as exc:
-            if exc.ierr != ZERO_PIVOT:
-                raise
-            # CHOLMOD refuses a tangent that is not positive definite (zero pivot, error 81):
-            # a state beyond a limit point of the dead loads; the load steps may avoid it
-            self.newton_solves += 1
-            return False
+        # converged at |R| <= NEWTON_RTOL |f|, also from a start close to the answer, whose
+        # own residual is no scale (rtol alone would ask for round-off)
+        self.snes.setTolerances(rtol=NEWTON_RTOL, atol=NEWTON_RTOL * max(f.norm(), 1e-300))
+        self.snes.solve(None, u)
         its = self.snes.getIterationNumber()
         self.newton_iterations += its
         self.newton_solves += 1
@@ -248,6 +299,8 @@ class HyperelasticModel(ForwardModel):
             if self._tangent_state is None:
                 self.assemble_tangent(self.state)
             return self.solver.solve(f, u, what)
+        # from the last converged state (u may hold another: the linear state of the initial guess)
+        self.state.copy(u)
         start = u.copy()
         ok = self._newton(f, u)
         if not ok:
@@ -263,14 +316,21 @@ class HyperelasticModel(ForwardModel):
         start.destroy()
         if not ok:
             reason = reason_name(PETSc.SNES.ConvergedReason, self.snes.getConvergedReason())
-            raise SolverError(f"the neo-Hookean equilibrium did not converge ({reason}, also in load steps); the "
+            raise NoEquilibrium(f"the neo-Hookean equilibrium did not converge ({reason}, also in load steps); the "
                               f"loads may ask for more than the material can take (check -hyper_snes_monitor)",
                               collective=True)
         f.copy(self._f)
-        # the tangent at the converged state, for the adjoint and sensitivity solves
+        # the tangent at the converged state, for the adjoint and sensitivity solves (its
+        # factor makes them exact) and as the next Newton solve's preconditioner
         self.assemble_tangent(u)
+        self._precondition_with(self.T)
         u.copy(self.state)
         return self.snes.getIterationNumber()
+
+    def solve_linear(self, f, u, what="linear"):
+        """K(E) u = f: the linear model's state (the tangent at rest)."""
+        self.zero_fixed(f)
+        return self.linear_solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
 
     def refresh(self):
         """Before a batch of linear solves at the current state: the tangent is already its."""
@@ -300,14 +360,39 @@ class HyperelasticModel(ForwardModel):
     def destroy(self):
         self.snes.destroy()
         self.T.destroy()
+        self.P.destroy()
+        self.linear_solver.destroy()
         self._gather.destroy()
         self._local.destroy()
         super().destroy()
 
 
 class _TangentSolver(ElasticSolver):
-    """The elasticity solver on the tangent: rebuilt whenever the tangent is (it changes at
-    every Newton step), so never lagged."""
+    """The solver of the tangent T: GMRES on T preconditioned by a factorization (or GAMG)
+    of P, the tangent at the last converged state (K(E) at first).  A Newton step costs an
+    assembly and a few Krylov iterations, not a factorization; the adjoint and sensitivity
+    solves at the converged state, one factorization and an iteration each.  The factor is
+    MUMPS's LDL^T, and GMRES (right-preconditioned: the residual is T's), as the tangent
+    need not be positive definite (dead loads past a limit point)."""
+
+    def __init__(self, T, K, owned_coords, prefix="elast_", direct=False):
+        super().__init__(K, owned_coords, prefix, direct, indefinite=True)
+        self.ksp.setOperators(T, K)
+        self.krylov()
+
+    def krylov(self):
+        """GMRES on T whatever -elast_ksp_type says (again after any setFromOptions: a
+        factor of P alone is no solve of T)."""
+        ksp = self.ksp
+        if ksp.getType() in (PETSc.KSP.Type.PREONLY, PETSc.KSP.Type.CG):
+            ksp.setType(PETSc.KSP.Type.GMRES)  # T is not K: a factor of K alone is no solve of T
+            ksp.setGMRESRestart(100)
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        # with the factor of a nearby tangent GMRES needs tens of iterations; hundreds mean a
+        # state far from the last one, better met by Newton's own step control than by more
+        ksp.setTolerances(max_it=TANGENT_MAX_IT)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setInitialGuessNonzero(False)
 
     def lag(self, on, max_its=None):
         return None

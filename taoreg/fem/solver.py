@@ -41,9 +41,10 @@ class ElasticSolver:
     """One PETSc KSP on K, for the forward, adjoint and sensitivity solves, with the rule
     that decides when its factorization or preconditioner is rebuilt (see lag)."""
 
-    def __init__(self, K, owned_coords, prefix="elast_", direct=False, warm_start=True):
+    def __init__(self, K, owned_coords, prefix="elast_", direct=False, warm_start=True, indefinite=False):
         """K: the assembled matrix; owned_coords: (n_owned, 3) coordinates of this rank's nodes;
-        direct: default to a Cholesky factorization rather than CG + GAMG; warm_start: an
+        direct: default to a Cholesky factorization rather than CG + GAMG (indefinite: K
+        may be symmetric indefinite, so MUMPS's LDL^T also in serial); warm_start: an
         iterative solve starts from the solution vector's current values (the previous
         solution, in a registration), not from zero."""
         self.prefix = prefix
@@ -62,7 +63,7 @@ class ElasticSolver:
             pc = ksp.getPC()
             pc.setType(PETSc.PC.Type.CHOLESKY)
             serial = K.getComm().getSize() == 1
-            pc.setFactorSolverType("cholmod" if serial and PETSc.Sys.hasExternalPackage("suitesparse")
+            pc.setFactorSolverType("cholmod" if serial and not indefinite and PETSc.Sys.hasExternalPackage("suitesparse")
                                    else "mumps")
         else:
             ksp.setType(PETSc.KSP.Type.CG)

@@ -72,9 +72,11 @@ def best_scale(problem, x, scales=SCALES):
     """Scale the load entries of x (in place) by the a in `scales` of least Phi(a x_loads),
     E at x's, and return a (collective: one forward solve, then misfit evaluations only).
 
-    Exact for every load model: the state is linear in the loads and the penalties are
-    quadratic in them (RegistrationProblem's header)."""
-    problem.objective(x)
+    Exact for every load model of the linear material: the state is linear in the loads and
+    the penalties are quadratic in them (RegistrationProblem's header).  For the neo-Hookean
+    material it is the choice of its linearization at rest (the state of K(E) u = F): the
+    unscaled loads may be more than the material can carry, the scaled ones a start."""
+    problem.linear_state(x)
     u = problem.u.copy()
     penalty = problem._penalty(x)
     au = u.duplicate()

@@ -15,6 +15,8 @@ The seed's route (Eqs. 7-8), one solve per parameter, is kept for checking and b
 """
 import numpy as np
 
+from ..errors import NoEquilibrium
+
 # How the gradient is computed: one adjoint solve, or one solve per parameter (the seed's).
 GRADIENTS = ("adjoint", "jacobian")
 
@@ -51,6 +53,14 @@ class RegistrationProblem:
         self.forward_solves += 1
         return E
 
+    def linear_state(self, x):
+        """self.u := the state of the linear model at x, K(E) u = F (for the linear material
+        the state itself; one solve)."""
+        self.forward.set_moduli(self.params.E(x), self.params.nu(x))
+        self.params.force_vector(x, self.f)
+        self.forward.solve_linear(self.f, self.u)
+        self.forward_solves += 1
+
     def _penalty(self, x):
         """The force and energy penalties at x (after the forward solve)."""
         out = self.params.loads.prior(self.params.load_values(x))
@@ -61,16 +71,25 @@ class RegistrationProblem:
         return out
 
     def objective(self, x):
-        """Phi(x): one forward solve."""
-        E = self._solve_state(x)
+        """Phi(x): one forward solve (+inf where the loads have no equilibrium: NoEquilibrium)."""
+        try:
+            E = self._solve_state(x)
+        except NoEquilibrium:
+            return self._no_equilibrium(x)
         phi = self.misfit(self.u) + self._penalty(x)
         self._remember(x, phi, E)
         return phi
 
     def objective_gradient(self, x, g):
         """Phi(x), and dPhi/dx written into g: one forward and one adjoint solve (adjoint route),
-        or one solve per parameter (jacobian route, gradient="jacobian")."""
-        E = self._solve_state(x)
+        or one solve per parameter (jacobian route, gradient="jacobian").  Where the loads
+        have no equilibrium (NoEquilibrium, a finite-strain model), Phi = +inf and g = 0: the
+        optimizer's line search backs off from such a trial point."""
+        try:
+            E = self._solve_state(x)
+        except NoEquilibrium:
+            g.set(0.0)
+            return self._no_equilibrium(x)
         phi = self.misfit(self.u, grad=self.dphi) + self._penalty(x)
         if self.gradient_method == "jacobian":
             self._gradient_jacobian(x, g)
@@ -173,6 +192,12 @@ class RegistrationProblem:
             for v in J + [rhs]:
                 v.destroy()
         return H if patch_mm is None else (H, S)
+
+    def _no_equilibrium(self, x):
+        """The state is left at the last equilibrium (the model's); this point is not remembered."""
+        self.forward.state.copy(self.u)
+        self.last = None
+        return float("inf")
 
     def _remember(self, x, phi, E):
         self.last = (x.copy(), phi, self.misfit.last.copy(), E.copy())

@@ -263,4 +263,8 @@ def test_neohookean_gradient_adjoint_jacobian_and_taylor(comm, loads):
     eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
     assert rem[0] > 1e-10 and np.all(rates >= 1.9), rates
     # and the state is not the linear one: the material is nonlinear at this load
-    assert s.problem.forward.newton_iterations > 2 * s.problem.forward.newton_solves
+    s.problem.objective(x)
+    u = s.problem.u.copy()
+    s.problem.linear_state(x)
+    u.axpy(-1.0, s.problem.u)
+    assert u.norm() > 1e-3 * s.problem.u.norm()
