@@ -36,6 +36,7 @@ NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test need
 NEWTON_MAX_IT = 25
 LOAD_STEPS = (0.25, 0.5, 0.75, 1.0)  # when Newton fails from the previous state
 TANGENT_MAX_IT = 300
+REFACTOR_ITS = 20  # GMRES iterations of a Newton step past which P is refactored at the iterate
 KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
 
 
@@ -273,6 +274,10 @@ class HyperelasticModel(ForwardModel):
 
     def _jacobian(self, snes, x, J, P):
         self.assemble_tangent(x)
+        if self.solver.ksp.getIterationNumber() > REFACTOR_ITS:
+            # the last step's GMRES needed many iterations: this iterate is far from the
+            # state P was factored at, and one factorization costs a few tens of them
+            self._precondition_with(self.T)
 
     def _precondition_with(self, M):
         """The preconditioner's matrix := M (the tangent, or K); rebuilt at the next solve."""
