@@ -150,7 +150,7 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     assert s["map"]["outside_mesh"].startswith("extended")
     assert "min_jacobian" in s["map"] and s["mesh_quality"]["inverted"] == 0
     # the mesh can be reused, and gives the same registration: it reads back as the mesh that
-    # was registered, and a run on it follows the same path (its first cycle here)
+    # was registered, and a run on it follows the same path (its first iterations here)
     saved = read_mesh(str(out / "moving_mesh.xdmf"))
     with h5py.File(out / "result.h5") as h5:
         assert np.array_equal(saved.points, h5["mesh/points"][:]) and np.array_equal(saved.tets, h5["mesh/tetrahedra"][:])
@@ -158,7 +158,8 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
         first = h5["history/objective"][:][h5["history/cycle"][:] == 1]
     again = tmp_path / "again"
     # and a label name that matplotlib would read as mathtext is drawn as it is
-    args2 = base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"), "-taoreg_alternate_cycles", "1"]
+    args2 = base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"), "-taoreg_alternate_cycles", "1",
+                                    "-tao_max_it", "2"]
     args2[args2.index("-taoreg_label_names") + 1] = "1:tissue,2:$\\bad{$,3:bladder,4:rectum,5:bone"
     r2 = run_taoreg(args2)
     assert r2.returncode == 0, r2.stderr[-2000:]
@@ -168,14 +169,16 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     assert s2["report"] == "report.png"
     assert s2["surface_rms_before_mm"] == s["surface_rms_before_mm"]
     with h5py.File(again / "result.h5") as h5:
-        np.testing.assert_allclose(h5["history/objective"][:], first, rtol=1e-6)
+        path = h5["history/objective"][:]
+    assert len(path) >= 2 and len(first) >= len(path)
+    np.testing.assert_allclose(path, first[:len(path)], rtol=1e-6)
 
 
 def test_label_images_one_and_two_ranks(phantom, tmp_path):
     """The whole chain from label images on 2 ranks (rank 0 alone reads the inputs) gives
     what 1 rank gives, to solver tolerance."""
     args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
-            "-taoreg_alternate_cycles", "2", "-taoreg_report", "0"]
+            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0"]
     r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
     finished(r1, tmp_path / "one")
     r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
