@@ -58,7 +58,7 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     args = base(phantom, out) + ["-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
                                  "-taoreg_landmarks", str(phantom / "landmarks_moving.csv"),
                                  "-taoreg_reference_landmarks", str(phantom / "landmarks_reference.csv"),
-                                 "-taoreg_mesh_size", "3", "-taoreg_alternate_cycles", "3", "-taoreg_vtu"]
+                                 "-taoreg_mesh_size", "3.5", "-taoreg_alternate_cycles", "3", "-taoreg_vtu"]
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("displacement.nii.gz", "transform.h5", "jacobian.nii.gz", "warped_labels.nii.gz", "result.vtu",
