@@ -70,9 +70,14 @@ def strain(G, ue):
     return 0.5 * (grad + grad.transpose(0, 2, 1))
 
 
+def deformation_gradients(G, ue):
+    """F = I + grad u per element (n, 3, 3) from shape gradients G (n, 4, 3) and nodal u (n, 4, 3)."""
+    F = np.matmul(ue.transpose(0, 2, 1), G)  # F_ij = sum_a u_a,i G_a,j (matmul: einsum is slow here)
+    F[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    return F
+
+
 def deformation_jacobians(points, tets, U):
     """det(I + grad u) of each tetrahedron under the P1 map x -> x + u(x); <= 0 where it inverts."""
     G, _ = shape_gradients(points[tets])
-    grad = np.einsum("eai,eaj->eij", U[tets], G)
-    grad[:, [0, 1, 2], [0, 1, 2]] += 1.0
-    return np.linalg.det(grad)
+    return np.linalg.det(deformation_gradients(G, U[tets]))

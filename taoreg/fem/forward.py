@@ -102,7 +102,7 @@ class ForwardModel:
 
     def set_E(self, E):
         """E: one Young's modulus (kPa) per label in self.labels."""
-        return self.stiffness.set_E(E)
+        return self.set_moduli(E)
 
     def set_moduli(self, E, nu=None):
         """E (kPa) and nu (None: unchanged), one entry per label in self.labels."""

@@ -28,6 +28,7 @@ from petsc4py import PETSc
 
 from ..errors import InputError, NoEquilibrium
 from . import element
+from .element import deformation_gradients
 from .forward import ForwardModel
 from .solver import ElasticSolver, reason_name
 
@@ -38,13 +39,6 @@ LOAD_STEPS = (0.25, 0.5, 0.75, 1.0)  # when Newton fails from the previous state
 TANGENT_MAX_IT = 300
 REFACTOR_ITS = 20  # GMRES iterations of a Newton step past which P is refactored at the iterate
 KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
-
-
-def deformation_gradients(G, ue):
-    """F = I + grad u per element (n, 3, 3) from shape gradients G (n, 4, 3) and nodal u (n, 4, 3)."""
-    F = np.matmul(ue.transpose(0, 2, 1), G)  # F_ij = sum_a u_a,i G_a,j (matmul: einsum is slow here)
-    F[:, [0, 1, 2], [0, 1, 2]] += 1.0
-    return F
 
 
 def det_inv(F):
@@ -119,7 +113,6 @@ class HyperelasticModel(ForwardModel):
                              "neo-Hookean material", collective=True)
         kwargs = {} if direct_max_tets is None else {"direct_max_tets": direct_max_tets}
         super().__init__(comm, mesh, fixed, poisson, partition, **kwargs)
-        self.K.setOption(PETSc.Mat.Option.SPD, True)
         lm = self.lm
         self._gl = lm.l2g[lm.tets]
         self._rid = np.searchsorted(self.labels, lm.regions)
@@ -149,16 +142,13 @@ class HyperelasticModel(ForwardModel):
         self.solver = _TangentSolver(T, self.P, lm.owned_coords, direct=self.direct)
         self._E_el = None
         self._f = self.vec()
-        self._tangent_state = None  # the state vector the tangent was assembled at (a copy)
+        self._tangent_current = False  # T is the tangent at self.state for the current E
         self.state = self.vec()  # the last converged state
         self.newton_iterations = 0
         self.newton_solves = 0
         self.snes = self._make_snes()
 
     # ---------------------------------------------------------------- materials
-    def set_E(self, E):
-        return self.set_moduli(E)
-
     def set_moduli(self, E, nu=None):
         if nu is not None and not np.array_equal(np.asarray(nu, dtype=np.float64), self.poisson):
             raise InputError("the neo-Hookean model keeps its Poisson ratios", collective=True)
@@ -172,7 +162,7 @@ class HyperelasticModel(ForwardModel):
         self._fixed_diag = d.sum() / d.getSize()
         d.destroy()
         if changed:
-            self._tangent_state = None
+            self._tangent_current = False
         return changed
 
     def _lame(self, unit=False):
@@ -221,8 +211,7 @@ class HyperelasticModel(ForwardModel):
         T.assemblyBegin()
         T.assemblyEnd()
         T.zeroRowsColumns(self._fixed_rows, diag=self._fixed_diag)
-        self._tangent_state = u.copy() if self._tangent_state is None else self._tangent_state
-        u.copy(self._tangent_state)
+        self._tangent_current = True
 
     # ---------------------------------------------------------------- Newton
     def _make_snes(self):
@@ -301,12 +290,10 @@ class HyperelasticModel(ForwardModel):
         solve with the tangent at the last state."""
         self.zero_fixed(f)
         if what != "forward":
-            if self._tangent_state is None:
-                self.assemble_tangent(self.state)
+            self.refresh()
             return self.solver.solve(f, u, what)
         # from the last converged state (u may hold another: the linear state of the initial guess)
         self.state.copy(u)
-        start = u.copy()
         ok = self._newton(f, u)
         if not ok:
             u.zeroEntries()
@@ -318,7 +305,6 @@ class HyperelasticModel(ForwardModel):
                 if not ok:
                     break
             g.destroy()
-        start.destroy()
         if not ok:
             reason = reason_name(PETSc.SNES.ConvergedReason, self.snes.getConvergedReason())
             raise NoEquilibrium(f"the neo-Hookean equilibrium did not converge ({reason}, also in load steps); the "
@@ -339,7 +325,7 @@ class HyperelasticModel(ForwardModel):
 
     def refresh(self):
         """Before a batch of linear solves at the current state: the tangent is already its."""
-        if self._tangent_state is None:
+        if not self._tangent_current:
             self.assemble_tangent(self.state)
 
     # ---------------------------------------------------------------- derivatives in E
@@ -400,10 +386,4 @@ class _TangentSolver(ElasticSolver):
         ksp.setInitialGuessNonzero(False)
 
     def lag(self, on, max_its=None):
-        return None
-
-    def refresh(self, coefficients):
-        return False
-
-    def solve(self, b, x, what="forward", coefficients=None):
-        return super().solve(b, x, what, coefficients=None)
+        return None  # the optimizer's lagging is for K's factor; this one follows the states

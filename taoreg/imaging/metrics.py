@@ -98,6 +98,17 @@ def landmark_errors(field, reference_points, moving_points):
 
 # --- dense fields -------------------------------------------------------------------------
 
+def point_error_summary(moving, moved, reference):
+    """Distances (mm) of the moving and of the carried points to the reference ones (the
+    same landmarks, in order): the count, and the mean, RMS and max before and after."""
+    def stats(d):
+        return dict(mean=float(d.mean()), rms=float(np.sqrt((d ** 2).mean())), max=float(d.max()))
+
+    before = np.linalg.norm(np.asarray(moving) - reference, axis=1)
+    after = np.linalg.norm(np.asarray(moved) - reference, axis=1)
+    return dict(count=len(after), before=stats(before), after=stats(after))
+
+
 def dense_error(field, true_field, mask_image):
     """mean, rms and max of |D - D_true| (mm) over the non-zero voxels of mask_image.
 

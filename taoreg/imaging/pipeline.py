@@ -249,17 +249,10 @@ def image_summary(result, where, mesh_quality):
     if "landmarks_outside" in where:
         out["landmarks_outside_mesh"] = int(where["landmarks_outside"].sum())
     if result.landmarks_reference is not None:
-        out["landmark_error_mm"] = landmark_errors(result.landmarks_moving, result.landmarks, result.landmarks_reference)
+        out["landmark_error_mm"] = metrics.point_error_summary(result.landmarks_moving, result.landmarks,
+                                                               result.landmarks_reference)
     return out
 
-
-def landmark_errors(moving, moved, reference):
-    """Distances (mm) of the moving and of the carried landmarks to the reference ones:
-    mean, RMS and max before and after, and the count."""
-    before = np.linalg.norm(moving - reference, axis=1)
-    after = np.linalg.norm(moved - reference, axis=1)
-    stats = lambda d: dict(mean=float(d.mean()), rms=float(np.sqrt((d ** 2).mean())), max=float(d.max()))  # noqa: E731
-    return dict(count=len(after), before=stats(before), after=stats(after))
 
 
 def log_outcome(log, summary, names):

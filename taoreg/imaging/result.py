@@ -27,7 +27,7 @@ OUTSIDE_MESH = ("extend", "identity")
 NOTES = {
     "displacement": "taoreg D(y), mm, LPS: reference point y -> moving point y + D(y)",
     "inverse_displacement": "taoreg u(x), mm, LPS: moving point x -> reference point x + u(x)",
-    "field_mask": "taoreg: 1 where the FE simulation reaches, 0 where its field is extended",
+    "field_mask": "taoreg: 1 where the FE simulation reaches, 0 beyond (extended or zero)",
     "jacobian": "taoreg det(I + grad D) of displacement.nii.gz (1: volume kept, <= 0: folded)",
     "warped_labels": "taoreg: moving labels on the reference grid (nearest), through D",
     "warped_image": "taoreg: moving image on the reference grid (linear), through D",

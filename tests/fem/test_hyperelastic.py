@@ -1,7 +1,6 @@
 """The neo-Hookean element: forces are the energy's gradient, the tangent the forces'
 derivative (finite differences), the linear element at F = I; the model's Newton solve."""
 import numpy as np
-import pytest
 
 from taoreg.fem import element
 from taoreg.fem.hyperelastic import internal_forces, piola, tangent_blocks
