@@ -143,6 +143,9 @@ def taoreg_options():
           "(0: refactor at every new E)", sets=(O, "lag_pc"))
     t.add(r, "lag_max_its", "int", "refactor when the lagged factor would need more CG iterations than "
           "this (bounded from the E ratios)", sets=(O, "lag_max_its"))
+    t.add(r, "step_bound", "real", "a Gauss-Newton start's step changes no scaled parameter by more than this "
+          "(Levenberg-Marquardt damping; 0: no bound)", default_text="0.25 with the neo-Hookean material, "
+          "none with the linear one", sets=(O, "step_bound"))
     t.add(r, "force_scale", "real", "unit of the load parameters in the optimization variables, mN for "
           "nodal forces, kPa for pressures (0: the RMS of the initial guess's)", sets=(R, "force_scale"))
 

@@ -73,6 +73,8 @@ class ForwardModel:
     """The elastic model of a distributed mesh: K(E) as a PETSc Mat, its solver, and the
     conversions between nodal arrays in file order (rank 0) and distributed dof Vecs."""
 
+    nonlinear = False  # the state is linear in the loads (K(E) u = F)
+
     def __init__(self, comm, mesh, fixed, poisson, partition=ModelSettings.partition,
                  direct_max_tets=ModelSettings.direct_max_tets, variable_poisson=()):
         """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only;

@@ -10,11 +10,17 @@ the linear one.  W grows without bound as J -> 0: no load folds an element.
 
 Equilibrium with dead loads (the load model's nodal forces f, given in the moving anatomy):
     R(u) = f_int(u) - f = 0,    f_int,a = sum_e V_e P_e G_e,a      (G: shape gradients)
-solved by PETSc SNES (Newton with a backtracking line search), the tangent dR/du assembled
-per element in parallel and solved by GMRES preconditioned by the elasticity solver's
-factor (or GAMG) of K(E), the tangent at rest (-elast_pc_*); SNES's own options are under
--hyper_ (-hyper_snes_monitor, -hyper_snes_rtol).
-A Newton solve that fails from the previous state is retried from zero in load steps.
+the stationary point of the potential energy  Pi(u) = sum_e V_e W(F_e) - f.u,  which is
+bounded below (W grows as |F|^2, the load term linearly), so an equilibrium exists for any
+loads; reaching it is the work.  Solved by PETSc SNES: Newton with a backtracking line search
+on |R| (not on Pi: near the answer Pi's decrease is below its round-off, and the line search
+then stalls short of |R| <= 1e-10 |f|; measured, a 2x slower and less accurate gradient
+check), the tangent dR/du assembled per element in parallel and solved by GMRES
+preconditioned by a factor of the tangent at the last converged state (-elast_pc_*);
+SNES's own options are under -hyper_ (-hyper_snes_monitor, -hyper_snes_max_it).  A Newton solve that stalls (its
+residual not halved in STALL_ITS iterations) is stopped, and the equilibrium is approached
+by continuation from the last state: f(t) = f_prev + t (f - f_prev), E(t) = E_prev + t
+(E - E_prev), the step in t halved on a failure and doubled after an easy solve.
 
 R is linear in E_r (mu and lambda are), so dR/dE_r = f_int,r(u) / E_r, the internal forces
 of region r at unit modulus: the adjoint gradient is that of the linear model with K_r u
@@ -35,8 +41,14 @@ from .solver import ElasticSolver, reason_name
 KERNEL_CHUNK = 2000
 NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test needs accurate states
 NEWTON_MAX_IT = 25
-LOAD_STEPS = (0.25, 0.5, 0.75, 1.0)  # when Newton fails from the previous state
-TANGENT_MAX_IT = 300
+STALL_ITS = 4  # a Newton solve whose residual is not halved in this many iterations has stalled
+EASY_ITS = 5  # a continuation step solved in at most this many iterations doubles the next
+MIN_LOAD_STEP = 1.0 / 16  # continuation gives up below this step (of the path's length)
+# GMRES iterations of a Newton step, at most: past them the step is taken as it is (an
+# inexact Newton step) and P refactored for the next, cheaper than hundreds of iterations
+# on the factor of a tangent far from the iterate's (measured: 50-173 of them, 0.2 s each
+# at 235k tetrahedra)
+TANGENT_MAX_IT = 60
 REFACTOR_ITS = 20  # GMRES iterations of a Newton step past which P is refactored at the iterate
 KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
 
@@ -107,6 +119,8 @@ class HyperelasticModel(ForwardModel):
     last converged state.  K (the linear stiffness, the tangent at u = 0) stays, for the
     linear solves of the initial guess (solve_prescribed)."""
 
+    nonlinear = True
+
     def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=None, variable_poisson=()):
         if variable_poisson:
             raise InputError("estimating Poisson ratios (`estimate_poisson`) is not available with the "
@@ -141,7 +155,9 @@ class HyperelasticModel(ForwardModel):
         self.P.setOption(PETSc.Mat.Option.SPD, False)
         self.solver = _TangentSolver(T, self.P, lm.owned_coords, direct=self.direct)
         self._E_el = None
-        self._f = self.vec()
+        self._f = self.vec()  # the loads of the current Newton solve
+        self._f_state = self.vec()  # the loads of the last converged state
+        self._E_state = None  # and its moduli per element
         self._tangent_current = False  # T is the tangent at self.state for the current E
         self.state = self.vec()  # the last converged state
         self.newton_iterations = 0
@@ -223,11 +239,37 @@ class HyperelasticModel(ForwardModel):
         snes.setJacobian(self._jacobian, self.T, self.P)
         snes.setKSP(self.solver.ksp)
         snes.setTolerances(rtol=NEWTON_RTOL, atol=1e-12, stol=0.0, max_it=NEWTON_MAX_IT)
+        snes.setMaxLinearSolveFailures(1 << 30)  # an unconverged GMRES still gives a step (TANGENT_MAX_IT)
         snes.setLineSearchPreCheck(self._keep_elements)
         snes.setFromOptions()
+        snes.setConvergenceTest(self._converged)
         self.solver.krylov()  # SNES's set-up read -elast_ksp_type again
         self._r = r
+        self._history = []
+        self.stalled = False
         return snes
+
+    def _converged(self, snes, it, norms):
+        """SNES's convergence test: |R| <= atol (set per solve, NEWTON_RTOL |f|), at most
+        max_it iterations, and a stall (|R| not halved in STALL_ITS iterations) is a failure:
+        continuation then takes a shorter load step, cheaper than iterating on."""
+        _, _, fnorm = norms
+        R = PETSc.SNES.ConvergedReason
+        if it == 0:
+            self._history = []
+            self.stalled = False
+        self._history.append(fnorm)
+        _, atol, _, max_it = snes.getTolerances()
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FNORM_NAN
+        if fnorm <= atol:
+            return R.CONVERGED_FNORM_ABS
+        if it >= max_it:
+            return R.DIVERGED_MAX_IT
+        if it >= STALL_ITS and fnorm > 0.5 * self._history[it - STALL_ITS]:
+            self.stalled = True
+            return R.DIVERGED_DTOL
+        return R.ITERATING
 
     def _keep_elements(self, x, y):
         """The line search's pre-check: shorten the Newton step (the trial is x - y) until
@@ -273,7 +315,7 @@ class HyperelasticModel(ForwardModel):
         M.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
 
     def _newton(self, f, u):
-        """Newton from u (the previous state); False when it did not converge."""
+        """Newton from u; (converged, iterations)."""
         f.copy(self._f)
         # converged at |R| <= NEWTON_RTOL |f|, also from a start close to the answer, whose
         # own residual is no scale (rtol alone would ask for round-off)
@@ -282,41 +324,72 @@ class HyperelasticModel(ForwardModel):
         its = self.snes.getIterationNumber()
         self.newton_iterations += its
         self.newton_solves += 1
-        return self.snes.getConvergedReason() > 0
+        return self.snes.getConvergedReason() > 0, its
+
+    def _continuation(self, f0, E0, u0, f1, u, dt):
+        """u := the equilibrium of the loads f1 at the moduli E1 (the current ones), reached
+        along f(t) = f0 + t (f1 - f0), E(t) = E0 + t (E1 - E0) (per element) from u0, the
+        equilibrium of f0 at E0 (R is linear in both, so the path is one of equilibria
+        whatever the optimizer changed): steps in t of dt at first, halved when Newton fails,
+        doubled after a solve of at most EASY_ITS iterations.  Whether it got there."""
+        E1 = self._E_el
+        u0.copy(u)
+        last = u0.copy()
+        g = f1.duplicate()
+        t = 0.0
+        try:
+            while t < 1.0:
+                s = min(1.0, t + dt)
+                f0.copy(g)
+                g.scale(1.0 - s)
+                g.axpy(s, f1)
+                self._E_el = (1.0 - s) * E0 + s * E1
+                ok, its = self._newton(g, u)
+                if ok:
+                    t = s
+                    u.copy(last)
+                    if its <= EASY_ITS:
+                        dt *= 2.0
+                    dt = min(dt, 1.0 - t)  # a failure halves what is tried, not a step past the end
+                else:
+                    last.copy(u)
+                    dt *= 0.5
+                    if dt < MIN_LOAD_STEP:
+                        return False
+            return True
+        finally:
+            self._E_el = E1
+            last.destroy()
+            g.destroy()
 
     def solve(self, f, u, what="forward"):
-        """The state u of the loads f (what="forward": Newton from u's current values, then
-        from zero in load steps when that fails); otherwise (adjoint, sensitivity) a linear
-        solve with the tangent at the last state."""
+        """The state u of the loads f (what="forward": Newton from the last converged state,
+        by continuation from its loads and moduli when that fails);
+        otherwise (adjoint, sensitivity) a linear solve with the tangent at the last state."""
         self.zero_fixed(f)
         if what != "forward":
             self.refresh()
             return self.solver.solve(f, u, what)
+        its0 = self.newton_iterations
         # from the last converged state (u may hold another: the linear state of the initial guess)
-        self.state.copy(u)
-        ok = self._newton(f, u)
-        if not ok:
-            u.zeroEntries()
-            g = f.copy()
-            for step in LOAD_STEPS:
-                f.copy(g)
-                g.scale(step)
-                ok = self._newton(g, u)
-                if not ok:
-                    break
-            g.destroy()
+        E0 = self._E_el if self._E_state is None else self._E_state
+        # (not again from zero when that fails: along the optimizer's path a trial point
+        # whose path from the last state fails is rejected, and its line search steps back)
+        ok = self._continuation(self._f_state, E0, self.state, f, u, 1.0)
         if not ok:
             reason = reason_name(PETSc.SNES.ConvergedReason, self.snes.getConvergedReason())
-            raise NoEquilibrium(f"the neo-Hookean equilibrium did not converge ({reason}, also in load steps); the "
-                              f"loads may ask for more than the material can take (check -hyper_snes_monitor)",
-                              collective=True)
+            raise NoEquilibrium(f"the neo-Hookean equilibrium was not reached ({reason}, also by continuation in "
+                                f"steps down to {MIN_LOAD_STEP:g} of the way from the last state); check -hyper_snes_monitor",
+                                collective=True)
         f.copy(self._f)
+        f.copy(self._f_state)
+        self._E_state = self._E_el.copy()
         # the tangent at the converged state, for the adjoint and sensitivity solves (its
         # factor makes them exact) and as the next Newton solve's preconditioner
         self.assemble_tangent(u)
         self._precondition_with(self.T)
         u.copy(self.state)
-        return self.snes.getIterationNumber()
+        return self.newton_iterations - its0
 
     def solve_linear(self, f, u, what="linear"):
         """K(E) u = f: the linear model's state (the tangent at rest)."""
@@ -353,6 +426,8 @@ class HyperelasticModel(ForwardModel):
         self.T.destroy()
         self.P.destroy()
         self.linear_solver.destroy()
+        self._f.destroy()
+        self._f_state.destroy()
         self._gather.destroy()
         self._local.destroy()
         super().destroy()
@@ -379,8 +454,8 @@ class _TangentSolver(ElasticSolver):
             ksp.setType(PETSc.KSP.Type.GMRES)  # T is not K: a factor of K alone is no solve of T
             ksp.setGMRESRestart(100)
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
-        # with the factor of a nearby tangent GMRES needs tens of iterations; hundreds mean a
-        # state far from the last one, better met by Newton's own step control than by more
+        # with the factor of a nearby tangent GMRES needs tens of iterations; more mean a
+        # state far from the last one, better met by a new factor than by more iterations
         ksp.setTolerances(max_it=TANGENT_MAX_IT)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         ksp.setInitialGuessNonzero(False)

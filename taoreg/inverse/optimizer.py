@@ -43,7 +43,11 @@ class OptimizerSettings:
     (relative); rms_tol: stop when the RMS surface distance is below it (mm); lag_pc: through
     an E phase, precondition CG with the factor of an earlier E, refactored when more than
     lag_max_its CG iterations would be needed; E_gauss_newton: start each E phase from the
-    Gauss-Newton Hessian of Phi in E.
+    Gauss-Newton Hessian of Phi in E; step_bound: a Gauss-Newton start's step changes no
+    entry of x by more than this (Levenberg-Marquardt damping of H0; x is scaled so that a
+    unit step changes the displacement by about its own size), None: NONLINEAR_STEP_BOUND
+    with a nonlinear forward model (finite strain, whose equilibrium must be found by
+    Newton from the last state), no bound with the linear one; 0: no bound.
     """
 
     alternate: bool = None
@@ -54,14 +58,22 @@ class OptimizerSettings:
     lag_pc: bool = True
     lag_max_its: int = LAG_MAX_ITS
     E_gauss_newton: bool = True
+    step_bound: float = None
 
     def __post_init__(self):
         if self.alternate_its < 1 or self.alternate_cycles < 1:
             raise InputError("`alternate_its` and `alternate_cycles` must be at least 1", collective=True)
         if self.lag_max_its < 1:
             raise InputError("`lag_max_its` must be at least 1", collective=True)
+        if self.step_bound is not None and not self.step_bound >= 0:
+            raise InputError("`step_bound` must be >= 0", collective=True)
 
 
+# The step bound with a nonlinear forward model (OptimizerSettings.step_bound): the
+# Gauss-Newton step of the linearization, taken whole, asked the neo-Hookean model for loads
+# and moduli (E halved, loads doubled) whose equilibrium Newton could not reach from the last
+# state, and every such trial point cost tens of Newton iterations before being rejected.
+NONLINEAR_STEP_BOUND = 0.25
 # A cycle made Phi worse when it rose by more than this (relative): below it, the rise is the
 # rounding of solves to their tolerance (1e-12 was seen at convergence).
 WORSE_RTOL = 1e-8
@@ -101,6 +113,9 @@ class Optimizer:
         self.converged = False
         self.solver_failure = False
         self._phases = {}
+        bound = s.step_bound
+        self.step_bound = (NONLINEAR_STEP_BOUND if getattr(problem.forward, "nonlinear", False) else 0.0) \
+            if bound is None else float(bound)
 
     # ---------------------------------------------------------------- driving
     def run(self, x):
@@ -355,9 +370,11 @@ class _Phase:
         self.x = x
         if self.H0 is not None:
             H = self.opt.problem.gauss_newton(x, self.block)
-            self.H0.set(H)
             if self.name == "joint" and self._nothing_to_gain(x, H):
+                self.H0.set(H)
                 return GN_CONVERGED
+            bound = self.opt.step_bound
+            self.H0.set(self._bounded(x, H, bound) if bound else H)
         if self.scatter is None:
             x.copy(self.xp)
         else:
@@ -365,6 +382,35 @@ class _Phase:
         self.tao.solve(self.xp)
         self._to_x(self.xp)
         return None
+
+    def _bounded(self, x, H, bound):
+        """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3) for which the step
+        -H^-1 g of this phase's part of the gradient changes no entry by more than `bound`
+        (H itself when its step already does).  One evaluation of the gradient at x."""
+        g = x.duplicate()
+        self.opt.problem.objective_gradient(x, g)
+        if self.scatter is None:
+            gp = g
+        else:
+            gp = self.xp.duplicate()
+            self._forward(g, gp)
+        comm = x.getComm().tompi4py()
+        ga = np.concatenate(comm.allgather(gp.getArray(readonly=True).copy()))
+        g.destroy()
+        if gp is not g:
+            gp.destroy()
+        Hs = 0.5 * (H + H.T)
+        D = np.diag(np.maximum(np.diag(Hs), 1e-12 * max(np.trace(Hs), 1e-300)))
+        lam = 0.0
+        while lam < 1e6:
+            try:
+                step = np.linalg.solve(Hs + lam * D, ga)
+            except np.linalg.LinAlgError:
+                step = np.full_like(ga, np.inf)
+            if np.all(np.isfinite(step)) and np.abs(step).max() <= bound:
+                break
+            lam = 1e-3 if lam == 0.0 else 4.0 * lam
+        return Hs + lam * D
 
     def _nothing_to_gain(self, x, H):
         """Whether the Gauss-Newton model at x, Phi(x + d) ~ Phi + g.d + d.H d / 2, predicts

@@ -19,6 +19,9 @@ from ..errors import NoEquilibrium
 
 # How the gradient is computed: one adjoint solve, or one solve per parameter (the seed's).
 GRADIENTS = ("adjoint", "jacobian")
+# Phi reported at a trial point without equilibrium, relative to the last evaluated Phi
+# (objective_gradient): far above it, so that the line search's interpolation steps well back.
+NO_EQUILIBRIUM_RISE = 10.0
 
 
 class RegistrationProblem:
@@ -43,6 +46,7 @@ class RegistrationProblem:
         self.sensitivity_solves = 0
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
         self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
+        self._last_gradient = None  # [Phi, dPhi/dx] of the last evaluation that had an equilibrium
 
     # ---------------------------------------------------------------- evaluation
     def _solve_state(self, x):
@@ -82,20 +86,33 @@ class RegistrationProblem:
 
     def objective_gradient(self, x, g):
         """Phi(x), and dPhi/dx written into g: one forward and one adjoint solve (adjoint route),
-        or one solve per parameter (jacobian route, gradient="jacobian").  Where the loads
-        have no equilibrium (NoEquilibrium, a finite-strain model), Phi = +inf and g = 0: the
-        optimizer's line search backs off from such a trial point."""
+        or one solve per parameter (jacobian route, gradient="jacobian").
+
+        Where the equilibrium was not reached (NoEquilibrium, a finite-strain model), the
+        value is NO_EQUILIBRIUM_RISE times the last evaluated Phi (+ 1 mm^2) with the last
+        gradient: a trial point worse than where the line search came from, along a
+        direction it knows to descend, so that it backtracks.  Not +inf: TAO's More-Thuente
+        line search cannot interpolate from it (BLMVM stops with DIVERGED_LS_FAILURE)."""
         try:
             E = self._solve_state(x)
         except NoEquilibrium:
+            phi = self._no_equilibrium(x)
+            if self._last_gradient is not None:
+                self._last_gradient[1].copy(g)
+                return NO_EQUILIBRIUM_RISE * self._last_gradient[0] + 1.0
             g.set(0.0)
-            return self._no_equilibrium(x)
+            return phi
         phi = self.misfit(self.u, grad=self.dphi) + self._penalty(x)
         if self.gradient_method == "jacobian":
             self._gradient_jacobian(x, g)
         else:
             self._gradient_adjoint(x, g)
         self._remember(x, phi, E)
+        if self._last_gradient is None:
+            self._last_gradient = [phi, g.copy()]
+        else:
+            self._last_gradient[0] = phi
+            g.copy(self._last_gradient[1])
         return phi
 
     def _gradient_adjoint(self, x, g):
@@ -220,3 +237,5 @@ class RegistrationProblem:
     def destroy(self):
         for v in (self.u, self.f, self.lam, self.dphi):
             v.destroy()
+        if self._last_gradient is not None:
+            self._last_gradient[1].destroy()

@@ -1,6 +1,7 @@
 """The neo-Hookean element: forces are the energy's gradient, the tangent the forces'
 derivative (finite differences), the linear element at F = I; the model's Newton solve."""
 import numpy as np
+import pytest
 
 from taoreg.fem import element
 from taoreg.fem.hyperelastic import internal_forces, piola, tangent_blocks
@@ -57,3 +58,72 @@ def test_a_folded_element_has_no_stress():
     F = np.array([np.diag([1.0, 1.0, -0.5]), np.eye(3)])
     P, J, _ = piola(F, np.ones(2), np.ones(2))
     assert J[0] < 0 and np.isnan(P[0]).all() and np.abs(P[1]).max() < 1e-15
+
+
+# ---------------------------------------------------------------- the model's Newton solve
+def stretched_cube(comm, load=6.0):
+    """A neo-Hookean cube (organ inside), its bottom fixed, its top face pulled up by `load`
+    mN per node: strains of tens of percent.  (model, f) with E set."""
+    from taoreg.fem.hyperelastic import HyperelasticModel
+
+    from tests.helpers.meshes import cube_with_organ, on_rank0
+
+    mesh = on_rank0(comm, cube_with_organ)
+    fixed = F = None
+    if comm.rank == 0:
+        z = mesh.points[:, 2]
+        fixed = z < 1e-9
+        F = np.zeros_like(mesh.points)
+        F[z > z.max() - 1e-9, 2] = load
+    m = HyperelasticModel(comm, mesh, fixed, {None: 0.3})
+    m.set_moduli(np.array([10.0, 20.0]))
+    f = m.vec()
+    m.scatter_nodal(F, out=f)
+    return m, f
+
+
+def relative_residual(m, u, f):
+    r = m.vec()
+    m.internal_force(u, r)
+    r.axpy(-1.0, f)
+    m.zero_fixed(r)
+    return r.norm() / f.norm()
+
+
+def test_continuation_reaches_the_equilibrium_newton_alone_does_not(comm, petsc_options):
+    """With Newton held to 3 iterations a solve from rest at the full load fails; the
+    continuation's shorter load steps each converge in that many and reach the same state as
+    an unrestricted Newton solve."""
+    m, f = stretched_cube(comm)
+    u = m.vec()
+    m.solve(f.copy(), u)
+    assert m.newton_solves == 1 and m.newton_iterations > 3  # one solve, more than 3 iterations
+    assert relative_residual(m, u, f) < 1e-9
+    lin = m.vec()
+    m.solve_linear(f.copy(), lin)
+    lin.axpy(-1.0, u)
+    assert lin.norm() > 0.05 * u.norm()  # a nonlinear state
+    m.destroy()
+
+    petsc_options(hyper_snes_max_it="3")
+    m2, f2 = stretched_cube(comm)
+    u2 = m2.vec()
+    m2.solve(f2.copy(), u2)
+    assert m2.newton_solves > 2  # the full step failed, shorter ones succeeded
+    assert relative_residual(m2, u2, f2) < 1e-9
+    d = u2.copy()
+    d.axpy(-1.0, u)
+    assert d.norm() < 1e-8 * u.norm()
+    m2.destroy()
+
+
+def test_loads_beyond_reach_are_one_clear_error(comm, petsc_options):
+    """Newton held to one iteration reaches no equilibrium of a large load at any step:
+    NoEquilibrium, which the registration turns into a rejected trial point."""
+    from taoreg.errors import NoEquilibrium
+
+    petsc_options(hyper_snes_max_it="1")
+    m, f = stretched_cube(comm, load=20.0)
+    with pytest.raises(NoEquilibrium, match="not reached"):
+        m.solve(f, m.vec())
+    m.destroy()

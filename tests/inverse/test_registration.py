@@ -223,7 +223,7 @@ def test_neohookean_tao_test_gradient_agrees(case, taoreg_cli, tmp_path):
 def test_neohookean_registration_one_and_two_ranks(case, taoreg_cli, tmp_path):
     """Finite strain end to end: the organs matched, no element folded, the same answer on 2 ranks."""
     args = case + ["-taoreg_material", "neohookean", "-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1",
-                   "-taoreg_alternate_cycles", "1"] + DIRECT1
+                   "-taoreg_alternate_cycles", "2"] + DIRECT1
     r1 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
     finished(r1, tmp_path / "one")
     r2 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "two")], ranks=2)
