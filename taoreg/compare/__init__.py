@@ -19,6 +19,11 @@ PROSTATE = 2
 ORGANS = (2, 3, 4)
 NAMES = {1: "tissue", 2: "prostate", 3: "bladder", 4: "rectum", 5: "bone"}
 METHODS = ("identity", "demons", "bspline", "taoreg")
+# taoreg's runs: the options each adds to the taoreg options file.  taoreg_neohookean (the
+# finite-strain material) is asked for by name: not among the default methods, as it takes
+# several times as long.
+TAOREG_RUNS = {"taoreg": (), "taoreg_neohookean": ("-taoreg_material", "neohookean")}
+ALL_METHODS = METHODS + tuple(m for m in TAOREG_RUNS if m not in METHODS)
 
 
 # ---------------------------------------------------------------- metrics of one field
@@ -72,8 +77,8 @@ def run_method(method, case, taoreg_options, log, **settings):
                                 replace_label=PROSTATE, reference_labels=case["reference_labels"], **settings)
     if method == "bspline":
         return baselines.bspline(case["reference_image"], case["moving_image"], **settings)
-    if method == "taoreg":
-        return run_taoreg(case["folder"], taoreg_options, log)
+    if method in TAOREG_RUNS:
+        return run_taoreg(case["folder"], taoreg_options, log, method)
     raise ValueError(method)
 
 
@@ -92,11 +97,12 @@ def taoreg_extras(folder, case_dir):
                 surface_rms_mm=max(s["surface_rms_mm"].values()), stop_reason=s["stop_reason"])
 
 
-def run_taoreg(folder, options_file, log):
-    """taoreg as a user runs it: the command line on the case's label images."""
+def run_taoreg(folder, options_file, log, method="taoreg"):
+    """taoreg as a user runs it: the command line on the case's label images, with the
+    options of TAOREG_RUNS[method] after the options file's; its output in folder/method."""
     import SimpleITK as sitk
 
-    out = os.path.join(folder, "taoreg")
+    out = os.path.join(folder, method)
     f = lambda name: os.path.join(folder, name)  # noqa: E731
     cmd = [sys.executable, "-m", "taoreg", "-taoreg_moving_labels", f("moving_labels.nii.gz"),
            "-taoreg_reference_labels", f("reference_labels.nii.gz"), "-taoreg_moving_image",
@@ -105,6 +111,7 @@ def run_taoreg(folder, options_file, log):
            "-taoreg_quiet"]
     if options_file:
         cmd += ["-options_file", options_file]
+    cmd += list(TAOREG_RUNS[method])
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
@@ -143,7 +150,7 @@ def compare_cases(comm, folder, seeds=(1, 2, 3), scale=1.0, spacing=(1.0, 1.0, 2
     return write_outputs(folder, rows, methods, seeds, variants)
 
 
-def check_request(comm, methods, variants, allowed=METHODS):
+def check_request(comm, methods, variants, allowed=ALL_METHODS):
     """Refuse unknown methods or variants, and more than one rank."""
     from ..errors import InputError
     from ..phantom.case import VARIANTS
@@ -201,8 +208,8 @@ def compare_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, l
                 json.dump({"seconds": seconds}, fh)
         m = evaluate(field, case)
         m.update(case=seed, variant=variant, method=method, seconds=seconds)
-        if method == "taoreg":
-            m.update(taoreg_extras(os.path.join(case_dir, "taoreg"), case_dir))
+        if method in TAOREG_RUNS:
+            m.update(taoreg_extras(os.path.join(case_dir, method), case_dir))
         rows.append(m)
         log(f"compare: {variant} case {seed}: {method:8s} landmarks {np.mean(m['landmark_errors_mm']):.3f} mm, "
             f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
@@ -218,8 +225,9 @@ def variant_table(rows, methods, variants):
     head = ["variant"] + [f"{m} landmarks / dense (mm)" for m in methods]
     if "taoreg" in methods and baselines:
         head += ["taoreg / best baseline, landmarks", "taoreg / best baseline, dense"]
-    if "taoreg" in methods:
-        head += ["taoreg inverted elements (max)", "E_prostate/E_tissue estimated (truth)"]
+    runs = [m for m in methods if m in TAOREG_RUNS]
+    for m in runs:
+        head += [f"{m} inverted elements (max)", f"{m} E_prostate/E_tissue estimated (truth)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for v in variants:
         sel = {m: [r for r in rows if r["variant"] == v and r["method"] == m] for m in methods}
@@ -229,8 +237,8 @@ def variant_table(rows, methods, variants):
         if "taoreg" in methods and baselines:
             cells += [f"{lm['taoreg'] / min(lm[b] for b in baselines):.2f}",
                       f"{de['taoreg'] / min(de[b] for b in baselines):.2f}"]
-        if "taoreg" in methods:
-            t = [r for r in sel["taoreg"] if "inverted_elements" in r]  # a field given without its run has no extras
+        for m in runs:
+            t = [r for r in sel[m] if "inverted_elements" in r]  # a field given without its run has no extras
             cells += [str(max(r["inverted_elements"] for r in t)) if t else "-",
                       ", ".join(f"{r['E_ratio']:.2f} ({r['true_E_ratio']:.2f})" for r in t) or "-"]
         lines.append("| " + " | ".join(cells) + " |")

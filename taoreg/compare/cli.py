@@ -12,7 +12,7 @@ def compare_options():
     """The -compare_ options; their defaults are compare_cases'."""
     from ..app.options import Table
     from ..phantom.case import VARIANTS
-    from . import METHODS, compare_cases
+    from . import ALL_METHODS, METHODS, compare_cases
 
     t = Table(intro=["taoreg.compare options (the taoreg runs read -compare_taoreg_options):"])
     s = "compare"
@@ -24,7 +24,7 @@ def compare_options():
           sets=(compare_cases, "truth_mesh_size"))
     t.add(s, "landmarks", "int", "landmarks (calcifications) in each prostate", sets=(compare_cases, "landmarks"))
     t.add(s, "variants", "string", "phantom variants, among " + ", ".join(VARIANTS), ",".join(VARIANTS))
-    t.add(s, "methods", "string", "methods to run, among " + ", ".join(METHODS), ",".join(METHODS))
+    t.add(s, "methods", "string", "methods to run, among " + ", ".join(ALL_METHODS), ",".join(METHODS))
     t.add(s, "taoreg_options", "path", "options file of the taoreg runs", sets=(compare_cases, "taoreg_options"))
     t.add(s, "reuse", "bool", "reuse cases and fields already in the output folder", sets=(compare_cases, "reuse"))
     t.add(s, "tune", "bool", "run the baselines' tuning sweep (taoreg.compare.tune) on these seeds and "

@@ -131,14 +131,15 @@ def pelvis_mesh(h, geometry=None, path=None):
 
 
 def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=True, poisson=0.45,
-             against=(TISSUE,), passive=(PROSTATE,), profile=None):
+             against=(TISSUE,), passive=(PROSTATE,), profile=None, material="linear"):
     """Collective forward simulation of the phantom: displacement (n, 3) on rank 0 (None elsewhere).
 
     mesh on rank 0; E: {label: kPa}; poisson: one ratio or a labelmap; pressures: {label: kPa}
     on the walls of those organs that face the regions `against` (default: the tissue),
     varying over a wall as profile(label, points) says (default: uniform); no force acts on
     the surface nodes of the `passive` organs (default: the prostate), also where they touch
-    a loaded organ.
+    a loaded organ.  material: the model's (taoreg.fem.forward.MATERIALS; "neohookean":
+    finite strain, the dead loads reached by continuation).
     """
     from ..fem import boundary
     from ..fem.forward import ModelSettings
@@ -154,7 +155,7 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
 
     poisson = dict(poisson) if isinstance(poisson, dict) else {None: poisson}
     settings = ModelSettings(E0=E, poisson=poisson, fixed_labels=fixed_labels,
-                             fix_outer_boundary=fix_outer_boundary)
+                             fix_outer_boundary=fix_outer_boundary, material=material)
     return solve(mesh, on_root(comm, loads), settings, comm=comm).displacement
 
 

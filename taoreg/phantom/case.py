@@ -22,6 +22,7 @@ import numpy as np
 from .. import output
 from ..errors import InputError
 from . import (
+    BLADDER,
     BONE,
     CENTRAL,
     NAMES,
@@ -48,7 +49,9 @@ class Variant:
     the rectum the rectal pressure acts on, in mm along its axis from the prostate's centre,
     with smooth ends (None: all of it), and rectal_scale a factor of the rectal pressure;
     contour_noise: RMS (mm, per component) of the
-    independent perturbation of each image's label contours (0: the labels are the anatomy's).
+    independent perturbation of each image's label contours (0: the labels are the anatomy's);
+    bladder_scale: a factor of the bladder's pressure; material: the truth's
+    (taoreg.fem.forward.MATERIALS: "neohookean" for finite strain, large motion).
     """
 
     central_zone: float = 0.0
@@ -57,6 +60,8 @@ class Variant:
     rectal_segment: tuple = None
     rectal_scale: float = 1.0
     contour_noise: float = 0.0
+    bladder_scale: float = 1.0
+    material: str = "linear"
 
 
 VARIANTS = {
@@ -67,6 +72,8 @@ VARIANTS = {
     "noisy": Variant(contour_noise=0.5),
     "hard": Variant(central_zone=0.6, central_ratio=3.0, poisson={None: 0.3, 2: 0.45, 3: 0.45, 4: 0.45, 5: 0.3},
                     rectal_segment=(-10.0, 30.0), rectal_scale=0.6, contour_noise=0.5),
+    # finite strain: the truth neo-Hookean, the bladder's volume about 1.8 times its own
+    "large": Variant(material="neohookean", bladder_scale=0.65, rectal_scale=0.65),
 }
 
 
@@ -95,7 +102,7 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
     log(f"phantom: seed {seed}, variant {variant}: truth mesh {len(mesh.tets) if mesh else ''} tetrahedra "
         f"(h = {h:g} mm)")
     U = simulate(comm, mesh, E, pressure, fixed_labels=(BONE,), fix_outer_boundary=False, poisson=poisson,
-                 profile=rectal_profile(geo, var.rectal_segment))
+                 profile=rectal_profile(geo, var.rectal_segment), material=var.material)
     truth = None
     if comm.rank == 0:
         motion = prostate_motion(mesh, U)
@@ -107,6 +114,7 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
                      poisson=poisson if not isinstance(poisson, dict) else
                      {("default" if k is None else str(k)): v for k, v in poisson.items()},
                      rectal_segment_mm=var.rectal_segment, contour_noise_mm=var.contour_noise,
+                     material=var.material, bladder_volume_ratio=volume_ratio(mesh, U, BLADDER),
                      labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
                      max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__, prostate=motion,
                      landmark_displacement_mm=np.linalg.norm(marks_r - marks, axis=1).tolist())
@@ -130,6 +138,8 @@ def patient(rng, seed, scale, E, pressure, variant):
         pressure = {k: v * rng.uniform(0.6, 1.4) for k, v in pressure.items()}
     if RECTUM in pressure:
         pressure[RECTUM] *= variant.rectal_scale
+    if BLADDER in pressure:
+        pressure[BLADDER] *= variant.bladder_scale
     if variant.central_zone > 0:
         geo.central_zone = variant.central_zone
         E[CENTRAL] = variant.central_ratio * E.get(PROSTATE, E.get(None))
@@ -176,6 +186,17 @@ def prostate_motion(mesh, U):
                 rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))),
                 nonrigid_rms_mm=float(np.sqrt(np.mean(np.sum((Y - fit) ** 2, axis=1)))),
                 truth_min_jacobian=float(det.min()), tissue_min_jacobian=float(det[mesh.regions == TISSUE].min()))
+
+
+def volume_ratio(mesh, U, label):
+    """The volume of region `label` deformed by U over its volume."""
+    P = mesh.tets[mesh.regions == label]
+
+    def volume(X):
+        a, b, c, d = (X[P[:, k]] for k in range(4))
+        return float(np.abs(np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)).sum() / 6.0)
+
+    return volume(mesh.points + U) / volume(mesh.points)
 
 
 def render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale, contour_noise=0.0):

@@ -91,3 +91,25 @@ def test_a_run_stopped_early_is_scored_and_a_refused_one_is_an_error(tmp_path, m
     else:
         with pytest.raises(Exception, match="taoreg failed on .*bad input"):
             compare.run_taoreg(str(tmp_path), None, lines.append)
+
+
+def test_the_neohookean_run_adds_its_material_and_writes_its_own_folder(tmp_path, monkeypatch):
+    import subprocess
+
+    out = tmp_path / "taoreg_neohookean"
+    out.mkdir()
+    sitk.WriteImage(sitk.Image([4, 4, 4], sitk.sitkVectorFloat64, 3), str(out / "displacement.nii.gz"))
+    seen = []
+
+    def run(cmd, **kw):
+        seen.append(cmd)
+        return subprocess.CompletedProcess(cmd, 0, stdout="", stderr="")
+
+    monkeypatch.setattr(compare.subprocess, "run", run)
+    f, _ = compare.run_method("taoreg_neohookean", {"folder": str(tmp_path)}, "run.opts", print)
+    cmd = seen[0]
+    assert cmd[cmd.index("-taoreg_output") + 1] == str(out)
+    # after the options file, so that it overrides the file's material
+    assert cmd.index("-taoreg_material") > cmd.index("-options_file") and cmd[-1] == "neohookean"
+    assert f.GetSize() == (4, 4, 4)
+    compare.check_request(world(), ["taoreg", "taoreg_neohookean"], ["large"])  # both are known

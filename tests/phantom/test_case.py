@@ -1,0 +1,24 @@
+"""The phantom cases' variants: what each changes in the truth (cheap checks; the cases
+themselves are made by the comparison's tests and benchmarks)."""
+import numpy as np
+import pytest
+
+from taoreg.phantom import BLADDER, RECTUM
+from taoreg.phantom.case import VARIANTS, patient, volume_ratio
+from tests.helpers.meshes import box_mesh
+
+
+def test_the_large_motion_variant_is_a_neohookean_truth_with_its_own_pressures():
+    large, clean = VARIANTS["large"], VARIANTS["clean"]
+    assert large.material == "neohookean" and clean.material == "linear"
+    _, _, p_clean = patient(np.random.default_rng(1), 1, 1.0, None, None, clean)
+    _, _, p_large = patient(np.random.default_rng(1), 1, 1.0, None, None, large)
+    assert p_large[BLADDER] == pytest.approx(large.bladder_scale * p_clean[BLADDER])
+    assert p_large[RECTUM] == pytest.approx(large.rectal_scale * p_clean[RECTUM])
+
+
+def test_volume_ratio_of_a_uniform_stretch():
+    mesh = box_mesh((2, 2, 2), (2.0, 2.0, 2.0), regions=lambda c: np.where(c[:, 0] < 1.0, BLADDER, 1))
+    U = 0.1 * mesh.points  # x -> 1.1 x
+    assert volume_ratio(mesh, U, BLADDER) == pytest.approx(1.1 ** 3, rel=1e-12)
+    assert volume_ratio(mesh, np.zeros_like(U), BLADDER) == pytest.approx(1.0)
