@@ -268,3 +268,28 @@ def test_neohookean_gradient_adjoint_jacobian_and_taylor(comm, loads):
     s.problem.linear_state(x)
     u.axpy(-1.0, s.problem.u)
     assert u.norm() > 1e-3 * s.problem.u.norm()
+
+
+def test_a_point_without_equilibrium_is_a_rise_along_the_last_gradient(comm, monkeypatch):
+    """A trial point whose equilibrium was not reached (NoEquilibrium) is reported as
+    NO_EQUILIBRIUM_RISE times the last Phi (+1) with the last gradient, finite, so that the
+    line search steps back from it; it is not remembered as a point evaluated."""
+    from taoreg.errors import NoEquilibrium
+    from taoreg.inverse.problem import NO_EQUILIBRIUM_RISE
+
+    s = tiny_setup(comm, loads="pressure", material="neohookean")
+    p = s.problem
+    x, dx = perturbed_point(s)
+    g1, g2 = x.duplicate(), x.duplicate()
+    phi1 = p.objective_gradient(x, g1)
+
+    def no_equilibrium(*args, **kwargs):
+        raise NoEquilibrium("not reached", collective=True)
+
+    monkeypatch.setattr(p.forward, "solve", no_equilibrium)
+    g2.set(7.0)
+    x.axpy(0.1, dx)
+    phi2 = p.objective_gradient(x, g2)
+    assert phi2 == pytest.approx(NO_EQUILIBRIUM_RISE * phi1 + 1.0) and np.isfinite(phi2)
+    g2.axpy(-1.0, g1)
+    assert g2.norm() == 0.0 and p.last is None
