@@ -74,6 +74,8 @@ VARIANTS = {
                     rectal_segment=(-10.0, 30.0), rectal_scale=0.6, contour_noise=0.5),
     # finite strain: the truth neo-Hookean, the bladder's volume about 1.8 times its own
     "large": Variant(material="neohookean", bladder_scale=0.65, rectal_scale=0.65),
+    # small strain (0.3 of the pressures, a linear truth): where the two materials must agree
+    "small": Variant(bladder_scale=0.3, rectal_scale=0.3),
 }
 
 

@@ -15,6 +15,9 @@ def test_the_large_motion_variant_is_a_neohookean_truth_with_its_own_pressures()
     _, _, p_large = patient(np.random.default_rng(1), 1, 1.0, None, None, large)
     assert p_large[BLADDER] == pytest.approx(large.bladder_scale * p_clean[BLADDER])
     assert p_large[RECTUM] == pytest.approx(large.rectal_scale * p_clean[RECTUM])
+    small = VARIANTS["small"]  # small strain: a linear truth at a fraction of the pressures
+    _, _, p_small = patient(np.random.default_rng(1), 1, 1.0, None, None, small)
+    assert small.material == "linear" and p_small[BLADDER] < 0.5 * p_clean[BLADDER]
 
 
 def test_volume_ratio_of_a_uniform_stretch():
