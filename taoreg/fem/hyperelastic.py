@@ -10,17 +10,17 @@ the linear one.  W grows without bound as J -> 0: no load folds an element.
 
 Equilibrium with dead loads (the load model's nodal forces f, given in the moving anatomy):
     R(u) = f_int(u) - f = 0,    f_int,a = sum_e V_e P_e G_e,a      (G: shape gradients)
-the stationary point of the potential energy  Pi(u) = sum_e V_e W(F_e) - f.u,  which is
-bounded below (W grows as |F|^2, the load term linearly), so an equilibrium exists for any
-loads; reaching it is the work.  Solved by PETSc SNES: Newton with a backtracking line search
-on |R| (not on Pi: near the answer Pi's decrease is below its round-off, and the line search
-then stalls short of |R| <= 1e-10 |f|; measured, a 2x slower and less accurate gradient
-check), the tangent dR/du assembled per element in parallel and solved by GMRES
-preconditioned by a factor of the tangent at the last converged state (-elast_pc_*);
-SNES's own options are under -hyper_ (-hyper_snes_monitor, -hyper_snes_max_it).  A Newton solve that stalls (its
-residual not halved in STALL_ITS iterations) is stopped, and the equilibrium is approached
-by continuation from the last state: f(t) = f_prev + t (f - f_prev), E(t) = E_prev + t
-(E - E_prev), the step in t halved on a failure and doubled after an easy solve.
+the stationary point of the potential energy  Pi(u) = sum_e V_e W(F_e) - f.u  (bounded
+below: W grows as |F|^2, the load term only linearly).  Solved by PETSc SNES: Newton with a
+backtracking line search on |R| (not on Pi: near the answer Pi's decrease is below its
+round-off, and the line search then stalls short of |R| <= 1e-10 |f|; measured, a 2x
+slower and less accurate gradient check), the tangent dR/du assembled per element in
+parallel and solved by GMRES preconditioned by a factor of the tangent at the last
+converged state (-elast_pc_*); SNES's own options are under -hyper_ (-hyper_snes_monitor,
+-hyper_snes_max_it).  A Newton solve that stalls (its residual not halved in STALL_ITS
+iterations) is stopped, and the equilibrium is approached by continuation from the last
+state: f(t) = f_prev + t (f - f_prev), E(t) = E_prev + t (E - E_prev), the step in t halved
+on a failure and doubled after an easy solve; a point it does not reach is NoEquilibrium.
 
 R is linear in E_r (mu and lambda are), so dR/dE_r = f_int,r(u) / E_r, the internal forces
 of region r at unit modulus: the adjoint gradient is that of the linear model with K_r u

@@ -303,7 +303,9 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
-        sensitivity_solves=problem.sensitivity_solves,
+        sensitivity_solves=problem.sensitivity_solves, material=settings.model.material,
+        # a nonlinear model's forward solves are Newton solves: their iterations, all told
+        **({"newton_iterations": int(model.newton_iterations)} if model.nonlinear else {}),
         load_model=params.loads.kind, force_parameters=params.loads.n_params, force_scale_mN=params.force_scale,
         **load_summary(comm, params, x), stop_reason=plain(stop),
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),

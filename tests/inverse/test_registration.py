@@ -232,6 +232,7 @@ def test_neohookean_registration_one_and_two_ranks(case, taoreg_cli, tmp_path):
     for organ, rms in s1["surface_rms_mm"].items():
         assert rms < 0.5 * s1["surface_rms_before_mm"][organ], organ
     assert s1["inverted_elements"] == 0 and s1["min_jacobian"] > 0
+    assert s1["material"] == "neohookean" and s1["newton_iterations"] > 0
     assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
     for k in s1["E"]:
         assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
