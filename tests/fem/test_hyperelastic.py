@@ -90,6 +90,7 @@ def relative_residual(m, u, f):
     return r.norm() / f.norm()
 
 
+@pytest.mark.mpi
 def test_continuation_reaches_the_equilibrium_newton_alone_does_not(comm, petsc_options):
     """With Newton held to 3 iterations a solve from rest at the full load fails; the
     continuation's shorter load steps each converge in that many and reach the same state as
@@ -103,6 +104,7 @@ def test_continuation_reaches_the_equilibrium_newton_alone_does_not(comm, petsc_
     m.solve_linear(f.copy(), lin)
     lin.axpy(-1.0, u)
     assert lin.norm() > 0.05 * u.norm()  # a nonlinear state
+    U = m.gather_nodal(u)  # in file order: another model may number the dofs otherwise on 2 ranks
     m.destroy()
 
     petsc_options(hyper_snes_max_it="3")
@@ -111,12 +113,13 @@ def test_continuation_reaches_the_equilibrium_newton_alone_does_not(comm, petsc_
     m2.solve(f2.copy(), u2)
     assert m2.newton_solves > 2  # the full step failed, shorter ones succeeded
     assert relative_residual(m2, u2, f2) < 1e-9
-    d = u2.copy()
-    d.axpy(-1.0, u)
-    assert d.norm() < 1e-8 * u.norm()
+    U2 = m2.gather_nodal(u2)
+    close = comm.bcast(bool(np.linalg.norm(U2 - U) < 1e-8 * np.linalg.norm(U)) if comm.rank == 0 else None, root=0)
+    assert close
     m2.destroy()
 
 
+@pytest.mark.mpi
 def test_loads_beyond_reach_are_one_clear_error(comm, petsc_options):
     """Newton held to one iteration reaches no equilibrium of a large load at any step:
     NoEquilibrium, which the registration turns into a rejected trial point."""
