@@ -48,7 +48,8 @@ MIN_LOAD_STEP = 1.0 / 16  # continuation gives up below this step (of the path's
 # inexact Newton step) and P refactored for the next, cheaper than hundreds of iterations
 # on the factor of a tangent far from the iterate's (measured: 50-173 of them, 0.2 s each
 # at 235k tetrahedra)
-TANGENT_MAX_IT = 60
+NEWTON_KSP_MAX_IT = 60
+TANGENT_MAX_IT = 300  # the adjoint and sensitivity solves' (with GAMG they may need more)
 REFACTOR_ITS = 20  # GMRES iterations of a Newton step past which P is refactored at the iterate
 KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
 
@@ -239,14 +240,13 @@ class HyperelasticModel(ForwardModel):
         snes.setJacobian(self._jacobian, self.T, self.P)
         snes.setKSP(self.solver.ksp)
         snes.setTolerances(rtol=NEWTON_RTOL, atol=1e-12, stol=0.0, max_it=NEWTON_MAX_IT)
-        snes.setMaxLinearSolveFailures(1 << 30)  # an unconverged GMRES still gives a step (TANGENT_MAX_IT)
+        snes.setMaxLinearSolveFailures(1 << 30)  # an unconverged GMRES still gives a step (NEWTON_KSP_MAX_IT)
         snes.setLineSearchPreCheck(self._keep_elements)
         snes.setFromOptions()
         snes.setConvergenceTest(self._converged)
         self.solver.krylov()  # SNES's set-up read -elast_ksp_type again
         self._r = r
         self._history = []
-        self.stalled = False
         return snes
 
     def _converged(self, snes, it, norms):
@@ -257,7 +257,6 @@ class HyperelasticModel(ForwardModel):
         R = PETSc.SNES.ConvergedReason
         if it == 0:
             self._history = []
-            self.stalled = False
         self._history.append(fnorm)
         _, atol, _, max_it = snes.getTolerances()
         if not np.isfinite(fnorm):
@@ -267,7 +266,6 @@ class HyperelasticModel(ForwardModel):
         if it >= max_it:
             return R.DIVERGED_MAX_IT
         if it >= STALL_ITS and fnorm > 0.5 * self._history[it - STALL_ITS]:
-            self.stalled = True
             return R.DIVERGED_DTOL
         return R.ITERATING
 
@@ -294,7 +292,7 @@ class HyperelasticModel(ForwardModel):
 
     def _residual(self, snes, x, F):
         jmin = self.internal_force(x, F)
-        if self.comm.allreduce(jmin) <= 0.0:
+        if self.comm.allreduce(jmin, op=MPI.MIN) <= 0.0:
             # a folded element has no energy: say so by a residual the line search backs off from
             F.set(1e30)
             return
@@ -320,7 +318,13 @@ class HyperelasticModel(ForwardModel):
         # converged at |R| <= NEWTON_RTOL |f|, also from a start close to the answer, whose
         # own residual is no scale (rtol alone would ask for round-off)
         self.snes.setTolerances(rtol=NEWTON_RTOL, atol=NEWTON_RTOL * max(f.norm(), 1e-300))
-        self.snes.solve(None, u)
+        ksp = self.solver.ksp
+        max_it = ksp.getTolerances()[3]
+        ksp.setTolerances(max_it=min(max_it, NEWTON_KSP_MAX_IT))  # a Newton step's; not the adjoint's
+        try:
+            self.snes.solve(None, u)
+        finally:
+            ksp.setTolerances(max_it=max_it)
         its = self.snes.getIterationNumber()
         self.newton_iterations += its
         self.newton_solves += 1
@@ -359,6 +363,9 @@ class HyperelasticModel(ForwardModel):
             return True
         finally:
             self._E_el = E1
+            # T and P may hold a failed iterate's tangent: T is the state's again only once
+            # reassembled (refresh; solve does it on success)
+            self._tangent_current = False
             last.destroy()
             g.destroy()
 
@@ -454,8 +461,9 @@ class _TangentSolver(ElasticSolver):
             ksp.setType(PETSc.KSP.Type.GMRES)  # T is not K: a factor of K alone is no solve of T
             ksp.setGMRESRestart(100)
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
-        # with the factor of a nearby tangent GMRES needs tens of iterations; more mean a
-        # state far from the last one, better met by a new factor than by more iterations
+        # the adjoint's and sensitivities' bound; a Newton step's is lower (NEWTON_KSP_MAX_IT,
+        # set around each Newton solve): there more iterations mean a state far from the
+        # factor's, better met by a new factor than by iterating on
         ksp.setTolerances(max_it=TANGENT_MAX_IT)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         ksp.setInitialGuessNonzero(False)

@@ -74,6 +74,7 @@ class OptimizerSettings:
 # and moduli (E halved, loads doubled) whose equilibrium Newton could not reach from the last
 # state, and every such trial point cost tens of Newton iterations before being rejected.
 NONLINEAR_STEP_BOUND = 0.25
+MAX_DAMPING = 1e6  # the largest lam of that damping (_Phase._bounded)
 # A cycle made Phi worse when it rose by more than this (relative): below it, the rise is the
 # rounding of solves to their tolerance (1e-12 was seen at convergence).
 WORSE_RTOL = 1e-8
@@ -384,31 +385,39 @@ class _Phase:
         return None
 
     def _bounded(self, x, H, bound):
-        """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3) for which the step
-        -H^-1 g of this phase's part of the gradient changes no entry by more than `bound`
-        (H itself when its step already does).  One evaluation of the gradient at x."""
+        """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3, at most MAX_DAMPING)
+        for which the step -H^-1 g of this phase's part of the gradient changes no free entry
+        by more than `bound` (H itself when its step already does); an entry at a bound with
+        the gradient pushing outward is not free (BLMVM projects it back).  One evaluation of
+        the gradient at x."""
         g = x.duplicate()
         self.opt.problem.objective_gradient(x, g)
         if self.scatter is None:
-            gp = g
+            gp, xp = g, x
         else:
-            gp = self.xp.duplicate()
+            gp, xp = self.xp.duplicate(), self.xp.duplicate()
             self._forward(g, gp)
+            self._forward(x, xp)
         comm = x.getComm().tompi4py()
-        ga = np.concatenate(comm.allgather(gp.getArray(readonly=True).copy()))
+        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
+        ga, xa, la, ua = whole(gp), whole(xp), whole(self.lb), whole(self.ub)
         g.destroy()
         if gp is not g:
             gp.destroy()
+            xp.destroy()
+        free = ~(((xa <= la) & (ga > 0)) | ((xa >= ua) & (ga < 0)))
         Hs = 0.5 * (H + H.T)
         D = np.diag(np.maximum(np.diag(Hs), 1e-12 * max(np.trace(Hs), 1e-300)))
         lam = 0.0
-        while lam < 1e6:
+        while True:
             try:
                 step = np.linalg.solve(Hs + lam * D, ga)
             except np.linalg.LinAlgError:
                 step = np.full_like(ga, np.inf)
-            if np.all(np.isfinite(step)) and np.abs(step).max() <= bound:
+            if np.all(np.isfinite(step)) and np.abs(step[free]).max(initial=0.0) <= bound:
                 break
+            if lam >= MAX_DAMPING:
+                break  # H + lam D is then about lam D: a scaled gradient step
             lam = 1e-3 if lam == 0.0 else 4.0 * lam
         return Hs + lam * D
 

@@ -89,10 +89,11 @@ class RegistrationProblem:
         or one solve per parameter (jacobian route, gradient="jacobian").
 
         Where the equilibrium was not reached (NoEquilibrium, a finite-strain model), the
-        value is NO_EQUILIBRIUM_RISE times the last evaluated Phi (+ 1 mm^2) with the last
-        gradient: a trial point worse than where the line search came from, along a
-        direction it knows to descend, so that it backtracks.  Not +inf: TAO's More-Thuente
-        line search cannot interpolate from it (BLMVM stops with DIVERGED_LS_FAILURE)."""
+        value is NO_EQUILIBRIUM_RISE times the Phi of the last objective_gradient evaluation
+        that had one (+ 1 mm^2), with its gradient: a trial point worse than where the line
+        search came from, along a direction it knows to descend, so that it backtracks.  Not
+        +inf: TAO's More-Thuente line search cannot interpolate from it (BLMVM stops with
+        DIVERGED_LS_FAILURE).  Only before any such evaluation is it +inf (with g = 0)."""
         try:
             E = self._solve_state(x)
         except NoEquilibrium:
@@ -232,6 +233,8 @@ class RegistrationProblem:
             if same:
                 return phi, sums, E
         phi = self.objective(x)
+        if self.last is None:  # no equilibrium there (a finite-strain model): the run stops early
+            raise NoEquilibrium("the optimizer's point has no equilibrium the model reached", collective=True)
         return phi, self.misfit.last.copy(), self.last[3]
 
     def destroy(self):

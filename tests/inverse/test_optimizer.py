@@ -57,7 +57,8 @@ def test_the_step_bound_damps_the_gauss_newton_start_just_enough(comm):
     lam = float(np.diag(Hb - 0.5 * (H + H.T))[0] / D[0, 0])
     assert lam > 0 and np.allclose(Hb, 0.5 * (H + H.T) + lam * D)
     assert np.abs(np.linalg.solve(Hb, ga)).max() <= 0.02
-    assert np.abs(np.linalg.solve(0.5 * (H + H.T) + lam / 4 * D, ga)).max() > 0.02  # no more damping than needed
+    smaller = lam / 4 if lam > 1e-3 else 0.0  # the value tried before lam
+    assert np.abs(np.linalg.solve(0.5 * (H + H.T) + smaller * D, ga)).max() > 0.02  # no more damping than needed
     np.testing.assert_allclose(phase._bounded(x, H, 1e9), 0.5 * (H + H.T))  # a bound already met: H itself
     phase.destroy()
     opt.destroy()
