@@ -388,8 +388,7 @@ class HyperelasticModel(ForwardModel):
             raise NoEquilibrium(f"the neo-Hookean equilibrium was not reached ({reason}, also by continuation in "
                                 f"steps down to {MIN_LOAD_STEP:g} of the way from the last state); check -hyper_snes_monitor",
                                 collective=True)
-        f.copy(self._f)
-        f.copy(self._f_state)
+        f.copy(self._f_state)  # (self._f holds f already: the path's last step is t = 1)
         self._E_state = self._E_el.copy()
         # the tangent at the converged state, for the adjoint and sensitivity solves (its
         # factor makes them exact) and as the next Newton solve's preconditioner

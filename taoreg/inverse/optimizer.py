@@ -115,8 +115,8 @@ class Optimizer:
         self.solver_failure = False
         self._phases = {}
         bound = s.step_bound
-        self.step_bound = (NONLINEAR_STEP_BOUND if getattr(problem.forward, "nonlinear", False) else 0.0) \
-            if bound is None else float(bound)
+        self.step_bound = (NONLINEAR_STEP_BOUND if problem.forward.nonlinear else 0.0) if bound is None \
+            else float(bound)
 
     # ---------------------------------------------------------------- driving
     def run(self, x):
@@ -371,11 +371,15 @@ class _Phase:
         self.x = x
         if self.H0 is not None:
             H = self.opt.problem.gauss_newton(x, self.block)
-            if self.name == "joint" and self._nothing_to_gain(x, H):
-                self.H0.set(H)
-                return GN_CONVERGED
+            test = self.name == "joint" and self.opt.settings.alternate_rtol > 0
             bound = self.opt.step_bound
-            self.H0.set(self._bounded(x, H, bound) if bound else H)
+            # one gradient at x, for both the test and the bound
+            at = self._gradient_at(x) if test or bound else None
+            if test and self._nothing_to_gain(at, H):
+                self.H0.set(H)
+                self.opt._record(x, self.name, self.cycle, 0, at["gnorm"])  # its iteration 0
+                return GN_CONVERGED
+            self.H0.set(self._bounded(at, H, bound) if bound else H)
         if self.scatter is None:
             x.copy(self.xp)
         else:
@@ -384,14 +388,12 @@ class _Phase:
         self._to_x(self.xp)
         return None
 
-    def _bounded(self, x, H, bound):
-        """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3, at most MAX_DAMPING)
-        for which the step -H^-1 g of this phase's part of the gradient changes no free entry
-        by more than `bound` (H itself when its step already does); an entry at a bound with
-        the gradient pushing outward is not free (BLMVM projects it back).  One evaluation of
-        the gradient at x."""
+    def _gradient_at(self, x):
+        """Phi at x and this phase's part of x and of the gradient, whole on every rank, with
+        its bounds, and which entries are free: not at a bound with the gradient pushing
+        outward (BLMVM projects those back, so no model step moves them).  One evaluation."""
         g = x.duplicate()
-        self.opt.problem.objective_gradient(x, g)
+        phi = self.opt.problem.objective_gradient(x, g)
         if self.scatter is None:
             gp, xp = g, x
         else:
@@ -401,11 +403,19 @@ class _Phase:
         comm = x.getComm().tompi4py()
         whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
         ga, xa, la, ua = whole(gp), whole(xp), whole(self.lb), whole(self.ub)
+        gnorm = gp.norm()
         g.destroy()
         if gp is not g:
             gp.destroy()
             xp.destroy()
         free = ~(((xa <= la) & (ga > 0)) | ((xa >= ua) & (ga < 0)))
+        return dict(phi=phi, g=ga, gnorm=gnorm, free=free)
+
+    def _bounded(self, at, H, bound):
+        """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3, at most MAX_DAMPING)
+        for which the step -H^-1 g (at: _gradient_at) changes no free entry by more than
+        `bound` (H itself when its step already does)."""
+        ga, free = at["g"], at["free"]
         Hs = 0.5 * (H + H.T)
         D = np.diag(np.maximum(np.diag(Hs), 1e-12 * max(np.trace(Hs), 1e-300)))
         lam = 0.0
@@ -421,36 +431,20 @@ class _Phase:
             lam = 1e-3 if lam == 0.0 else 4.0 * lam
         return Hs + lam * D
 
-    def _nothing_to_gain(self, x, H):
+    def _nothing_to_gain(self, at, H):
         """Whether the Gauss-Newton model at x, Phi(x + d) ~ Phi + g.d + d.H d / 2, predicts
-        at best a decrease g.H^-1 g / 2 below alternate_rtol Phi (over the variables not held
-        at a bound by the gradient): then the cycle could not pass the alternating scheme's own test, and
-        its solves (about a quarter of a registration at convergence, spent by line searches
-        on rounding) are saved.  One evaluation, recorded as the phase's iteration 0."""
-        opt, problem = self.opt, self.opt.problem
-        rtol = opt.settings.alternate_rtol
-        if rtol <= 0:
-            return False
-        g = x.duplicate()
-        phi = problem.objective_gradient(x, g)
-        comm = x.getComm().tompi4py()
-        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
-        ga, xa, la, ua = whole(g), whole(x), whole(self.lb), whole(self.ub)
-        gnorm = g.norm()
-        g.destroy()
-        # at a bound with the gradient pushing outward a variable cannot move: the model's
-        # gain is over the free ones
-        free = ~(((xa <= la) & (ga > 0)) | ((xa >= ua) & (ga < 0)))
+        at best a decrease g.H^-1 g / 2 below alternate_rtol Phi over the free variables
+        (at: _gradient_at(x)): then the cycle could not pass the alternating scheme's own
+        test, and its solves (about a quarter of a registration at convergence, spent by
+        line searches on rounding) are saved."""
+        ga, free = at["g"], at["free"]
         Hf = 0.5 * (H + H.T)[np.ix_(free, free)]
         Hf = Hf + 1e-10 * max(np.trace(Hf), 1e-300) * np.eye(len(Hf))
         try:
             gain = 0.5 * float(ga[free] @ np.linalg.solve(Hf, ga[free])) if free.any() else 0.0
         except np.linalg.LinAlgError:
             return False
-        if not (np.isfinite(gain) and gain <= rtol * phi):
-            return False
-        opt._record(x, self.name, self.cycle, 0, gnorm)
-        return True
+        return bool(np.isfinite(gain) and gain <= self.opt.settings.alternate_rtol * at["phi"])
 
     def destroy(self):
         self.tao.destroy()

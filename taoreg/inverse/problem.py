@@ -109,11 +109,12 @@ class RegistrationProblem:
         else:
             self._gradient_adjoint(x, g)
         self._remember(x, phi, E)
-        if self._last_gradient is None:
-            self._last_gradient = [phi, g.copy()]
-        else:
-            self._last_gradient[0] = phi
-            g.copy(self._last_gradient[1])
+        if self.forward.nonlinear:  # only a nonlinear model has points without equilibrium
+            if self._last_gradient is None:
+                self._last_gradient = [phi, g.copy()]
+            else:
+                self._last_gradient[0] = phi
+                g.copy(self._last_gradient[1])
         return phi
 
     def _gradient_adjoint(self, x, g):

@@ -52,13 +52,14 @@ def test_the_step_bound_damps_the_gauss_newton_start_just_enough(comm):
     ga = g.getArray(readonly=True)[:s.params.n_E_local].copy()
     ga = comm.bcast(ga if comm.rank == 0 else None, root=0)
     assert np.abs(np.linalg.solve(H, ga)).max() > 0.02  # the undamped step is longer than the bound
-    Hb = phase._bounded(x, H, 0.02)
+    at = phase._gradient_at(x)
+    Hb = phase._bounded(at, H, 0.02)
     D = np.diag(np.diag(0.5 * (H + H.T)))
     lam = float(np.diag(Hb - 0.5 * (H + H.T))[0] / D[0, 0])
     assert lam > 0 and np.allclose(Hb, 0.5 * (H + H.T) + lam * D)
     assert np.abs(np.linalg.solve(Hb, ga)).max() <= 0.02
     smaller = lam / 4 if lam > 1e-3 else 0.0  # the value tried before lam
     assert np.abs(np.linalg.solve(0.5 * (H + H.T) + smaller * D, ga)).max() > 0.02  # no more damping than needed
-    np.testing.assert_allclose(phase._bounded(x, H, 1e9), 0.5 * (H + H.T))  # a bound already met: H itself
+    np.testing.assert_allclose(phase._bounded(at, H, 1e9), 0.5 * (H + H.T))  # a bound already met: H itself
     phase.destroy()
     opt.destroy()
