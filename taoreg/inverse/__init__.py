@@ -2,7 +2,13 @@
 
 - surfaces: organ surface nodes of a mesh, reference surfaces (closed triangle surfaces);
 - distance: signed distance maps of the reference surfaces with a smooth B-spline interpolant;
-- misfit: Phi(u) = 1/2 sum_v w_v d(v + u_v)^2 per organ, and its derivative;
+- misfit: Phi(u) = 1/2 sum_v w_v d(v + u_v)^2 per organ, and its derivative; DataMisfit
+  adds the further data terms:
+  - image: the reference intensities at the deformed moving voxels against the moving ones
+    (ssd, lncc);
+  - pairs: landmark pairs, |x + u(x) - y|^2;
+  - interpolation: u at fixed material points as a PETSc Mat (P1), shared by both;
+  - dataterms: which voxels and points they see, located once in the mesh;
 - parameters: the scaled optimization variables x = [E; F], bounds, index sets;
 - problem: Phi(x) and its adjoint gradient (and the seed's Jacobian route), the
   Gauss-Newton Hessian in E;

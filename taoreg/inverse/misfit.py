@@ -2,7 +2,8 @@
 
 Phi(u) = 1/2 sum_k sum_{v in S_m^k} w_v phi_k(v + u_v)^2   (seed Eq. 5, organ by organ)
 
-Each rank evaluates the surface nodes it owns; the sums are reduced over ranks.
+Each rank evaluates the surface nodes it owns; the sums are reduced over ranks.  DataMisfit
+adds further terms (an image term, landmark pairs) to it.
 """
 from dataclasses import dataclass
 
@@ -108,3 +109,48 @@ class SurfaceMisfit:
     def total_rms(self, sums=None):
         s = self.last if sums is None else sums
         return float(np.sqrt(s[:, 0].sum() / max(s[:, 1].sum(), 1e-300)))
+
+
+class DataMisfit:
+    """The surface misfit plus further data terms (taoreg.inverse.image, taoreg.inverse.pairs):
+
+        Phi_data(u) = Phi_S(u) + sum_t Phi_t(u)
+
+    Each term t is called as t(u, grad) and adds its derivative into grad after the surface
+    term has written its own, so that one adjoint solve serves them all.  The RMS distances,
+    the patch scores (the contours' errors, for the uncertainty of E) and `last` are the
+    surface term's; `values` holds each term's Phi of the last evaluation (mm^2)."""
+
+    def __init__(self, surface, terms=()):
+        self.surface = surface
+        self.terms = list(terms)
+
+    @property
+    def last(self):
+        return self.surface.last
+
+    @property
+    def values(self):
+        return {"surface": None if self.surface.last is None else 0.5 * float(self.surface.last[:, 0].sum()),
+                **{t.name: t.value for t in self.terms}}
+
+    def __call__(self, u, grad=None):
+        phi = self.surface(u, grad=grad)
+        for t in self.terms:
+            phi += t(u, grad=grad)
+        return phi
+
+    def gauss_newton(self, u, directions):
+        G = self.surface.gauss_newton(u, directions)
+        for t in self.terms:
+            G = G + t.gauss_newton(u, directions)
+        return G
+
+    def patch_scores(self, u, directions, patch_mm):
+        return self.surface.patch_scores(u, directions, patch_mm)
+
+    def rms(self, sums=None):
+        return self.surface.rms(sums)
+
+    def total_rms(self, sums=None):
+        return self.surface.total_rms(sums)

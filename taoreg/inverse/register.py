@@ -26,7 +26,8 @@ from . import surfaces
 from .distance import distance_map
 from .initial import best_scale, closest_point_field, initial_forces, rms_force
 from .loads import NodalLoads, PressureLoads, distributed_basis, distributed_traction, pressure_basis, traction_matrices
-from .misfit import SurfaceMisfit
+from .dataterms import image_term, pair_term
+from .misfit import DataMisfit, SurfaceMisfit
 from .optimizer import Optimizer
 from .parameters import ParameterSpace
 from .problem import RegistrationProblem
@@ -65,9 +66,10 @@ class Setup:
     rms_before_total: float = float("inf")
 
 
-def build(comm, settings, mesh, reference_surfaces):
+def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log=print):
     """Collective.  mesh: TetMesh (rank 0); reference_surfaces: {label: Surface} (rank 0),
-    one per organ."""
+    one per organ; images: ImageData for an image term, pairs: (moving, reference) points
+    (k, 3) for a landmark-pair term (rank 0; None: no such term)."""
     timing = {}
     roles, nodes = on_root(comm, surface_roles, mesh, reference_surfaces, settings) or (None, None)
     roles = comm.bcast(roles, root=0)
@@ -87,7 +89,8 @@ def build(comm, settings, mesh, reference_surfaces):
     model = make_model(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m, variable_poisson=roles.poisson)
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
-    misfit = SurfaceMisfit(model.lm, organ_nodes, maps)
+    misfit = DataMisfit(SurfaceMisfit(model.lm, organ_nodes, maps),
+                        data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log))
     loads = load_model(comm, settings, mesh, roles, nodes, model.lm, force_mask)
     params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
                             estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
@@ -109,6 +112,25 @@ def build(comm, settings, mesh, reference_surfaces):
     timing["setup_s"] = time.perf_counter() - t
     return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing,
                  init_scale, rms_before_total)
+
+
+def data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log):
+    """Collective: the image and landmark-pair terms whose inputs are given (rank 0; nodes:
+    surface_roles' on rank 0, whose organ surface nodes bound the image term's voxels)."""
+    has_images, has_pairs = comm.bcast((images is not None, pairs is not None) if comm.rank == 0 else None, root=0)
+    terms = []
+    u = model.vec()
+    if has_images:
+        exclude = set(roles.organs if settings.image_exclude is None else settings.image_exclude)
+        near = None if comm.rank else mesh.points[np.unique(np.concatenate([n for n, _ in
+                                                                          nodes["organ_nodes"].values()]))]
+        terms.append(image_term(comm, settings, mesh, model.lm, u, images, exclude | set(settings.model.fixed_labels),
+                                near, log))
+    if has_pairs:
+        terms.append(pair_term(comm, settings, mesh, model.lm, u, pairs))
+        log(f"taoreg: landmark-pair term: {terms[-1].count} pairs, weight {settings.pair_weight:g} each")
+    u.destroy()
+    return terms
 
 
 def surface_roles(mesh, reference_surfaces, settings):
@@ -152,8 +174,7 @@ def load_model(comm, settings, mesh, roles, nodes, lm, force_mask):
 
 def distributed_nodes(nodes, lm):
     """Rank 0: the organs' surface nodes and the force mask in the distributed numbering."""
-    inv = np.empty(len(lm.new2old), dtype=np.int64)
-    inv[lm.new2old] = np.arange(len(lm.new2old))
+    inv = lm.new_of_old()
     organ_nodes = {l: (inv[n], w) for l, (n, w) in nodes["organ_nodes"].items()}
     return organ_nodes, lm.to_new(nodes["force_mask"])
 
@@ -171,7 +192,7 @@ def moduli(labels, settings, estimate):
 
 
 def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=None, on_phase_end=None,
-                  resume=None, **changes):
+                  resume=None, images=None, landmark_pairs=None, **changes):
     """Register a tetrahedral mesh of the moving anatomy to reference organ surfaces.
 
     Collective.  mesh: TetMesh (rank 0, None elsewhere); reference_surfaces: {label: Surface}
@@ -179,14 +200,16 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines (default:
     printed by rank 0); on_phase_end(state): called on every rank after each phase with a
     RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
-    RegistrationState (rank 0) to go on from.  Writes nothing; returns a Registration.
+    RegistrationState (rank 0) to go on from.  images: taoreg.inverse.dataterms.ImageData
+    (rank 0), for an image term in Phi; landmark_pairs: (moving, reference) points (k, 3) (rank
+    0), for a landmark-pair term.  Writes nothing; returns a Registration.
     """
     started = time.perf_counter()
     settings = (settings or RegistrationSettings()).replace(**changes)
     comm = world() if comm is None else comm
     log = (lambda text: print0(comm, plain(text))) if log is None else log
     reference_surfaces = on_root(comm, chosen_surfaces, reference_surfaces, settings.organs)
-    s = build(comm, settings, mesh, reference_surfaces)
+    s = build(comm, settings, mesh, reference_surfaces, images, landmark_pairs, log)
     log_start(log, comm, s, settings.label_names)
     t = time.perf_counter()
     x = s.x0
@@ -299,7 +322,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         poisson={str(int(l)): float(v) for l, v in zip(labels, nu)},
         estimated_poisson=[int(labels[r]) for r in params.est_nu],
         poisson_sd={str(int(labels[r])): float(nu_sd[k]) for k, r in enumerate(params.est_nu)},
-        objective=phi, surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
+        objective=phi, **data_summary(misfit), surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,
@@ -319,6 +342,17 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
                         E_cells=E_cells, history=opt.history, summary=summary, stop_reason=stop, comm=comm,
                         started=started, E_sd={int(labels[r]): float(E_sd[k]) for k, r in enumerate(params.est)},
                         label_names=dict(settings.label_names))
+
+
+def data_summary(misfit):
+    """The summary's entries of the data terms: each term's Phi (mm^2), the pairs' distances."""
+    if not misfit.terms:
+        return {}
+    out = dict(objective_terms=misfit.values)
+    for t in misfit.terms:
+        if t.name == "landmark_pairs":
+            out["landmark_pair_distances_mm"] = [float(d) for d in t.distances]
+    return out
 
 
 def E_uncertainty(comm, problem, x, contour_uncertainty):

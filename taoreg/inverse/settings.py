@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from ..errors import InputError
 from ..fem.forward import ModelSettings
+from .image import IMAGE_METRICS
 from .initial import INITS
 from .loads import LOADS
 from .optimizer import OptimizerSettings
@@ -54,6 +55,17 @@ class RegistrationSettings:
     - force_scale: the unit of the load parameters in the optimization variables (mN for
       nodal loads, kPa for pressures; 0: the RMS of the initial guess's);
     - label_names: {label: name} for messages and reports.
+
+    The further data terms (taoreg.inverse.image, taoreg.inverse.pairs), used when their
+    inputs are given:
+
+    - image_weight (mm^2): of the image term; image_metric: "ssd" or "lncc";
+      image_exclude: regions whose voxels the image term leaves out (None: the organs, whose
+      interior the seed replaced by its mean intensity; the fixed regions always);
+      image_margin (mm): the voxels taken lie within it of an organ's surface (0: anywhere);
+      image_smoothing: Gaussian sigma (mm) of both images before they are compared;
+      image_window: the lncc window's Gaussian sigma (mm);
+    - pair_weight: of each landmark pair (as many surface nodes).
     """
 
     model: ModelSettings = field(default_factory=ModelSettings)
@@ -81,9 +93,17 @@ class RegistrationSettings:
     force_scale: float = 0.0
     contour_uncertainty: float = None
     label_names: dict = field(default_factory=dict)
+    image_weight: float = 3000.0  # tuned on seed 11 (README, The image term and landmark pairs)
+    image_metric: str = IMAGE_METRICS[0]
+    image_exclude: tuple = None
+    image_margin: float = 10.0
+    image_smoothing: float = 1.0
+    image_window: float = 4.0
+    pair_weight: float = 1000.0  # tuned on seed 11, as the image weight
 
     def __post_init__(self):
-        for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS), ("loads", LOADS)):
+        for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS), ("loads", LOADS),
+                              ("image_metric", IMAGE_METRICS)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"`{name}` must be one of {', '.join(allowed)} (got {getattr(self, name)!r})",
                                  collective=True)
@@ -93,6 +113,9 @@ class RegistrationSettings:
                self.traction_smoothing) < 0:
             raise InputError("`force_penalty`, `energy_penalty`, `force_scale`, `init_smoothing` and "
                              "`traction_smoothing` must be >= 0", collective=True)
+        if min(self.image_weight, self.image_smoothing, self.pair_weight, self.image_margin) < 0 or not self.image_window > 0:
+            raise InputError("`image_weight`, `image_smoothing`, `image_margin` and `pair_weight` must be >= 0, `image_window` > 0 "
+                             "(mm)", collective=True)
         if not (isinstance(self.pressure_modes, int) and self.pressure_modes >= 1):
             raise InputError(f"`pressure_modes` must be at least 1 (got {self.pressure_modes})", collective=True)
         if self.contour_uncertainty is not None and not self.contour_uncertainty >= 0:
@@ -104,7 +127,7 @@ class RegistrationSettings:
         if self.tissue_label is not None and self.tissue_label < 0:
             raise InputError(f"`tissue_label` must be a label (>= 0), got {self.tissue_label}; without it the "
                              f"tissue is the largest region that is neither an organ nor fixed", collective=True)
-        for name in ("organs", "estimate_labels", "force_labels", "estimate_poisson"):
+        for name in ("organs", "estimate_labels", "force_labels", "estimate_poisson", "image_exclude"):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, tuple(int(l) for l in value))

@@ -55,6 +55,12 @@ class LocalMesh:
         """Rank 0: reorder an array over the nodes of the mesh as read into the new numbering."""
         return np.asarray(values)[self.new2old]
 
+    def new_of_old(self):
+        """Rank 0: the new number of each node of the mesh as read (the inverse of new2old)."""
+        inv = np.empty(len(self.new2old), dtype=np.int64)
+        inv[self.new2old] = np.arange(len(self.new2old))
+        return inv
+
     def to_old(self, values):
         """Rank 0: reorder an array over nodes in the new numbering into the order of the mesh read."""
         out = np.empty_like(values)
