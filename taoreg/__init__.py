@@ -78,7 +78,8 @@ def register(moving, reference, settings=None, **kwargs):
     optimizer, and for label images of MeshingSettings) can be given by name, e.g.
     fixed_labels=(5,), E0={None: 10.0, 2: 30.0}, alternate_cycles=10, size_mm=3.0.  The other
     keywords are those of register_images (moving_image, landmarks, moving_mesh,
-    reference_surfaces, ...) or register_mesh (log, on_phase_end, resume, comm).
+    reference_surfaces, reference_image and landmark_pairs for the image and pair terms,
+    ...) or register_mesh (log, on_phase_end, resume, comm).
     Collective: the inputs are read on rank 0.
     """
     from .mesh.tetmesh import TetMesh

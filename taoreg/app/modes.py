@@ -226,6 +226,7 @@ def run_image_registration(comm, opts):
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
     truth = opts["reference_landmarks"]
+    reference_image, pairs = opts["reference_image"], landmark_pairs_option(opts["landmark_pairs"])
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
@@ -236,13 +237,24 @@ def run_image_registration(comm, opts):
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,
-                          reference_landmarks=truth)
+                          reference_landmarks=truth, reference_image=reference_image, landmark_pairs=pairs)
     hint_after_solver_failure(log, res)
     written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
                                    vtu=vtu), root=0)
     log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res
+
+
+def landmark_pairs_option(text):
+    """-taoreg_landmark_pairs MOVING,REFERENCE -> (moving file, reference file); None."""
+    if text is None:
+        return None
+    files = [t.strip() for t in text.split(",") if t.strip()]
+    if len(files) != 2:
+        raise InputError(f"option -taoreg_landmark_pairs: '{text}' is not MOVING,REFERENCE (two landmark files)",
+                         collective=True)
+    return tuple(files)
 
 
 def hint_after_solver_failure(log, res):

@@ -6,6 +6,7 @@ its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
 from ..imaging.result import OUTSIDE_MESH, ImageRegistration
+from ..inverse.image import IMAGE_METRICS
 from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings
 from ..inverse.settings import GRADIENTS, INITS, WEIGHTS, RegistrationSettings
@@ -62,6 +63,24 @@ def taoreg_options():
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
     t.add(i, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
           "to measure the registration's error at them (not used by the fit)")
+    t.add(i, "reference_image", "path", "intensity image of the reference anatomy: with -taoreg_moving_image, "
+          "an image term in the objective (its options: -taoreg_image_*)")
+    t.add(i, "landmark_pairs", "string", "MOVING,REFERENCE: two landmark files (.csv, .fcsv, .mrk.json, elastix) "
+          "of the same points in both images, paired in order: a term |x + u(x) - y|^2 per pair in the objective")
+    t.add(i, "image_weight", "real", "weight of the image term (mm^2: its value when the mean squared difference "
+          "is twice the moving image's variance, or when no voxel correlates)", sets=(R, "image_weight"))
+    t.add(i, "image_metric", "choice", "image term: sum of squared differences, or local normalized "
+          "cross-correlation", choices=IMAGE_METRICS, sets=(R, "image_metric"))
+    t.add(i, "image_exclude", "labels", "regions whose voxels the image term leaves out (none: every region "
+          "but the fixed ones)", default_text="the organs (their interior flat, as the seed made it)",
+          sets=(R, "image_exclude"))
+    t.add(i, "image_margin", "real", "the image term takes the voxels within this distance (mm) of an organ's "
+          "surface (0: every voxel in the mesh)", sets=(R, "image_margin"))
+    t.add(i, "image_smoothing", "real", "Gaussian sigma (mm) applied to both intensity images before the image "
+          "term compares them (0: none)", sets=(R, "image_smoothing"))
+    t.add(i, "image_window", "real", "lncc: Gaussian sigma (mm) of the local windows", sets=(R, "image_window"))
+    t.add(i, "pair_weight", "real", "weight of each landmark pair (as many surface nodes at the same distance)",
+          sets=(R, "pair_weight"))
     t.add(i, "organs", "labels", "labels matched and estimated (with a mesh: which of the reference surfaces)",
           default_text="all labels except tissue and fixed (with a mesh: every reference surface)",
           sets=(R, "organs"))

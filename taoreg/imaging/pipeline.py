@@ -16,6 +16,8 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError, plain
+from ..inverse.dataterms import ImageData
+from ..inverse.image import Volume
 from ..inverse.register import register_mesh
 from ..inverse.roles import largest_label
 from ..inverse.settings import RegistrationSettings
@@ -44,6 +46,8 @@ class Inputs:
     landmark_format: str
     reference_landmarks: np.ndarray
     mesh: TetMesh
+    images: object  # taoreg.inverse.dataterms.ImageData of an image term, or None
+    landmark_pairs: tuple  # (moving, reference) points of a landmark-pair term, or None
     reference_surfaces: dict
     organs: list
     tissue: int
@@ -54,7 +58,7 @@ class Inputs:
 def register_images(moving_labels, reference_labels, settings=None, *, meshing=None, moving_image=None,
                     landmarks=None, moving_mesh=None, reference_surfaces=None, region_key=None, comm=None,
                     log=None, on_phase_end=None, resume=None, outside_mesh=OUTSIDE_MESH[0], reference_landmarks=None,
-                    **changes):
+                    reference_image=None, landmark_pairs=None, **changes):
     """Register the moving label image to the reference one (each a file name or a SimpleITK
     image, on rank 0).
 
@@ -68,7 +72,10 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     imaging.fields: "extend" or "identity").  reference_landmarks: the same landmarks in the
     reference image (a file or a (k, 3) array, in the order of `landmarks`), for evaluation
     only (the registration does not see them): their distances to the carried landmarks go
-    to landmarks.csv and the summary.  Returns an ImageRegistration.
+    to landmarks.csv and the summary.  reference_image: the reference intensities (a file or
+    an image): with moving_image, an image term in Phi (taoreg.inverse.image).
+    landmark_pairs: (moving, reference) points, each a landmark file or a (k, 3) array, paired
+    in order: a landmark-pair term in Phi (taoreg.inverse.pairs).  Returns an ImageRegistration.
     """
     started = time.perf_counter()
     if outside_mesh not in OUTSIDE_MESH:
@@ -80,7 +87,8 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     inputs = on_root(comm, read_inputs, moving_labels, reference_labels, settings, meshing, moving_image,
-                     landmarks, moving_mesh, reference_surfaces, region_key, reference_landmarks)
+                     landmarks, moving_mesh, reference_surfaces, region_key, reference_landmarks, reference_image,
+                     landmark_pairs)
     organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, inputs.quality, inputs.made_mesh)
                                          if comm.rank == 0 else None, root=0)
     log(f"taoreg: {'meshed the moving labels' if made else 'read the moving mesh'}: "
@@ -93,7 +101,9 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
         settings = settings.replace(contour_uncertainty=sigma)
     settings = settings.replace(tissue_label=tissue, organs=tuple(organs))
     reg = register_mesh(inputs.mesh if inputs else None, inputs.reference_surfaces if inputs else None, settings,
-                        comm=comm, log=log, on_phase_end=on_phase_end, resume=resume)
+                        comm=comm, log=log, on_phase_end=on_phase_end, resume=resume,
+                        images=inputs.images if inputs else None,
+                        landmark_pairs=inputs.landmark_pairs if inputs else None)
     images, where = on_root(comm, resample, inputs, reg.displacement, outside_mesh) or ({}, None)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs), **images)
     summary = result.summary
@@ -111,7 +121,7 @@ def split_changes(settings, meshing, changes):
 
 
 def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image, landmark_points, moving_mesh,
-                reference_surfaces, region_key, reference_landmarks=None):
+                reference_surfaces, region_key, reference_landmarks=None, reference_image=None, landmark_pairs=None):
     """Rank 0: read and check the images, choose the organs and the tissue, make (or read)
     the mesh and the reference surfaces."""
     ml_img, ml = io.labels_input(moving_labels, "moving labels")
@@ -121,6 +131,8 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
                          f"do not overlap in physical space (check their origin and direction)")
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
+    images = image_pair(image, reference_image, settings.image_smoothing)
+    pairs = landmark_pairs_input(landmark_pairs)
     points, rows, fmt = landmarks_input(landmark_points)
     truth = reference_landmarks_input(reference_landmarks, points)
     if moving_mesh is None:
@@ -136,8 +148,8 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     missing = sorted(set(organs) - set(reference))
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
-    return Inputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, {l: reference[l] for l in organs}, organs, tissue,
-                  moving_mesh is None, quality(mesh))
+    return Inputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, images, pairs,
+                  {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh))
 
 
 def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
@@ -187,6 +199,45 @@ def landmarks_input(points):
         return (*landmarks.read_landmarks(path), landmarks.landmark_format(path))
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return p, [{} for _ in p], "csv"
+
+
+def image_pair(moving, reference, smoothing_mm):
+    """The ImageData of an image term: both intensity images smoothed alike (Gaussian sigma
+    smoothing_mm), as Volumes; None without a reference image."""
+    if reference is None:
+        return None
+    if moving is None:
+        raise InputError("`reference_image` (the image term) needs `moving_image`, the moving intensities")
+    reference = io.image_input(reference, "reference image")
+    for img, what in ((moving, "moving image"), (reference, "reference image")):
+        grid.check_image(img, what, scalar=True)
+    return ImageData(volume(moving, smoothing_mm), volume(reference, smoothing_mm))
+
+
+def volume(image, smoothing_mm=0.0):
+    """A SimpleITK image as a taoreg.inverse.image.Volume (float64, indexed [x, y, z]),
+    smoothed by a Gaussian of sigma smoothing_mm (physical units; 0: as it is)."""
+    img = sitk.Cast(image, sitk.sitkFloat64)
+    if smoothing_mm > 0:
+        img = sitk.SmoothingRecursiveGaussian(img, float(smoothing_mm))
+    values = sitk.GetArrayViewFromImage(img).transpose(2, 1, 0)
+    A = grid.direction_matrix(img) * np.array(img.GetSpacing())[None, :]
+    return Volume(values, np.array(img.GetOrigin()), A)
+
+
+def landmark_pairs_input(pairs):
+    """(moving, reference) points (k, 3) each of a pair of landmark files or arrays, checked
+    to pair (the same count); None."""
+    if pairs is None:
+        return None
+    if len(pairs) != 2:
+        raise InputError("`landmark_pairs` takes two landmark files, the moving and the reference points: "
+                         "MOVING,REFERENCE")
+    moving, reference = (landmarks_input(p)[0] for p in pairs)
+    if len(moving) != len(reference):
+        raise InputError(f"landmark pairs: {pairs[0]} has {len(moving)} points but {pairs[1]} has {len(reference)}: "
+                         f"they pair in order")
+    return moving, reference
 
 
 def reference_landmarks_input(truth, points):

@@ -9,7 +9,7 @@ import pytest
 import SimpleITK as sitk
 from scipy.spatial import cKDTree
 
-from taoreg.imaging.landmarks import read_landmarks
+from taoreg.imaging.landmarks import read_landmarks, write_landmarks
 from taoreg.mesh.io import read_mesh
 from tests.helpers.cases import finished
 from tests.helpers.cli import run_taoreg
@@ -176,9 +176,17 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
 
 def test_label_images_one_and_two_ranks(phantom, tmp_path):
     """The whole chain from label images on 2 ranks (rank 0 alone reads the inputs) gives
-    what 1 rank gives, to solver tolerance."""
+    what 1 rank gives, to solver tolerance, with the image term and two landmark pairs in
+    the objective (their voxels and points split over the ranks)."""
+    mov, _ = read_landmarks(str(phantom / "landmarks_moving.csv"))
+    ref, _ = read_landmarks(str(phantom / "landmarks_reference.csv"))
+    write_landmarks(str(tmp_path / "pm.csv"), mov[:2])
+    write_landmarks(str(tmp_path / "pr.csv"), ref[:2])
     args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
-            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0"]
+            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0",
+            "-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
+            "-taoreg_reference_image", str(phantom / "reference_image.nii.gz"),
+            "-taoreg_landmark_pairs", f"{tmp_path / 'pm.csv'},{tmp_path / 'pr.csv'}"]
     r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
     finished(r1, tmp_path / "one")
     r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
@@ -191,6 +199,11 @@ def test_label_images_one_and_two_ranks(phantom, tmp_path):
     a, _ = read_landmarks(str(tmp_path / "one" / "landmarks.csv"))
     b, _ = read_landmarks(str(tmp_path / "two" / "landmarks.csv"))
     assert np.abs(a - b).max() < 1e-3  # mm
+    terms = s1["objective_terms"]
+    assert set(terms) == {"surface", "image", "landmark_pairs"} and terms["image"] > 0
+    assert s2["objective_terms"]["image"] == pytest.approx(terms["image"], rel=1e-4)
+    # the pairs were fitted: each now far closer than the identity left it
+    assert np.all(np.array(s1["landmark_pair_distances_mm"]) < 0.3 * np.linalg.norm(mov[:2] - ref[:2], axis=1))
 
 
 def test_bad_image_inputs(phantom, tmp_path):
@@ -222,6 +235,12 @@ def test_bad_image_inputs(phantom, tmp_path):
     args[args.index("-taoreg_reference_labels") + 1] = str(tmp_path / "junk.nii.gz")
     r = run_taoreg(args)
     assert r.returncode == 2 and "junk.nii.gz" in r.stderr and "Traceback" not in r.stderr
+    r = run_taoreg(b + ["-taoreg_reference_image", str(phantom / "reference_image.nii.gz")])
+    assert r.returncode == 2 and "-taoreg_reference_image" in r.stderr and "-taoreg_moving_image" in r.stderr
+    r = run_taoreg(b + ["-taoreg_landmark_pairs", str(phantom / "landmarks_moving.csv")])
+    assert r.returncode == 2 and "MOVING,REFERENCE" in r.stderr
+    r = run_taoreg(b + ["-taoreg_landmark_pairs", f"{phantom / 'landmarks_moving.csv'},{tmp_path / 'two.csv'}"])
+    assert r.returncode == 2 and "two.csv has 2" in r.stderr
     assert not (tmp_path / "x").exists() or not os.listdir(tmp_path / "x")
 
 
