@@ -19,10 +19,15 @@ PROSTATE = 2
 ORGANS = (2, 3, 4)
 NAMES = {1: "tissue", 2: "prostate", 3: "bladder", 4: "rectum", 5: "bone"}
 METHODS = ("identity", "demons", "bspline", "taoreg")
-# taoreg's runs: the options each adds to the taoreg options file.  taoreg_neohookean (the
-# finite-strain material) is asked for by name: not among the default methods, as it takes
-# several times as long.
-TAOREG_RUNS = {"taoreg": (), "taoreg_neohookean": ("-taoreg_material", "neohookean")}
+# taoreg's runs: the options each adds to the taoreg options file ({folder}: the case's).
+# taoreg_neohookean (the finite-strain material) is asked for by name: not among the default
+# methods, as it takes several times as long.  taoreg_image adds the image term (the
+# reference intensities); taoreg_pairs the landmark pairs, left out one at a time
+# (PAIRS_METHOD: one run per landmark, scored at the landmark it did not see).
+TAOREG_RUNS = {"taoreg": (), "taoreg_neohookean": ("-taoreg_material", "neohookean"),
+               "taoreg_image": ("-taoreg_reference_image", "{folder}/reference_image.nii.gz"),
+               "taoreg_pairs": ()}
+PAIRS_METHOD = "taoreg_pairs"
 ALL_METHODS = METHODS + tuple(m for m in TAOREG_RUNS if m not in METHODS)
 
 
@@ -82,6 +87,40 @@ def run_method(method, case, taoreg_options, log, **settings):
     raise ValueError(method)
 
 
+def leave_one_out(case, taoreg_options, log):
+    """taoreg_pairs on one case: for each landmark k a run whose landmark pairs are all the
+    others (moving points and their true reference positions), in folder/taoreg_pairs/leftK.
+    Returns the row's metrics: landmark_errors_mm the error at each landmark left out, the
+    other metrics and the run's extras the mean over the runs (inverted elements: the most),
+    seconds the mean time of a run."""
+    from ..imaging.landmarks import write_landmarks
+    from ..imaging.metrics import landmark_errors
+
+    folder = case["folder"]
+    mov, ref = case["landmarks_moving"], case["landmarks_reference"]
+    errors, metrics, extras, seconds = [], [], [], []
+    for k in range(len(mov)):
+        name = os.path.join(PAIRS_METHOD, f"left{k + 1}")
+        out = os.path.join(folder, name)
+        os.makedirs(out, exist_ok=True)
+        keep = [i for i in range(len(mov)) if i != k]
+        files = [os.path.join(out, f"pairs_{w}.csv") for w in ("moving", "reference")]
+        write_landmarks(files[0], mov[keep])
+        write_landmarks(files[1], ref[keep])
+        field, t = run_taoreg(folder, taoreg_options, log, name, extra=("-taoreg_landmark_pairs", ",".join(files)))
+        errors.append(float(landmark_errors(field, ref[k:k + 1], mov[k:k + 1])[0]))
+        metrics.append(evaluate(field, case))
+        extras.append(taoreg_extras(out, folder))
+        seconds.append(t)
+    m = {key: float(np.mean([x[key] for x in metrics])) for key in metrics[0] if key != "landmark_errors_mm"}
+    m.update({key: float(np.mean([x[key] for x in extras])) for key in ("fe_min_jacobian", "E_ratio", "true_E_ratio",
+                                                                        "surface_rms_mm")})
+    m.update(landmark_errors_mm=errors, inverted_elements=int(max(x["inverted_elements"] for x in extras)),
+             stop_reason="; ".join(x["stop_reason"] for x in extras), seconds=float(np.mean(seconds)),
+             runs=len(errors))
+    return m
+
+
 def taoreg_extras(folder, case_dir):
     """What a taoreg run says of itself beyond its field: the FE map's inverted elements and
     smallest det(I + grad u), the estimated E ratio of the prostate to the tissue, the RMS
@@ -97,9 +136,10 @@ def taoreg_extras(folder, case_dir):
                 surface_rms_mm=max(s["surface_rms_mm"].values()), stop_reason=s["stop_reason"])
 
 
-def run_taoreg(folder, options_file, log, method="taoreg"):
+def run_taoreg(folder, options_file, log, method="taoreg", extra=()):
     """taoreg as a user runs it: the command line on the case's label images, with the
-    options of TAOREG_RUNS[method] after the options file's; its output in folder/method."""
+    options of TAOREG_RUNS[method] (a method's name, or a subfolder of a method's) and
+    `extra` after the options file's; its output in folder/method."""
     import SimpleITK as sitk
 
     out = os.path.join(folder, method)
@@ -111,7 +151,7 @@ def run_taoreg(folder, options_file, log, method="taoreg"):
            "-taoreg_quiet"]
     if options_file:
         cmd += ["-options_file", options_file]
-    cmd += list(TAOREG_RUNS[method])
+    cmd += [a.format(folder=folder) for a in TAOREG_RUNS.get(method, ())] + list(extra)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
@@ -196,6 +236,9 @@ def compare_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, l
     for method in methods:
         field_path = os.path.join(case_dir, f"field_{method}.nii.gz")
         time_path = os.path.join(case_dir, f"field_{method}.json")
+        if method == PAIRS_METHOD:
+            rows.append(pairs_row(case, variant, seed, taoreg_options, reuse, log))
+            continue
         if reuse and os.path.exists(field_path) and os.path.exists(time_path):
             field = sitk.Cast(sitk.ReadImage(field_path), sitk.sitkVectorFloat64)
             with open(time_path) as fh:
@@ -215,6 +258,24 @@ def compare_case(comm, folder, variant, seed, scale, spacing, truth_mesh_size, l
             f"dense {m['dense_prostate_mean_mm']:.3f} mm, Dice prostate {m['dice_2']:.3f}, "
             f"folded {m['folded_fraction']:.4f}, {seconds:.1f} s")
     return rows
+
+
+def pairs_row(case, variant, seed, taoreg_options, reuse, log):
+    """The row of taoreg_pairs on one case (leave_one_out), kept in field_taoreg_pairs.json."""
+    path = os.path.join(case["folder"], f"field_{PAIRS_METHOD}.json")
+    if reuse and os.path.exists(path):
+        with open(path) as fh:
+            m = json.load(fh)
+    else:
+        log(f"compare: {variant} case {seed}: {PAIRS_METHOD} (each landmark left out in turn) ...")
+        m = leave_one_out(case, taoreg_options, log)
+        with open(path + ".tmp", "w") as fh:
+            json.dump(m, fh)
+        os.replace(path + ".tmp", path)
+    m.update(case=seed, variant=variant, method=PAIRS_METHOD)
+    log(f"compare: {variant} case {seed}: {PAIRS_METHOD} left-out landmarks {np.mean(m['landmark_errors_mm']):.3f} mm "
+        f"over {m['runs']} runs, dense {m['dense_prostate_mean_mm']:.3f} mm, {m['seconds']:.1f} s a run")
+    return m
 
 
 def variant_table(rows, methods, variants):

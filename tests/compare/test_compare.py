@@ -113,3 +113,31 @@ def test_the_neohookean_run_adds_its_material_and_writes_its_own_folder(tmp_path
     assert cmd.index("-taoreg_material") > cmd.index("-options_file") and cmd[-1] == "neohookean"
     assert f.GetSize() == (4, 4, 4)
     compare.check_request(world(), ["taoreg", "taoreg_neohookean"], ["large"])  # both are known
+
+
+def test_leave_one_out_scores_each_run_at_the_landmark_it_did_not_see(case, monkeypatch):
+    import json
+
+    from taoreg.imaging import baselines
+    from taoreg.imaging.landmarks import read_landmarks
+
+    seen = []
+
+    def run(folder, options, log, name, extra=()):
+        out = os.path.join(folder, name)
+        with open(os.path.join(out, "summary.json"), "w") as fh:
+            json.dump(dict(map=dict(inverted_elements=len(seen), min_jacobian=0.5), E={"1": 10.0, "2": 30.0},
+                           surface_rms_mm={"2": 0.4}, stop_reason="converged"), fh)
+        moving_file, reference_file = extra[extra.index("-taoreg_landmark_pairs") + 1].split(",")
+        seen.append((read_landmarks(moving_file)[0], read_landmarks(reference_file)[0]))
+        return baselines.identity(case["reference_image"])  # error at landmark k: its whole displacement
+
+    monkeypatch.setattr(compare, "run_taoreg", run)
+    m = compare.leave_one_out(case, "run.opts", print)
+    mov, ref = case["landmarks_moving"], case["landmarks_reference"]
+    assert m["runs"] == len(mov) == len(seen) and m["inverted_elements"] == len(mov) - 1
+    for k, (pm, pr) in enumerate(seen):
+        keep = [i for i in range(len(mov)) if i != k]
+        assert np.allclose(pm, mov[keep]) and np.allclose(pr, ref[keep])
+    assert np.allclose(m["landmark_errors_mm"], np.linalg.norm(mov - ref, axis=1), atol=1e-9)
+    assert m["E_ratio"] == pytest.approx(3.0)
