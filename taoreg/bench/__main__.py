@@ -1,4 +1,4 @@
-"""python -m taoreg.bench [forward] [gradient] [registration] [-bench_* options]
+"""python -m taoreg.bench [forward] [gradient] [registration] [dataterms] [-bench_* options]
 
 Each benchmark prints markdown tables; all of them go to -bench_output (default
 out/bench/bench.md) and each one also to NAME.md beside it, with the command that made it:
@@ -10,7 +10,7 @@ import subprocess
 import sys
 
 TITLES = {"forward": "the forward model", "gradient": "the gradient",
-          "registration": "registration of the demo phantom"}
+          "registration": "registration of the demo phantom", "dataterms": "the image and landmark-pair terms"}
 
 
 def main():
@@ -22,10 +22,11 @@ def main():
     petsc4py.init(argv)
     from petsc4py import PETSc
 
-    from . import forward, gradient, machine, registration
+    from . import dataterms, forward, gradient, machine, registration
 
-    suites = {"forward": forward.main, "gradient": gradient.main, "registration": registration.main}
-    names = names or list(suites)
+    suites = {"forward": forward.main, "gradient": gradient.main, "registration": registration.main,
+              "dataterms": dataterms.main}
+    names = names or [n for n in suites if n != "dataterms"]  # dataterms by name: it makes a phantom case
     opts = PETSc.Options("bench_")
     out = opts.getString("output", "out/bench/bench.md")
     unknown = [n for n in names if n not in suites]
