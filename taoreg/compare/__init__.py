@@ -91,7 +91,8 @@ def leave_one_out(case, taoreg_options, log):
     """taoreg_pairs on one case: for each landmark k a run whose landmark pairs are all the
     others (moving points and their true reference positions), in folder/taoreg_pairs/leftK.
     Returns the row's metrics: landmark_errors_mm the error at each landmark left out, the
-    other metrics and the run's extras the mean over the runs (inverted elements: the most),
+    other metrics and the run's extras the mean over the runs (the extremes: the worst of any
+    run: inverted elements and folded voxels the most, Jacobians the smallest),
     seconds the mean time of a run."""
     from ..imaging.landmarks import write_landmarks
     from ..imaging.metrics import landmark_errors
@@ -112,9 +113,12 @@ def leave_one_out(case, taoreg_options, log):
         metrics.append(evaluate(field, case))
         extras.append(taoreg_extras(out, folder))
         seconds.append(t)
-    m = {key: float(np.mean([x[key] for x in metrics])) for key in metrics[0] if key != "landmark_errors_mm"}
-    m.update({key: float(np.mean([x[key] for x in extras])) for key in ("fe_min_jacobian", "E_ratio", "true_E_ratio",
-                                                                        "surface_rms_mm")})
+    # the worst case of any run for the extremes, the mean for the rest
+    pick = {"min_jacobian": min, "folded_fraction": max, "dense_prostate_max_mm": max}
+    m = {key: float(pick.get(key, np.mean)([x[key] for x in metrics])) for key in metrics[0]
+         if key != "landmark_errors_mm"}
+    m["fe_min_jacobian"] = float(min(x["fe_min_jacobian"] for x in extras))
+    m.update({key: float(np.mean([x[key] for x in extras])) for key in ("E_ratio", "true_E_ratio", "surface_rms_mm")})
     m.update(landmark_errors_mm=errors, inverted_elements=int(max(x["inverted_elements"] for x in extras)),
              stop_reason="; ".join(x["stop_reason"] for x in extras), seconds=float(np.mean(seconds)),
              runs=len(errors))

@@ -217,6 +217,8 @@ def image_pair(moving, reference, smoothing_mm):
 def volume(image, smoothing_mm=0.0):
     """A SimpleITK image as a taoreg.inverse.image.Volume (float64, indexed [x, y, z]),
     smoothed by a Gaussian of sigma smoothing_mm (physical units; 0: as it is)."""
+    if min(image.GetSize()) < 2:
+        raise InputError(f"the image term needs images of at least 2 voxels along each axis, not {image.GetSize()}")
     img = sitk.Cast(image, sitk.sitkFloat64)
     if smoothing_mm > 0:
         img = sitk.SmoothingRecursiveGaussian(img, float(smoothing_mm))

@@ -34,16 +34,17 @@ def image_voxels(mesh, volume, exclude, near=None, margin=0.0):
     barycentric coordinates (k, 4))."""
     locator = TetLocator(mesh.points, mesh.tets)
     tree = cKDTree(near) if margin > 0 else None
-    total = volume.values.size
+    box = volume.flat_in_box(mesh.points.min(axis=0), mesh.points.max(axis=0))
     flats, cells, barys = [], [], []
     keep_region = ~np.isin(mesh.regions, np.asarray(sorted(exclude), dtype=mesh.regions.dtype))
-    for s in range(0, total, CHUNK):
-        flat = np.arange(s, min(s + CHUNK, total))
-        cell, bary = locator.locate(volume.centres(flat))
+    for s in range(0, len(box), CHUNK):
+        flat = box[s:s + CHUNK]
+        x = volume.centres(flat)
+        cell, bary = locator.locate(x)
         ok = cell >= 0
         ok[ok] = keep_region[cell[ok]]
         if tree is not None:
-            ok[ok] = np.isfinite(tree.query(volume.centres(flat[ok]), distance_upper_bound=margin)[0])
+            ok[ok] = np.isfinite(tree.query(x[ok], distance_upper_bound=margin)[0])
         flats.append(flat[ok])
         cells.append(cell[ok])
         barys.append(bary[ok])

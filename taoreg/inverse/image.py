@@ -59,6 +59,17 @@ class Volume:
         ijk = np.stack(np.unravel_index(flat, self.values.shape), axis=1).astype(np.float64)
         return self.origin + ijk @ self.A.T
 
+    def flat_in_box(self, lo, hi):
+        """Flat indices (C order) of the voxels of the index box that holds the physical box
+        [lo, hi] (mm): the voxels that may lie in it."""
+        corners = np.array([[(lo, hi)[(c >> k) & 1][k] for k in range(3)] for c in range(8)], dtype=np.float64)
+        q = (corners - self.origin) @ self.Ainv.T
+        n = np.array(self.values.shape)
+        a = np.clip(np.floor(q.min(axis=0)).astype(np.int64), 0, n - 1)
+        b = np.clip(np.ceil(q.max(axis=0)).astype(np.int64), 0, n - 1)
+        i, j, k = np.meshgrid(*[np.arange(a[d], b[d] + 1) for d in range(3)], indexing="ij")
+        return np.ravel_multi_index((i.ravel(), j.ravel(), k.ravel()), self.values.shape)
+
     def sample(self, p, gradient=True):
         """Trilinear values at points p (k, 3), and with gradient their exact derivative in p
         (k, 3) (of the interpolant: piecewise smooth).  Beyond the grid the value of the

@@ -23,6 +23,8 @@ class PointInterpolation:
         (for the column layout)."""
         nodes = np.asarray(nodes, dtype=PETSc.IntType).reshape(-1, 4)
         bary = np.asarray(bary, dtype=PETSc.ScalarType).reshape(-1, 4)
+        order = np.argsort(nodes, axis=1)  # the CSR rows' columns sorted, as MatSetPreallocationCSR asks
+        nodes, bary = np.take_along_axis(nodes, order, 1), np.take_along_axis(bary, order, 1)
         k = len(nodes)
         self.n_points = k
         cols = 3 * nodes[:, None, :] + np.arange(3, dtype=PETSc.IntType)[None, :, None]  # (k, 3, 4)
@@ -35,9 +37,9 @@ class PointInterpolation:
         self.values = self.P.createVecLeft()  # (3k,) work Vec: u at the points, or r
 
     def interpolate(self, u):
-        """u(x_i) of this rank's points, (k, 3) (a copy)."""
+        """u(x_i) of this rank's points, (k, 3): a view of a work Vec, valid until the next call."""
         self.P.mult(u, self.values)
-        return self.values.getArray(readonly=True).reshape(-1, 3).copy()
+        return self.values.getArray(readonly=True).reshape(-1, 3)
 
     def add_transpose(self, r, grad):
         """grad += P^T r for r (k, 3) at this rank's points (collective)."""

@@ -172,7 +172,8 @@ class RegistrationProblem:
         """The Gauss-Newton approximation of Phi's Hessian in the material entries of x (block "E"),
         its load entries ("loads", for a load model of few parameters) or both ("all", E
         first), at x, on every rank; with patch_mm, also the residuals' scores per surface
-        patch in the same entries (SurfaceMisfit.patch_scores), returned as (H, S).
+        patch in the same entries (SurfaceMisfit.patch_scores), returned as (H, S), and H
+        then of the surface term alone (both are the uncertainty's: the contours' errors).
 
         J^T G J, with the misfit's Gauss-Newton matrix G and the sensitivities
         J_r = du/dx_r = -E0_r K^-1 K_r u of the moduli (-nu0_r K^-1 dK/dnu_r u of the ratios) and J_j = load_scale K^-1 B e_j of the
@@ -198,7 +199,8 @@ class RegistrationProblem:
                     J[k].set(0.0)
                     fw.solve(rhs, J[k], "sensitivity")
                     self.sensitivity_solves += 1
-            H = self.misfit.gauss_newton(self.u, J)
+            surface = getattr(self.misfit, "surface", self.misfit) if patch_mm is not None else self.misfit
+            H = surface.gauss_newton(self.u, J)
             S = None if patch_mm is None else self.misfit.patch_scores(self.u, J, patch_mm)
             if n_c and self.alpha:
                 H[n_E:, n_E:] += self.alpha * p.load_scale ** 2 * p.loads.gram()

@@ -77,6 +77,13 @@ def test_trilinear_sample_and_its_derivative():
     f_out, g_out = v.sample(out)
     assert f_out[0] == pytest.approx(v.sample(np.array([[-0.5, 4.0, 4.0]]), gradient=False)[0])
     assert g_out[0, 0] == 0.0 and g_out[0, 1] != 0.0
+    # the voxels that may lie in a box: every voxel whose centre is in it, and few others
+    rot = Volume(v.values, v.origin, np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]) @ v.A)
+    lo, hi = np.array([-9.0, 2.0, 3.0]), np.array([-3.0, 7.0, 5.0])
+    flat = rot.flat_in_box(lo, hi)
+    c = rot.centres(np.arange(rot.values.size))
+    inside = np.flatnonzero(np.all((c >= lo) & (c <= hi), axis=1))
+    assert set(inside) <= set(flat) and len(flat) <= 3 * len(inside)
 
 
 @pytest.mark.parametrize("metric", ["ssd", "lncc"])
