@@ -106,7 +106,7 @@ def residuals(s, x):
     """sqrt(w) phi at this rank's surface nodes after a forward solve: Phi's misfit is |r|^2 / 2."""
     s.problem.objective(x)
     ua = s.problem.u.getArray(readonly=True).reshape(-1, 3)
-    return np.concatenate([np.sqrt(o.w) * o.dmap(o.X + ua[o.local], gradient=False) for o in s.misfit.organs])
+    return np.concatenate([np.sqrt(o.w) * o.dmap(o.X + ua[o.local], gradient=False) for o in s.misfit.surface.organs])
 
 def fd_gauss_newton(comm, s, x, n, penalty=None):
     """J^T J of the residuals by central differences in the first n entries, plus the exact
