@@ -66,6 +66,13 @@ def run_case(module, args, ranks=1, timeout=7200):
     raise RuntimeError(f"benchmark case failed: {' '.join(cmd)}\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
 
 
+def option(opts, options, name):
+    """The value (a string) of -bench_NAME in the PETSc options `opts`, its default that of
+    `options`, a benchmark's OPTIONS table of (name, default, help)."""
+    default = next(d for n, d, _ in options if n == name)
+    return opts.getString(name, default)
+
+
 def table(header, rows):
     """A markdown table from a header list and rows of already formatted cells."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

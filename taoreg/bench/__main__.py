@@ -13,10 +13,31 @@ TITLES = {"forward": "the forward model", "gradient": "the gradient",
           "registration": "registration of the demo phantom", "dataterms": "the image and landmark-pair terms"}
 
 
+HELP = ("-help", "--help", "-h")
+
+
+def usage():
+    """The benchmarks, their options and defaults (for -help)."""
+    import importlib
+
+    lines = [__doc__.strip().splitlines()[0], "",
+             "  -bench_output PATH   where the tables go (default out/bench/bench.md; each NAME.md beside it)", ""]
+    for name, title in TITLES.items():
+        mod = importlib.import_module(f"{__package__}.{name}")
+        lines.append(f"{name}: {title}{'' if name != 'dataterms' else ' (run only when named)'}")
+        for opt, default, text in mod.OPTIONS:
+            lines.append(f"  -bench_{opt} {default or '(none)'}   {text}")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main():
+    args = sys.argv[1:]
+    if any(a in HELP for a in args):
+        print(usage())
+        return 0
     import petsc4py
 
-    args = sys.argv[1:]
     k = next((i for i, a in enumerate(args) if a.startswith("-")), len(args))
     names, argv = args[:k], [sys.argv[0]] + args[k:]  # benchmark names come before the options
     petsc4py.init(argv)

@@ -13,8 +13,17 @@ import os
 import sys
 import time
 
-from . import run_case, table
+from . import option, run_case, table
 from .gradient import _interleaved_medians
+
+
+# The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
+OPTIONS = (
+    ("dataterms_case", "", "a phantom case folder (default: one made in out/bench/dataterms_case)"),
+    ("dataterms_mesh_size", "4", "mesh size (mm)"),
+    ("dataterms_metrics", "ssd,lncc", "image metrics timed"),
+    ("dataterms_margins", "10,0", "image margins (mm; 0: every voxel in the mesh)"),
+)
 
 
 def case(folder, mesh_size, metrics, margins):
@@ -63,7 +72,7 @@ def case(folder, mesh_size, metrics, margins):
 
 
 def main(opts):
-    folder = opts.getString("dataterms_case", "")
+    folder = option(opts, OPTIONS, "dataterms_case")
     if not folder:
         folder = os.path.join("out", "bench", "dataterms_case")
         if not os.path.exists(os.path.join(folder, "truth.json")):
@@ -73,9 +82,9 @@ def main(opts):
             print(f"dataterms: making the phantom case {folder} ...", file=sys.stderr, flush=True)
             make_phantom(world(), folder, seed=1, spacing=(1.0, 1.0, 2.0), h=3.0, n_landmarks=4,
                          log=lambda s: print(s, file=sys.stderr, flush=True))
-    h = float(opts.getString("dataterms_mesh_size", "4"))
-    metrics = opts.getString("dataterms_metrics", "ssd,lncc").split(",")
-    margins = opts.getString("dataterms_margins", "10,0").split(",")
+    h = float(option(opts, OPTIONS, "dataterms_mesh_size"))
+    metrics = option(opts, OPTIONS, "dataterms_metrics").split(",")
+    margins = option(opts, OPTIONS, "dataterms_margins").split(",")
     print(f"dataterms: {folder}, mesh size {h:g} mm ...", file=sys.stderr, flush=True)
     res = run_case("taoreg.bench.dataterms", ["case", folder, h, ",".join(metrics), ",".join(margins)])
     rows = [[r["name"], f"{r['voxels']:,}" if r["voxels"] else "-", f"{r['seconds']:.3f}", f"{r['ratio']:.2f}",

@@ -7,7 +7,15 @@ import time
 
 import numpy as np
 
-from . import box_mesh_cached, peak_rss_mb, run_case, table
+from . import box_mesh_cached, option, peak_rss_mb, run_case, table
+
+# The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
+OPTIONS = (
+    ("sizes", "10000,100000,1000000", "mesh sizes (tetrahedra) of the box meshes"),
+    ("ranks", "1,2", "rank counts to run each size on"),
+    ("solvers", "gamg,mumps,cholmod", "solver configurations compared"),
+)
+
 
 SOLVERS = {
     "gamg": dict(ksp_type="cg", pc_type="gamg"),
@@ -107,9 +115,9 @@ def _sum():
 
 
 def main(opts):
-    sizes = [int(float(s)) for s in opts.getString("sizes", "10000,100000,1000000").split(",")]
-    ranks = [int(r) for r in opts.getString("ranks", "1,2").split(",")]
-    solvers = opts.getString("solvers", "gamg,mumps,cholmod").split(",")
+    sizes = [int(float(s)) for s in option(opts, OPTIONS, "sizes").split(",")]
+    ranks = [int(r) for r in option(opts, OPTIONS, "ranks").split(",")]
+    solvers = option(opts, OPTIONS, "solvers").split(",")
     for n in sizes:  # mesh once, outside the timed cases
         box_mesh_cached(n, log=lambda s: print(s, file=sys.stderr, flush=True))
     results = []

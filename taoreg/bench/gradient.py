@@ -11,7 +11,16 @@ import time
 
 import numpy as np
 
-from . import run_case, table
+from . import option, run_case, table
+
+
+# The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
+OPTIONS = (
+    ("gradient_h", "4", "element sizes (mm) of the phantom meshes"),
+    ("gradient_params", "100,1000,10000", "numbers of load parameters"),
+    ("jacobian_budget", "120", "seconds beyond which the Jacobian-column gradient is extrapolated"),
+    ("gradient_solvers", "default", "solver options: default, direct, gamg"),
+)
 
 
 def _interleaved_medians(fns, budget=10.0, least=3, most=15):
@@ -129,10 +138,10 @@ bare solve are timed in alternation, round by round, for as many rounds as fit i
 
 
 def main(opts):
-    hs = [float(h) for h in opts.getString("gradient_h", "4").split(",")]
-    counts = [int(c) for c in opts.getString("gradient_params", "100,1000,10000").split(",")]
-    jmax = float(opts.getString("jacobian_budget", "120"))
-    solvers = opts.getString("gradient_solvers", "default").split(",")
+    hs = [float(h) for h in option(opts, OPTIONS, "gradient_h").split(",")]
+    counts = [int(c) for c in option(opts, OPTIONS, "gradient_params").split(",")]
+    jmax = float(option(opts, OPTIONS, "jacobian_budget"))
+    solvers = option(opts, OPTIONS, "gradient_solvers").split(",")
     out = [COLUMNS, ""]
     scaling = []
     for solver in solvers:

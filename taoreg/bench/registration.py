@@ -11,7 +11,15 @@ import subprocess
 import sys
 import time
 
-from . import table
+from . import option, table
+
+# The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
+OPTIONS = (
+    ("registration_mesh_sizes", "4,2.8", "mesh sizes (mm) of the demo registration"),
+    ("registration_cycles", "10", "alternate_cycles of each registration"),
+    ("registration_configs", "all", "solver configurations at the first size: all, or NAME;NAME"),
+)
+
 
 DEFAULT = "default: factor, lagged through E phases"
 CONFIGS = {
@@ -75,9 +83,9 @@ def landmark_error(moved, folder):
 
 
 def main(opts):
-    sizes = [float(h) for h in opts.getString("registration_mesh_sizes", "4,2.8").split(",")]
-    cycles = int(opts.getString("registration_cycles", "10"))
-    chosen = opts.getString("registration_configs", "all")
+    sizes = [float(h) for h in option(opts, OPTIONS, "registration_mesh_sizes").split(",")]
+    cycles = int(option(opts, OPTIONS, "registration_cycles"))
+    chosen = option(opts, OPTIONS, "registration_configs")
     names = [n for n in CONFIGS if chosen == "all" or n in chosen.split(";")]
     folder = "out/bench/phantom"
     ensure_phantom(folder)
