@@ -9,6 +9,7 @@ import os
 import platform
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -64,6 +65,21 @@ def run_case(module, args, ranks=1, timeout=7200):
         if line.startswith("{"):
             return json.loads(line)
     raise RuntimeError(f"benchmark case failed: {' '.join(cmd)}\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
+
+
+def interleaved_medians(fns, budget=10.0, least=3, most=15):
+    """Median times of the callables fns, timed in alternation round by round (so that the
+    machine's drifts, tens of percent here, fall on all of them alike), with as many rounds
+    as fit in about `budget` seconds, between `least` and `most`."""
+    times = [[] for _ in fns]
+    rounds = 0
+    while rounds < least or (rounds < most and sum(map(sum, times)) * (rounds + 1) / rounds <= budget):
+        for fn, ts in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        rounds += 1
+    return [float(np.median(ts)) for ts in times]
 
 
 def option(opts, options, name):

@@ -13,8 +13,7 @@ import os
 import sys
 import time
 
-from . import option, run_case, table
-from .gradient import _interleaved_medians
+from . import interleaved_medians, option, run_case, table
 
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
@@ -62,7 +61,7 @@ def case(folder, mesh_size, metrics, margins):
     evals = [lambda s=s, g=g: s.problem.objective_gradient(s.x0, g) for s, g in zip(setups, gs)]
     for e in evals:  # the factorization of K at x0, outside the timing
         e()
-    times = _interleaved_medians(evals, budget=40.0, least=5, most=15)
+    times = interleaved_medians(evals, budget=40.0, least=5, most=15)
     rows = []
     for (name, *_), s, t, b in zip(variants, setups, times, build_s):
         voxels = next((term.N for term in s.misfit.terms if term.name == "image"), 0)

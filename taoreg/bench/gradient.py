@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from . import option, run_case, table
+from . import interleaved_medians, option, run_case, table
 
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
@@ -21,21 +21,6 @@ OPTIONS = (
     ("jacobian_budget", "120", "seconds beyond which the Jacobian-column gradient is extrapolated"),
     ("gradient_solvers", "default", "solver options: default, direct, gamg"),
 )
-
-
-def _interleaved_medians(fns, budget=10.0, least=3, most=15):
-    """Median times of the callables fns, timed in alternation round by round (so that the
-    machine's drifts, tens of percent here, fall on all of them alike), with as many rounds
-    as fit in about `budget` seconds, between `least` and `most`."""
-    times = [[] for _ in fns]
-    rounds = 0
-    while rounds < least or (rounds < most and sum(map(sum, times)) * (rounds + 1) / rounds <= budget):
-        for fn, ts in zip(fns, times):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        rounds += 1
-    return [float(np.median(ts)) for ts in times]
 
 
 def case(h, counts, jacobian_max, solver="default"):
@@ -80,7 +65,7 @@ def case(h, counts, jacobian_max, solver="default"):
         u.set(0.0)
         model.solve(f, u)
 
-    t_solve, = _interleaved_medians([cold_solve])
+    t_solve, = interleaved_medians([cold_solve])
     all_nodes = np.flatnonzero(s.force_mask)
     rows = []
     for n_params in counts:
@@ -105,7 +90,7 @@ def case(h, counts, jacobian_max, solver="default"):
             problem.objective(x)
 
         # with the bare solve of the initial forces in the same rounds, the unit of the earlier tables
-        t_adj, t_fwd, t_bare = _interleaved_medians([cold_evaluation, cold_forward, cold_solve])
+        t_adj, t_fwd, t_bare = interleaved_medians([cold_evaluation, cold_forward, cold_solve])
         # the Jacobian route costs one solve per parameter: measured while that stays within
         # the budget (seconds), extrapolated beyond
         measured = p.size * t_solve <= jacobian_max

@@ -13,7 +13,9 @@ import numpy as np
 from ..errors import InputError
 
 
-def _geometry(image):
+def geometry(image):
+    """(origin (3,), direction times spacing (3, 3), size (3,)): voxel (i, j, k) is at
+    origin + M @ (i, j, k)."""
     return (np.array(image.GetOrigin()), np.array(image.GetDirection()).reshape(3, 3)
             * np.array(image.GetSpacing())[None, :], np.array(image.GetSize(), dtype=np.int64))
 
@@ -27,7 +29,7 @@ def voxel_centres(image, start=0, stop=None, out=None):
     """Physical coordinates (k, 3) of the voxel centres of flat indices start..stop-1
     (x fastest, as SimpleITK stores them), so that callers can work in chunks.  `out` is an
     optional (>= k, 3) buffer to fill."""
-    origin, m, size = _geometry(image)
+    origin, m, size = geometry(image)
     total = int(np.prod(size))
     stop = total if stop is None else stop
     if not 0 <= start <= stop <= total:
@@ -47,7 +49,7 @@ def voxel_centres(image, start=0, stop=None, out=None):
 
 def physical_bounds(image):
     """Axis-aligned box (lo (3,), hi (3,)) in physical space of the image's voxel centres."""
-    origin, m, size = _geometry(image)
+    origin, m, size = geometry(image)
     corners = np.array(np.meshgrid(*[[0, s - 1] for s in size], indexing="ij")).reshape(3, -1).T
     p = origin + corners @ m.T
     return p.min(axis=0), p.max(axis=0)

@@ -222,9 +222,8 @@ def volume(image, smoothing_mm=0.0):
     img = sitk.Cast(image, sitk.sitkFloat64)
     if smoothing_mm > 0:
         img = sitk.SmoothingRecursiveGaussian(img, float(smoothing_mm))
-    values = sitk.GetArrayViewFromImage(img).transpose(2, 1, 0)
-    A = grid.direction_matrix(img) * np.array(img.GetSpacing())[None, :]
-    return Volume(values, np.array(img.GetOrigin()), A)
+    origin, A, _ = grid.geometry(img)
+    return Volume(sitk.GetArrayViewFromImage(img).transpose(2, 1, 0), origin, A)
 
 
 def landmark_pairs_input(pairs):

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..mesh.locate import TetLocator
 from ..parallel import on_root
-from .image import ImageMisfit, Volume
+from .image import ImageMisfit
 from .interpolation import PointInterpolation, split_points
 from .pairs import LandmarkPairs
 
@@ -30,12 +30,12 @@ class ImageData:
 def image_voxels(mesh, volume, exclude, near=None, margin=0.0):
     """Rank 0: the moving voxels the image term takes: those whose centre lies in a
     tetrahedron of a region not in `exclude` and, with margin > 0, within `margin` (mm) of
-    one of the points `near` (k, 3).  Returns (flat indices, tetrahedron of each,
-    barycentric coordinates (k, 4))."""
+    one of the points `near` (k, 3).  Returns (flat indices, their centres (k, 3),
+    tetrahedron of each, barycentric coordinates (k, 4))."""
     locator = TetLocator(mesh.points, mesh.tets)
     tree = cKDTree(near) if margin > 0 else None
     box = volume.flat_in_box(mesh.points.min(axis=0), mesh.points.max(axis=0))
-    flats, cells, barys = [], [], []
+    flats, centres, cells, barys = [], [], [], []
     keep_region = ~np.isin(mesh.regions, np.asarray(sorted(exclude), dtype=mesh.regions.dtype))
     for s in range(0, len(box), CHUNK):
         flat = box[s:s + CHUNK]
@@ -46,28 +46,29 @@ def image_voxels(mesh, volume, exclude, near=None, margin=0.0):
         if tree is not None:
             ok[ok] = np.isfinite(tree.query(x[ok], distance_upper_bound=margin)[0])
         flats.append(flat[ok])
+        centres.append(x[ok])
         cells.append(cell[ok])
         barys.append(bary[ok])
-    return np.concatenate(flats), np.concatenate(cells), np.concatenate(barys)
+    return np.concatenate(flats), np.concatenate(centres), np.concatenate(cells), np.concatenate(barys)
 
 
-def image_term(comm, settings, mesh, lm, u_template, images, exclude, near=None, log=print):
+def image_term(comm, settings, mesh, lm, images, exclude, near=None, log=print):
     """Collective: the ImageMisfit of `images` (ImageData on rank 0) over the moving voxels in
     the mesh, less the regions `exclude`, within settings.image_margin of the points `near`
     (rank 0: the organs' surface nodes)."""
     def voxels():
-        flat, cell, bary = image_voxels(mesh, images.moving, exclude, near, settings.image_margin)
+        flat, X, cell, bary = image_voxels(mesh, images.moving, exclude, near, settings.image_margin)
         if len(flat) == 0:
             raise InputError("the image term has no voxel: no moving-image voxel lies in a meshed region that "
                              "`image_exclude` and the fixed labels leave within `image_margin` of the organs")
         M = images.moving.values.reshape(-1)[flat]
-        return flat, [lm.new_of_old()[mesh.tets[cell]], bary, images.moving.centres(flat), M,
+        return flat, [lm.new_of_old()[mesh.tets[cell]], bary, X, M,
                       np.arange(len(flat))]
 
     flat, parts = on_root(comm, voxels) or (None, None)
     nodes, bary, X, M, index = split_points(comm, parts)
     reference = comm.bcast(images.reference if comm.rank == 0 else None, root=0)
-    interp = PointInterpolation(comm, u_template, nodes, bary)
+    interp = PointInterpolation(comm, lm, nodes, bary)
     grid = window = None
     if settings.image_metric == "lncc":
         shape, A = comm.bcast((images.moving.values.shape, images.moving.A) if comm.rank == 0 else None, root=0)
@@ -81,7 +82,7 @@ def image_term(comm, settings, mesh, lm, u_template, images, exclude, near=None,
     return term
 
 
-def pair_term(comm, settings, mesh, lm, u_template, pairs):
+def pair_term(comm, settings, mesh, lm, pairs):
     """Collective: the LandmarkPairs of `pairs` ((X, Y) on rank 0: moving and reference
     points (k, 3)), each moving point located in the mesh; a point outside it is an error."""
     def located():
@@ -97,4 +98,4 @@ def pair_term(comm, settings, mesh, lm, u_template, pairs):
         return [lm.new_of_old()[mesh.tets[cell]], bary, X, Y]
 
     nodes, bary, X, Y = split_points(comm, on_root(comm, located))
-    return LandmarkPairs(comm, PointInterpolation(comm, u_template, nodes, bary), X, Y, settings.pair_weight)
+    return LandmarkPairs(comm, PointInterpolation(comm, lm, nodes, bary), X, Y, settings.pair_weight)

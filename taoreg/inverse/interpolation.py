@@ -17,10 +17,10 @@ __all__ = ["PointInterpolation", "split_points"]
 class PointInterpolation:
     """u at this rank's points (interpolate) and P^T r added into a gradient (add_transpose)."""
 
-    def __init__(self, comm, u_template, nodes, bary):
-        """nodes (k, 4): global node numbers (distributed numbering) of each point's
-        tetrahedron; bary (k, 4) its barycentric coordinates; u_template: a displacement Vec
-        (for the column layout)."""
+    def __init__(self, comm, lm, nodes, bary):
+        """lm: the LocalMesh (its owned nodes are this rank's columns, 3 per node); nodes (k,
+        4): global node numbers (distributed numbering) of each point's tetrahedron; bary (k,
+        4) its barycentric coordinates."""
         nodes = np.asarray(nodes, dtype=PETSc.IntType).reshape(-1, 4)
         bary = np.asarray(bary, dtype=PETSc.ScalarType).reshape(-1, 4)
         order = np.argsort(nodes, axis=1)  # the CSR rows' columns sorted, as MatSetPreallocationCSR asks
@@ -30,8 +30,7 @@ class PointInterpolation:
         cols = 3 * nodes[:, None, :] + np.arange(3, dtype=PETSc.IntType)[None, :, None]  # (k, 3, 4)
         vals = np.ascontiguousarray(np.broadcast_to(bary[:, None, :], (k, 3, 4)))
         indptr = np.arange(0, 12 * k + 1, 4, dtype=PETSc.IntType)
-        n_cols = u_template.getLocalSize()
-        self.P = PETSc.Mat().createAIJ(((3 * k, None), (n_cols, None)),
+        self.P = PETSc.Mat().createAIJ(((3 * k, None), (3 * lm.n_owned, None)),
                                        csr=(indptr, cols.reshape(-1), vals.reshape(-1)), comm=comm)
         self.P.assemble()
         self.values = self.P.createVecLeft()  # (3k,) work Vec: u at the points, or r

@@ -199,8 +199,7 @@ class RegistrationProblem:
                     J[k].set(0.0)
                     fw.solve(rhs, J[k], "sensitivity")
                     self.sensitivity_solves += 1
-            surface = getattr(self.misfit, "surface", self.misfit) if patch_mm is not None else self.misfit
-            H = surface.gauss_newton(self.u, J)
+            H = (self.misfit.surface if patch_mm is not None else self.misfit).gauss_newton(self.u, J)
             S = None if patch_mm is None else self.misfit.patch_scores(self.u, J, patch_mm)
             if n_c and self.alpha:
                 H[n_E:, n_E:] += self.alpha * p.load_scale ** 2 * p.loads.gram()

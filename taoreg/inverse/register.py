@@ -119,17 +119,15 @@ def data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log):
     surface_roles' on rank 0, whose organ surface nodes bound the image term's voxels)."""
     has_images, has_pairs = comm.bcast((images is not None, pairs is not None) if comm.rank == 0 else None, root=0)
     terms = []
-    u = model.vec()
     if has_images:
         exclude = set(roles.organs if settings.image_exclude is None else settings.image_exclude)
         near = None if comm.rank else mesh.points[np.unique(np.concatenate([n for n, _ in
                                                                           nodes["organ_nodes"].values()]))]
-        terms.append(image_term(comm, settings, mesh, model.lm, u, images, exclude | set(settings.model.fixed_labels),
+        terms.append(image_term(comm, settings, mesh, model.lm, images, exclude | set(settings.model.fixed_labels),
                                 near, log))
     if has_pairs:
-        terms.append(pair_term(comm, settings, mesh, model.lm, u, pairs))
+        terms.append(pair_term(comm, settings, mesh, model.lm, pairs))
         log(f"taoreg: landmark-pair term: {terms[-1].count} pairs, weight {settings.pair_weight:g} each")
-    u.destroy()
     return terms
 
 
@@ -322,7 +320,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         poisson={str(int(l)): float(v) for l, v in zip(labels, nu)},
         estimated_poisson=[int(labels[r]) for r in params.est_nu],
         poisson_sd={str(int(labels[r])): float(nu_sd[k]) for k, r in enumerate(params.est_nu)},
-        objective=phi, **data_summary(misfit), surface_rms_mm={str(l): v for l, v in rms_after.items()}, contour_uncertainty_mm=sigma,
+        objective=phi, **data_summary(misfit), surface_rms_mm={str(l): v for l, v in rms_after.items()},
+        contour_uncertainty_mm=sigma,
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
         iterations=sum(1 for h in opt.history if h["iteration"] > 0),
         forward_solves=problem.forward_solves, adjoint_solves=problem.adjoint_solves,

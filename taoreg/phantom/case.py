@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import output
+from ..mesh.tetmesh import signed_volumes
 from ..errors import InputError
 from . import (
     BLADDER,
@@ -193,12 +194,7 @@ def prostate_motion(mesh, U):
 def volume_ratio(mesh, U, label):
     """The volume of region `label` deformed by U over its volume."""
     P = mesh.tets[mesh.regions == label]
-
-    def volume(X):
-        a, b, c, d = (X[P[:, k]] for k in range(4))
-        return float(np.abs(np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)).sum() / 6.0)
-
-    return volume(mesh.points + U) / volume(mesh.points)
+    return float(np.abs(signed_volumes(mesh.points + U, P)).sum() / np.abs(signed_volumes(mesh.points, P)).sum())
 
 
 def render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale, contour_noise=0.0):
