@@ -81,15 +81,16 @@ VARIANTS = {
 
 
 def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0, E=None, poisson=None,
-                 pressure=None, n_landmarks=4, noise=8.0, variant="clean", log=print):
+                 pressure=None, n_landmarks=4, noise=8.0, variant="clean", bladder_radius=None, log=print):
     """Collective: write a phantom case into `folder`; returns its truth (a dict) on every rank.
 
     seed: 0 the nominal anatomy, others vary sizes, positions, the prostate's stiffness and
     the loads; scale: of the anatomy; spacing: of the images (mm); h: element size of the
     truth mesh (mm); E, pressure: labelmaps (kPa; default TRUE_E, PRESSURE); poisson: the
     truth's Poisson ratio, one or a labelmap (default: the variant's); n_landmarks:
-    calcifications in the prostate; noise: image noise (HU); variant: a name of VARIANTS.
-    The truth must not fold: a case whose true map inverts an element is refused.
+    calcifications in the prostate; noise: image noise (HU); variant: a name of VARIANTS;
+    bladder_radius: of the (scaled) anatomy's bladder in mm (None: the anatomy's), which still
+    sits on the prostate: a full bladder is the large organ of a clinical-size case.  The truth must not fold: a case whose true map inverts an element is refused.
     """
     if scale <= 0 or h <= 0 or len(spacing) != 3 or min(spacing) <= 0 or noise < 0 or n_landmarks < 0:
         raise InputError("`scale`, `h`, `spacing` (3 values) must be > 0, `noise` and `n_landmarks` >= 0",
@@ -100,6 +101,8 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     geo, E, pressure = patient(rng, seed, scale, E, pressure, var)
+    if bladder_radius is not None:
+        geo = full_bladder(geo, bladder_radius, scale)
     poisson = var.poisson if poisson is None else poisson
     mesh = pelvis_mesh(h, geo) if comm.rank == 0 else None
     log(f"phantom: seed {seed}, variant {variant}: truth mesh {len(mesh.tets) if mesh else ''} tetrahedra "
@@ -117,7 +120,7 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
                      poisson=poisson if not isinstance(poisson, dict) else
                      {("default" if k is None else str(k)): v for k, v in poisson.items()},
                      rectal_segment_mm=var.rectal_segment, contour_noise_mm=var.contour_noise,
-                     material=var.material, bladder_volume_ratio=volume_ratio(mesh, U, BLADDER),
+                     material=var.material, bladder_radius_mm=geo.bladder_radius, bladder_volume_ratio=volume_ratio(mesh, U, BLADDER),
                      labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
                      max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__, prostate=motion,
                      landmark_displacement_mm=np.linalg.norm(marks_r - marks, axis=1).tolist())
@@ -147,6 +150,23 @@ def patient(rng, seed, scale, E, pressure, variant):
         geo.central_zone = variant.central_zone
         E[CENTRAL] = variant.central_ratio * E.get(PROSTATE, E.get(None))
     return geo, E, pressure
+
+
+def full_bladder(geo, radius, scale):
+    """The anatomy with a bladder of this radius (mm), on the prostate as before (it overlaps
+    it by 4 mm at scale 1), refused in one line when it would not fit inside the images."""
+    top = geo.prostate_center[2] + geo.prostate_radii[2]
+    centre = (geo.bladder_center[0], geo.bladder_center[1], top + radius - 4.0 * scale)
+    lo = np.array(geo.block_center) - np.array(geo.block) / 2 + 2.0 * scale  # the images' extent
+    hi = np.array(geo.block_center) + np.array(geo.block) / 2 - 2.0 * scale
+    walls = geo.side_walls_x[0]
+    if not radius > 0 or np.any(np.array(centre) - radius < lo + 2.0) or np.any(np.array(centre) + radius > hi - 2.0) \
+            or abs(centre[0]) + radius > walls:
+        raise InputError(f"`bladder_radius` {radius:g} mm: the bladder would not fit inside the images and "
+                         f"between the side walls at scale {scale:g}", collective=True)
+    g = geo.scaled(1.0)
+    g.bladder_radius, g.bladder_center = float(radius), centre
+    return g
 
 
 def rectal_profile(geo, segment, edge=8.0):

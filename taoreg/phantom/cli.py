@@ -32,6 +32,9 @@ def phantom_options():
     t.add(s, "pressure", "labelmap", "pressure (kPa) on the bladder and rectum walls", dict(PRESSURE))
     t.add(s, "landmarks", "int", "number of calcifications (landmarks) in the prostate",
           sets=(make_phantom, "n_landmarks"))
+    t.add(s, "bladder_radius", "real", "radius (mm) of the bladder, which stays on the prostate (a full bladder: "
+          "the large organ of a clinical-size case)", default_text="the anatomy's",
+          sets=(make_phantom, "bladder_radius"))
     t.add(s, "noise", "real", "standard deviation of the image noise (HU)", sets=(make_phantom, "noise"))
     t.add(s, "quiet", "bool", "print nothing but errors", False)
     return t
@@ -45,8 +48,9 @@ def run_phantom(comm, opts):
     spacing, h = opts["spacing"], opts["truth_mesh_size"]
     E, nu, pressure = opts["E"], opts["poisson"], opts["pressure"]
     n_landmarks, noise, quiet = opts["landmarks"], opts["noise"], opts["quiet"]
-    variant = opts["variant"]
+    variant, bladder_radius = opts["variant"], opts["bladder_radius"]
     opts.check_used()
     log = (lambda s: None) if quiet else (lambda s: print0(comm, s))
     make_phantom(comm, folder, seed=seed, scale=scale, spacing=spacing, h=h, E=E, poisson=nu,
-                 pressure=pressure, n_landmarks=n_landmarks, noise=noise, variant=variant, log=log)
+                 pressure=pressure, n_landmarks=n_landmarks, noise=noise, variant=variant,
+                 bladder_radius=bladder_radius, log=log)

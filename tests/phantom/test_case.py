@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from taoreg.phantom import BLADDER, RECTUM
-from taoreg.phantom.case import VARIANTS, patient, volume_ratio
+from taoreg.errors import InputError
+from taoreg.phantom import Geometry
+from taoreg.phantom.case import VARIANTS, full_bladder, patient, volume_ratio
 from tests.helpers.meshes import box_mesh
 
 
@@ -25,3 +27,13 @@ def test_volume_ratio_of_a_uniform_stretch():
     U = 0.1 * mesh.points  # x -> 1.1 x
     assert volume_ratio(mesh, U, BLADDER) == pytest.approx(1.1 ** 3, rel=1e-12)
     assert volume_ratio(mesh, np.zeros_like(U), BLADDER) == pytest.approx(1.0)
+
+
+def test_a_full_bladder_stays_on_the_prostate_and_inside_the_images():
+    geo = Geometry().scaled(2.0)
+    g = full_bladder(geo, 44.0, 2.0)
+    top = geo.prostate_center[2] + geo.prostate_radii[2]
+    assert g.bladder_radius == 44.0 and g.bladder_center[2] - g.bladder_radius == pytest.approx(top - 8.0)
+    assert g.bladder_center[:2] == geo.bladder_center[:2] and geo.bladder_radius == 36.0  # the input kept
+    with pytest.raises(InputError, match="bladder_radius 60 mm: the bladder would not fit"):
+        full_bladder(geo, 60.0, 2.0)
