@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..labels import region_values
 from ..mesh.distribute import distribute
 from ..parallel import on_root, world
-from .solver import DIRECT_MAX_TETS, ElasticSolver
+from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, choose_direct
 from .stiffness import Stiffness
 
 PARTITIONS = ("petsc", "rcb")
@@ -34,8 +34,9 @@ class ModelSettings:
     estimated).  fixed_labels: regions whose nodes do not move (bone); fix_outer_boundary:
     the nodes of the mesh's outer boundary do not move either.  partition: how nodes are
     split over ranks ("petsc": PETSc's MatPartitioning, "rcb": recursive coordinate
-    bisection).  direct_max_tets: meshes up to this size are solved with a Cholesky factor
-    by default, larger ones with CG + GAMG.  material: "linear" (K(E) u = F) or
+    bisection).  K is solved with a Cholesky factor when its predicted memory is at most
+    factor_memory_share of the machine's RAM, with CG + GAMG beyond (solver.choose_direct);
+    direct_max_tets, when given, decides by the number of tetrahedra instead.  material: "linear" (K(E) u = F) or
     "neohookean" (finite strain, taoreg.fem.hyperelastic).
     """
 
@@ -44,7 +45,8 @@ class ModelSettings:
     fixed_labels: tuple = ()
     fix_outer_boundary: bool = False
     partition: str = PARTITIONS[0]
-    direct_max_tets: int = DIRECT_MAX_TETS
+    direct_max_tets: int = None
+    factor_memory_share: float = FACTOR_MEMORY_SHARE
     material: str = MATERIALS[0]
 
     def __post_init__(self):
@@ -55,6 +57,9 @@ class ModelSettings:
             raise InputError(f"`partition` must be one of {', '.join(PARTITIONS)} (got {self.partition!r})",
                              collective=True)
         object.__setattr__(self, "fixed_labels", tuple(int(l) for l in self.fixed_labels))
+        if not 0 < self.factor_memory_share <= 1:
+            raise InputError(f"`factor_memory_share` must be in (0, 1] (got {self.factor_memory_share!r})",
+                             collective=True)
 
 
 def make_model(comm, mesh, fixed, settings, variable_poisson=()):
@@ -66,7 +71,7 @@ def make_model(comm, mesh, fixed, settings, variable_poisson=()):
     else:
         cls = ForwardModel
     return cls(comm, mesh, fixed, settings.poisson, settings.partition, settings.direct_max_tets,
-               variable_poisson=variable_poisson)
+               variable_poisson=variable_poisson, factor_memory_share=settings.factor_memory_share)
 
 
 class ForwardModel:
@@ -76,11 +81,13 @@ class ForwardModel:
     nonlinear = False  # the state is linear in the loads (K(E) u = F)
 
     def __init__(self, comm, mesh, fixed, poisson, partition=ModelSettings.partition,
-                 direct_max_tets=ModelSettings.direct_max_tets, variable_poisson=()):
+                 direct_max_tets=ModelSettings.direct_max_tets, variable_poisson=(),
+                 factor_memory_share=ModelSettings.factor_memory_share):
         """Collective.  mesh and fixed (bool per node, file order) are given on rank 0 only;
         poisson: a labelmap of Poisson ratios; variable_poisson: the labels whose Poisson
-        ratio may change (set_moduli).  Meshes of up to direct_max_tets tetrahedra are solved
-        by a Cholesky factorization by default, larger ones by CG + GAMG (see solver.py)."""
+        ratio may change (set_moduli).  K is factored when the factor fits factor_memory_share
+        of the RAM, or up to direct_max_tets tetrahedra when that is given, and solved by CG +
+        GAMG otherwise (solver.choose_direct); solver_choice says which and why."""
         self.comm = comm
         self.mesh = mesh  # rank 0 only
         self.lm = distribute(comm, mesh, partition)
@@ -90,7 +97,8 @@ class ForwardModel:
         self.fixed = fixed_new
         split = [int(np.searchsorted(self.labels, l)) for l in variable_poisson]
         self.stiffness = Stiffness(self.lm, self.poisson, fixed_new, split=split)
-        self.direct = self.lm.n_elements <= direct_max_tets
+        self.direct, self.solver_choice = choose_direct(comm, 3 * self.lm.n_nodes, factor_memory_share,
+                                                        direct_max_tets, self.lm.n_elements)
         self.solver = ElasticSolver(self.stiffness.mat, self.lm.owned_coords, direct=self.direct)
         self.K = self.stiffness.mat
 

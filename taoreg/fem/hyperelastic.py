@@ -36,7 +36,7 @@ from ..errors import InputError, NoEquilibrium
 from . import element
 from .element import deformation_gradients
 from .forward import ForwardModel
-from .solver import ElasticSolver, reason_name
+from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, reason_name
 
 KERNEL_CHUNK = 2000
 NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test needs accurate states
@@ -122,12 +122,13 @@ class HyperelasticModel(ForwardModel):
 
     nonlinear = True
 
-    def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=None, variable_poisson=()):
+    def __init__(self, comm, mesh, fixed, poisson, partition="petsc", direct_max_tets=None, variable_poisson=(),
+                 factor_memory_share=FACTOR_MEMORY_SHARE):
         if variable_poisson:
             raise InputError("estimating Poisson ratios (`estimate_poisson`) is not available with the "
                              "neo-Hookean material", collective=True)
-        kwargs = {} if direct_max_tets is None else {"direct_max_tets": direct_max_tets}
-        super().__init__(comm, mesh, fixed, poisson, partition, **kwargs)
+        super().__init__(comm, mesh, fixed, poisson, partition, direct_max_tets,
+                         factor_memory_share=factor_memory_share)
         lm = self.lm
         self._gl = lm.l2g[lm.tets]
         self._rid = np.searchsorted(self.labels, lm.regions)

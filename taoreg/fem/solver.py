@@ -21,11 +21,56 @@ DEFAULT_RTOL = 1e-10
 # solved twice (forward, adjoint), and a refactorization costs as much as a few tens of CG
 # iterations with an old factor (the measurements that chose 15 are in the README).
 LAG_MAX_ITS = 15
-# Above this many tetrahedra the forward model defaults to CG + GAMG, for memory: a factor
-# grows as N^(4/3) and needs several times the memory of GAMG (README, Performance).
-DIRECT_MAX_TETS = 300000
+# The forward model factors K when the factor's predicted memory fits this share of the
+# machine's RAM, and solves by CG + GAMG beyond (README, Performance): a factor grows as
+# about N^(4/3) and needs several times GAMG's memory, but solves in one step.
+FACTOR_MEMORY_SHARE = 0.5
+# The factor's memory, fitted to CHOLMOD's on the forward benchmark's meshes (peak RSS over
+# GAMG's, docs/benchmarks/forward.md: 0.46 GB at 61,791 dofs, 4.0 GB at 277,587):
+# bytes = FACTOR_BYTES_PER_DOF n (n / FACTOR_REFERENCE_DOFS)^FACTOR_FILL_EXPONENT.
+FACTOR_BYTES_PER_DOF = 7.5e3
+FACTOR_REFERENCE_DOFS = 61791
+FACTOR_FILL_EXPONENT = 0.43  # nested dissection's nnz(L) ~ n^(4/3) in 3-D; the fit gives n^1.43
+MUMPS_MEMORY_RATIO = 1.45  # MUMPS on 2 ranks over CHOLMOD on 1, all ranks together (same tables)
 
 MUMPS_WORKSPACE_PERCENT = 100  # ICNTL(14), see _mumps_workspace
+
+
+def predicted_factor_bytes(n_dofs, ranks=1):
+    """The predicted memory (bytes, all ranks) of a Cholesky factor of K with n_dofs rows:
+    CHOLMOD's on 1 rank, MUMPS's on more (see FACTOR_BYTES_PER_DOF)."""
+    n = float(n_dofs)
+    b = FACTOR_BYTES_PER_DOF * n * (n / FACTOR_REFERENCE_DOFS) ** FACTOR_FILL_EXPONENT
+    return b * (MUMPS_MEMORY_RATIO if ranks > 1 else 1.0)
+
+
+def machine_memory(comm):
+    """Collective: the RAM (bytes) of the machines the ranks of comm run on, each counted once."""
+    import os
+    import socket
+
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        ram = 0
+    hosts = dict(comm.allgather((socket.gethostname(), int(ram))))
+    return int(sum(hosts.values()))
+
+
+def choose_direct(comm, n_dofs, share=FACTOR_MEMORY_SHARE, max_tets=None, n_tets=None):
+    """Collective: whether to factor K (True) or solve by CG + GAMG, and why (one line).
+
+    A factor when its predicted memory (predicted_factor_bytes) is at most `share` of the
+    machines' RAM; with max_tets given, a factor up to that many tetrahedra instead (the
+    user's choice, whatever the memory)."""
+    predicted = predicted_factor_bytes(n_dofs, comm.size)
+    if max_tets is not None:
+        direct = n_tets <= max_tets
+        return direct, f"{'factor' if direct else 'CG + GAMG'}: {n_tets} tetrahedra, `direct_max_tets` {max_tets}"
+    ram = machine_memory(comm)
+    direct = ram > 0 and predicted <= share * ram
+    return direct, (f"{'factor' if direct else 'CG + GAMG'}: the factor's predicted {predicted / 1e9:.2g} GB "
+                    f"{'fits' if direct else 'exceeds'} {share:g} of the {ram / 1e9:.3g} GB of RAM")
 
 
 def reason_name(kind, value):

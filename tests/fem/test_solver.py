@@ -1,8 +1,17 @@
 """The elasticity solver: the lagged factorization through an E phase, and its cost model."""
 import numpy as np
 import pytest
+from mpi4py import MPI
 
-from taoreg.fem.solver import cg_iterations, refactor_needed
+from taoreg.errors import InputError
+from taoreg.fem.solver import (
+    FACTOR_REFERENCE_DOFS,
+    cg_iterations,
+    choose_direct,
+    machine_memory,
+    predicted_factor_bytes,
+    refactor_needed,
+)
 from tests.helpers.meshes import cube_with_organ, model, on_rank0
 
 pytestmark = pytest.mark.mpi
@@ -183,3 +192,38 @@ def test_refresh_refactors_once_for_a_batch_of_solves(comm):
     assert m.solve(f, u) <= 2  # CG with the exact factor
     s.lag(False)
     assert not s.refresh(m.stiffness.coefficients)  # outside a lagged phase every new K is factorized anyway
+
+
+def test_the_factor_memory_model():
+    # the fit's reference point (0.46 GB at 61,791 dofs) and its growth, faster than n
+    assert 0.4e9 < predicted_factor_bytes(FACTOR_REFERENCE_DOFS) < 0.5e9
+    small, large = predicted_factor_bytes(1e5), predicted_factor_bytes(1e6)
+    assert 10 ** (4 / 3) * 0.95 < large / small < 10 ** 1.5
+    assert predicted_factor_bytes(1e5, ranks=2) > small  # MUMPS needs more than CHOLMOD
+
+
+def test_the_solver_is_chosen_by_memory(comm):
+    ram = machine_memory(comm)
+    assert ram > 1e8
+    # counted once per machine: every rank here runs on this one
+    assert ram == comm.allreduce(ram, op=MPI.MAX) == comm.allreduce(ram, op=MPI.MIN)
+    direct, why = choose_direct(comm, 3000)
+    assert direct and "fits" in why
+    n = 1e5
+    while predicted_factor_bytes(n, comm.size) < 0.5 * ram:
+        n *= 1.5
+    direct, why = choose_direct(comm, n)
+    assert not direct and "exceeds 0.5" in why and "GAMG" in why
+    assert choose_direct(comm, n, share=1.0)[0] == (predicted_factor_bytes(n, comm.size) <= ram)
+    # the user's bound in tetrahedra wins over memory
+    assert choose_direct(comm, n, max_tets=10, n_tets=5)[0]
+    assert not choose_direct(comm, 3000, max_tets=10, n_tets=50)[0]
+
+
+def test_the_model_takes_the_memory_rule(comm):
+    from taoreg.fem.forward import ModelSettings
+
+    m = model(comm, cube_with_organ(n=3) if comm.rank == 0 else None)
+    assert m.direct and "fits" in m.solver_choice
+    with pytest.raises(InputError, match="factor_memory_share must be in"):
+        ModelSettings(factor_memory_share=1.5)
