@@ -41,9 +41,11 @@ def taoreg_options():
     t.add(m, "partition", "choice", "how nodes are split over ranks: PETSc MatPartitioning "
           "(-part_mat_partitioning_type) or recursive coordinate bisection", choices=PARTITIONS,
           sets=(M, "partition"))
-    t.add(m, "direct_max_tets", "int", "meshes up to this size are solved by a Cholesky factorization "
-          "by default, larger ones by CG + GAMG (-elast_ksp_type/-elast_pc_type override both)",
-          sets=(M, "direct_max_tets"))
+    t.add(m, "factor_memory_share", "real", "K is solved by a Cholesky factorization when the factor's "
+          "predicted memory fits this share of the machine's RAM, by CG + GAMG beyond "
+          "(-elast_ksp_type/-elast_pc_type override both)", sets=(M, "factor_memory_share"))
+    t.add(m, "direct_max_tets", "int", "instead of the memory rule: meshes up to this size are factored, "
+          "larger ones solved by CG + GAMG", default_text="by the memory rule", sets=(M, "direct_max_tets"))
 
     p = "physics"
     t.add(p, "E0", "labelmap", "Young's modulus in kPa per region: a default and/or LABEL:VALUE pairs, "
@@ -89,7 +91,16 @@ def taoreg_options():
     t.add(i, "mesh_size", "real", "largest tetrahedron (circumradius, mm) of the mesh made from the labels",
           sets=(G, "size_mm"))
     t.add(i, "mesh_size_tissue", "real", "largest tetrahedron (circumradius, mm) of the tissue between and "
-          "around the organs", default_text="the mesh size", sets=(G, "tissue_size_mm"))
+          "around the organs and of the fixed regions, remeshed by gmsh so that the tetrahedra grow to it "
+          "with the distance from the organs (the mesh size: CGAL's uniform mesh)",
+          default_text="3 x the mesh size (a graded mesh)",
+          sets=(G, "tissue_size_mm"))
+    t.add(i, "mesh_grading_band", "real", "graded mesh: distance (mm) from the organ surfaces within which "
+          "the tissue keeps the organs' element size", sets=(G, "grading_band_mm"))
+    t.add(i, "mesh_grading_rate", "real", "graded mesh: growth of the tissue's element edge (mm) per mm of "
+          "distance beyond the band", sets=(G, "grading_rate"))
+    t.add(i, "mesh_max_tets", "int", "most tetrahedra of the mesh made from the labels: a larger one is made "
+          "again with all sizes grown (0: no bound)", sets=(G, "max_tets"))
     t.add(i, "mesh_facet_distance", "real", "largest distance of a mesh face from the label surface "
           "(mm; 0: half the smallest voxel spacing)", default_text="half the smallest voxel spacing",
           sets=(G, "facet_distance_mm"))

@@ -91,6 +91,9 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
                      landmark_pairs)
     organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, inputs.quality, inputs.made_mesh)
                                          if comm.rank == 0 else None, root=0)
+    if made and comm.rank == 0:  # what meshing changed: sizes grown for max_tets, a grading that failed
+        for note in inputs.mesh.notes[:-1]:  # the last is the summary below
+            log(f"taoreg: meshing: {note}")
     log(f"taoreg: {'meshed the moving labels' if made else 'read the moving mesh'}: "
         f"{q['tetrahedra']} tetrahedra, {q['nodes']} nodes, min dihedral angle {q['min_dihedral_deg']:.1f} deg, "
         f"{q['slivers']} slivers (< {q['sliver_threshold_deg']:g} deg), {q['inverted']} inverted "

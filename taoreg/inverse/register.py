@@ -259,7 +259,7 @@ def log_start(log, comm, s, names):
         f"{', '.join(name(l) for l in roles.estimate) or 'none'}"
         f"{'; Poisson ratio of ' + ', '.join(name(l) for l in roles.poisson) if roles.poisson else ''}; "
         f"{params.loads.describe(names)}, "
-        f"unit {params.force_scale:.3g} {params.loads.unit})")
+        f"unit {params.force_scale:.3g} {params.loads.unit}); solver {s.model.solver_choice}")
     log("taoreg: RMS surface distance before registration: " +
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()) +
         f"; initial loads scaled by {s.init_scale:.2f}")
@@ -333,7 +333,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
         physically_valid=folding["inverted_elements"] == 0, **folding,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
-        solver_iterations=model.solver.iterations, solver=solver_summary(model.solver),
+        solver_iterations=model.solver.iterations, solver=solver_summary(model.solver, model.solver_choice),
         time_s=time.perf_counter() - started, timing=s.timing,
         peak_rss_mb=comm.allreduce(peak_rss_mb()))
     return Registration(mesh=mesh, E={int(l): float(e) for l, e in zip(labels, E)},
@@ -395,10 +395,11 @@ def load_summary(comm, params, x):
     return dict(pressure_kPa=out)
 
 
-def solver_summary(solver):
-    """Where the solver's time went: preconditioner set-ups (factorizations) against solves."""
+def solver_summary(solver, choice=None):
+    """Where the solver's time went: preconditioner set-ups (factorizations) against solves;
+    choice: why this solver (ForwardModel.solver_choice)."""
     ksp = solver.ksp
-    return dict(ksp=ksp.getType(), pc=ksp.getPC().getType(), setups=solver.rebuilds,
+    return dict(ksp=ksp.getType(), pc=ksp.getPC().getType(), choice=choice, setups=solver.rebuilds,
                 setup_s=solver.setup_seconds, solves=solver.solves, solve_s=solver.seconds,
                 iterations=solver.iterations)
 

@@ -36,6 +36,14 @@ from .tetmesh import TET_FACES, TetMesh, make_mesh, signed_volumes
 # long as it can, which took ten times as long for the same smallest angle (README).
 EXUDE_BOUND = 30.0
 
+# The graded mesh (grading.py): the tissue's and fixed regions' largest tetrahedron by
+# default, in units of size_mm; the band around the organs (mm) kept at the organs' element
+# size, and the growth of the edge length (mm per mm) beyond it.  Chosen on the phantoms
+# against the uniform mesh (README, "The graded mesh").
+TISSUE_GRADING = 3.0
+GRADING_BAND_MM = 8.0
+GRADING_RATE = 0.3
+
 # Components of the mesh (connected through shared faces) with fewer tetrahedra than this
 # fraction of the largest are debris of the meshing (e.g. a voxel island the mesher only
 # partly resolved): they would float free and make K singular, so they are dropped.
@@ -47,9 +55,15 @@ class MeshingSettings:
     """How a label image is meshed.
 
     margin_mm: how far the meshed box extends beyond the organs' bounding box (clipped to
-    the image; None: the whole image); size_mm: the largest circumradius of a tetrahedron and of a surface Delaunay
-    ball; tissue_size_mm: the largest circumradius of a tetrahedron of the tissue (None: size_mm),
-    where a coarser mesh only carries the organs' loads to the boundary; facet_distance_mm: how far a surface facet may stray from the label boundary
+    the image; None: the whole image); size_mm: the largest circumradius of a tetrahedron
+    (of the organs, in a graded mesh) and of a surface Delaunay ball; tissue_size_mm: the
+    largest circumradius of a tetrahedron of the tissue and the fixed regions (None:
+    TISSUE_GRADING * size_mm; size_mm: a uniform mesh, CGAL's alone): they grow to it with the
+    distance from the organs, beyond grading_band_mm, by grading_rate mm of edge per mm
+    (grading.py), where a coarser mesh only carries the organs' loads to the boundary;
+    max_tets: the most tetrahedra the mesh may have (0: no bound): a larger mesh is made
+    again with all sizes grown, so that an image of any size gets a mesh its solver can
+    handle; facet_distance_mm: how far a surface facet may stray from the label boundary
     (None or 0: half the smallest voxel spacing); exude_bound: the smallest dihedral angle
     (degrees) CGAL's sliver exuder aims at (0: improve for as long as it can, slower);
     min_facet_angle (degrees, <= 30) and max_radius_edge_ratio (>= 2): CGAL's shape
@@ -59,6 +73,9 @@ class MeshingSettings:
     margin_mm: float = None
     size_mm: float = 4.0
     tissue_size_mm: float = None
+    grading_band_mm: float = GRADING_BAND_MM
+    grading_rate: float = GRADING_RATE
+    max_tets: int = 250000
     facet_distance_mm: float = None
     exude_bound: float = EXUDE_BOUND
     min_facet_angle: float = 25.0
@@ -72,6 +89,12 @@ class MeshingSettings:
         set_("size_mm", _number(self.size_mm, "size_mm"))
         if self.tissue_size_mm is not None:
             set_("tissue_size_mm", _number(self.tissue_size_mm, "tissue_size_mm"))
+        set_("grading_band_mm", _number(self.grading_band_mm, "grading_band_mm", positive=False))
+        set_("grading_rate", _number(self.grading_rate, "grading_rate"))
+        max_tets = _number(self.max_tets, "max_tets", positive=False)
+        if max_tets != int(max_tets):
+            raise InputError(f"`max_tets` must be a whole number (got {self.max_tets!r})", collective=True)
+        set_("max_tets", int(max_tets))
         if self.facet_distance_mm is not None:  # 0 (or None): from the voxel spacing
             set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm", positive=False) or None)
         set_("min_facet_angle", _number(self.min_facet_angle, "min_facet_angle"))
@@ -83,6 +106,16 @@ class MeshingSettings:
             # CGAL's refinement is only guaranteed to terminate within these bounds.
             raise InputError("`min_facet_angle` must be at most 30 degrees and `max_radius_edge_ratio` at "
                              "least 2", collective=True)
+
+    def tissue_size(self):
+        """The tissue's and the fixed regions' largest circumradius (mm); size_mm: a uniform mesh."""
+        return self.tissue_size_mm if self.tissue_size_mm is not None else TISSUE_GRADING * self.size_mm
+
+    def grown(self, factor, spacing):
+        """These settings with every size (organs, tissue, the facet distance on images of
+        this spacing) times factor."""
+        return replace(self, size_mm=self.size_mm * factor, tissue_size_mm=self.tissue_size() * factor,
+                       facet_distance_mm=self.facet_distance(spacing) * factor)
 
     def facet_distance(self, spacing):
         """The facet distance (mm) for an image of this voxel spacing."""
@@ -130,10 +163,10 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     lo, hi = region_of_interest(arr, organs, spacing, settings.margin_mm)
     roi = arr[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
     codes, region_of_code = cgal_codes(roi, organs, tissue, extra_labels)
-    points, tets, regions, inverted = cgal_mesh(codes, region_of_code, lo, label_image, settings)
+    points, tets, regions, inverted, settings, notes = bounded_mesh(codes, region_of_code, organs, lo, hi,
+                                                                    label_image, settings)
 
     keep = _large_components(tets)
-    notes = []
     if not keep.all():
         notes.append(f"dropped {int((~keep).sum())} tetrahedra in small disconnected pieces of the mesh")
         tets, regions = tets[keep], regions[keep]
@@ -175,19 +208,63 @@ def cgal_codes(roi, organs, tissue, extra_labels):
     return np.pad(codes, 1), region_of_code
 
 
+# A mesh above max_tets is made again with the sizes grown by (count / max_tets)^(1/2) times
+# this margin: a graded mesh's count is mostly its surfaces' and falls as size^-2 (a uniform
+# one's as size^-3, which this overshoots: a smaller mesh than needed, never a larger one).
+MAX_TETS_MARGIN = 1.1
+MAX_TETS_TRIES = 4
+
+
+def bounded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
+    """graded_mesh, made again with all sizes grown while it has more than settings.max_tets
+    tetrahedra: (points, tets, regions, inverted, the settings it was made with, notes)."""
+    notes = []
+    for _ in range(MAX_TETS_TRIES):
+        points, tets, regions, inverted, graded_notes = graded_mesh(codes, region_of_code, organs, lo, hi,
+                                                                    label_image, settings)
+        if not settings.max_tets or len(tets) <= settings.max_tets:
+            return points, tets, regions, inverted, settings, notes + graded_notes
+        factor = MAX_TETS_MARGIN * (len(tets) / settings.max_tets) ** 0.5
+        grown = settings.grown(factor, label_image.GetSpacing())
+        notes.append(f"{len(tets)} tetrahedra at `size_mm` {settings.size_mm:g} (tissue {settings.tissue_size():g}) "
+                     f"exceed `max_tets` {settings.max_tets}: meshed again at {grown.size_mm:.3g} "
+                     f"(tissue {grown.tissue_size():.3g}, facet distance {grown.facet_distance_mm:.3g})")
+        settings = grown
+    raise InputError(f"label image: no mesh within `max_tets` {settings.max_tets} after {MAX_TETS_TRIES} tries "
+                     f"(last {len(tets)} tetrahedra); raise it or the mesh size", collective=True)
+
+
+def graded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
+    """CGAL's mesh at size_mm, its tissue and fixed regions meshed again with gmsh, growing
+    away from the organs (grading.graded), unless settings ask for a uniform mesh (tissue
+    size = size_mm) or the grading fails (said in a note; CGAL's mesh is kept):
+    (points, tets, regions, inverted by CGAL, notes)."""
+    from .grading import graded
+
+    points, tets, regions, inverted = cgal_mesh(codes, region_of_code, lo, label_image, settings)
+    if settings.tissue_size() == settings.size_mm:
+        return points, tets, regions, inverted, []
+    corner = np.array([[(hi[a] + 0.5) if (c >> a) & 1 else (lo[a] - 0.5) for a in range(3)] for c in range(8)])
+    result, why = graded(points, tets, regions, organs, settings.grading_band_mm, settings.grading_rate,
+                         settings.tissue_size(), box=physical_points(label_image, corner))
+    if result is None:
+        return points, tets, regions, inverted, [f"the tissue is not graded ({why}): CGAL's uniform mesh is used"]
+    points, tets, new_regions = result
+    tets = _positive(points, tets)
+    points, tets, new_regions = _canonical_order(points, tets, new_regions)
+    return points, tets, new_regions, inverted, []
+
+
 def cgal_mesh(codes, region_of_code, lo, label_image, settings):
-    """CGAL's mesh of the codes, in physical coordinates with positive tetrahedra: (points,
-    tets, regions, number of tetrahedra the mesher made inverted)."""
+    """CGAL's mesh of the codes at settings.size_mm, in physical coordinates with positive
+    tetrahedra: (points, tets, regions, number of tetrahedra the mesher made inverted)."""
     spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
     # pygalmesh writes the voxel sizes with 6 decimals: in units of the largest spacing
     # they keep 6 significant digits, and the points are divided by the sizes as written,
     # so the mapping back to voxel indices is exact whatever the spacing.
     unit = float(spacing.max())
     written = np.array([float(f"{s:f}") for s in spacing / unit])
-    size = settings.size_mm / unit
-    if settings.tissue_size_mm is not None and settings.tissue_size_mm != settings.size_mm:
-        size = {"default": size, 1: settings.tissue_size_mm / unit}  # CGAL code 1 is the tissue (cgal_codes)
-    raw = _run_cgal(codes, tuple(written), size, settings.facet_distance(spacing) / unit,
+    raw = _run_cgal(codes, tuple(written), settings.size_mm / unit, settings.facet_distance(spacing) / unit,
                     settings.min_facet_angle, settings.max_radius_edge_ratio, settings.exude_bound, settings.seed)
     tets, refs = _tetra(raw)
     cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
@@ -241,8 +318,8 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
         try:
             pygalmesh.save_inr(codes, voxel_size, inr)
             return pygalmesh.generate_from_inr(
-                inr, max_cell_circumradius=size if isinstance(size, dict) else float(size),
-                max_radius_surface_delaunay_ball=float(size["default"] if isinstance(size, dict) else size), max_facet_distance=float(facet_distance),
+                inr, max_cell_circumradius=float(size), max_radius_surface_delaunay_ball=float(size),
+                max_facet_distance=float(facet_distance),
                 min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
                 lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
                 verbose=False, seed=int(seed))
@@ -251,6 +328,14 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
             raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
         finally:
             os.remove(inr)
+
+
+def _positive(points, tets):
+    """The tetrahedra, each with positive volume (two nodes swapped where it had not)."""
+    flip = signed_volumes(points, tets) < 0
+    tets = tets.copy()
+    tets[flip] = tets[flip][:, [0, 2, 1, 3]]
+    return tets
 
 
 def _tetra(raw):

@@ -233,3 +233,60 @@ def test_exude_bound_reaches_cgal(labels, monkeypatch):
     assert seen == [EXUDE_BOUND, 12.0]
     with pytest.raises(InputError, match="exude_bound"):
         mesh_from_labels(img, ORGANS, TISSUE, exude_bound=120.0, **OPTS)
+
+
+def test_graded_by_default(labels):
+    """The default mesh grows from the organ surfaces into the tissue (and the fixed region):
+    fewer, larger tetrahedra there than with the tissue at the organs' size; the organs keep
+    CGAL's tetrahedra, and every face still conforms (test_interfaces_conform)."""
+    from taoreg.mesh.labels import TISSUE_GRADING
+
+    img = to_image(labels, np.eye(3))
+    opts = dict(OPTS, margin_mm=None)
+    assert MeshingSettings(size_mm=3.0).tissue_size() == TISSUE_GRADING * 3.0
+    graded = mesh_from_labels(img, ORGANS, TISSUE, extra_labels=[5], **opts)
+    uniform = mesh_from_labels(img, ORGANS, TISSUE, extra_labels=[5], tissue_size_mm=3.0, **opts)
+    assert len(graded.tets) < 0.8 * len(uniform.tets)
+
+    def tissue_volume(m, far):
+        organ_nodes = m.points[np.unique(m.tets[np.isin(m.regions, ORGANS)])]
+        centres = m.points[m.tets].mean(axis=1)
+        d = np.min(np.linalg.norm(centres[:, None] - organ_nodes[None, ::4], axis=-1), axis=1)
+        pick = (m.regions == TISSUE) & ((d > 6.0) if far else (d < 2.0))
+        return np.median(np.abs(signed_volumes(m.points, m.tets[pick])))
+
+    # far from the organs the tissue's tetrahedra are larger than next to them, and than uniform ones
+    assert tissue_volume(graded, True) > 1.5 * tissue_volume(graded, False)
+    assert tissue_volume(graded, True) > 1.5 * tissue_volume(uniform, True)
+    organ = lambda m: np.sort(np.round(m.points[m.tets[np.isin(m.regions, ORGANS)]].mean(axis=1), 9), axis=0)  # noqa: E731
+    assert np.array_equal(organ(graded), organ(uniform))
+    assert not any("not graded" in n for n in graded.notes)
+    assert quality(graded)["inverted"] == 0
+
+
+def test_a_failed_grading_keeps_cgals_mesh(labels, monkeypatch):
+    import gmsh
+
+    img = to_image(labels, np.eye(3))
+
+    def fails(*args):
+        raise Exception("no 3-D mesh")
+
+    monkeypatch.setattr(gmsh.model.mesh, "generate", fails)
+    m = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    uniform = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, tissue_size_mm=OPTS["size_mm"]))
+    assert np.array_equal(m.tets, uniform.tets)
+    assert any("the tissue is not graded (no 3-D mesh)" in n for n in m.notes)
+
+
+def test_max_tets_bounds_the_mesh(labels):
+    img = to_image(labels, np.eye(3))
+    full = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    bound = int(0.6 * len(full.tets))
+    m = mesh_from_labels(img, ORGANS, TISSUE, max_tets=bound, **OPTS)
+    assert len(m.tets) <= bound and set(m.labels) == set(full.labels)
+    assert any("exceed `max_tets`" in n and "meshed again" in n for n in m.notes)
+    with pytest.raises(InputError, match="no mesh within max_tets 10 after"):
+        mesh_from_labels(img, ORGANS, TISSUE, max_tets=10, **OPTS)
+    with pytest.raises(InputError, match="max_tets must be a whole number"):
+        MeshingSettings(max_tets=2.5)
