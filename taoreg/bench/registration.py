@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+from ..app.modes import NOT_PHYSICAL
 from . import option, table
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
@@ -69,7 +70,7 @@ def run_taoreg(folder, out, mesh_size, cycles, ranks, extra):
     except subprocess.TimeoutExpired:
         return dict(failed=f"no result within {TIMEOUT_S} s")
     wall = time.perf_counter() - t0
-    if r.returncode:
+    if r.returncode and r.returncode != NOT_PHYSICAL:  # a folded map is a result: its row says so
         lines = r.stderr.strip().splitlines() or [f"exit status {r.returncode}"]
         return dict(failed=lines[-1][:200])
     with open(os.path.join(out, "summary.json")) as fh:
@@ -106,7 +107,7 @@ def main(opts):
         out = f"out/bench/registration/{len(rows)}"
         s = run_taoreg(folder, out, mesh_size, cycles, ranks, extra)
         if "failed" in s:
-            rows.append([name, ranks, f"{mesh_size:g}", f"failed: {s['failed']}"] + [""] * 8)
+            rows.append([name, ranks, f"{mesh_size:g}", f"failed: {s['failed']}"] + [""] * 9)
             continue
         t, sv = s["timing"], s["solver"]
         rms = max(s["surface_rms_mm"].values())
@@ -114,7 +115,7 @@ def main(opts):
         rows.append([name, s["ranks"], f"{mesh_size:g}", f"{s['mesh_quality']['tetrahedra']:,}",
                      f"{s['wall_s']:.1f}", s["iterations"], f"{s['forward_solves']}+{s['adjoint_solves']}",
                      sv["setups"], sv["iterations"], f"{rms:.3f}", f"{moved:.3f}",
-                     f"{s['peak_rss_mb']:.0f}"])
+                     f"{s['peak_rss_mb']:.0f}", s["inverted_elements"]])
         split.append([name, f"{s['mesh_quality']['tetrahedra']:,}", f"{t['input_and_meshing_s']:.1f}",
                       f"{t['distance_maps_s']:.1f}", f"{t['setup_s']:.1f}", f"{t['optimization_s']:.1f}",
                       f"{sv['setup_s']:.1f}", f"{sv['solve_s']:.1f}", f"{t['output_s']:.1f}"])
@@ -136,7 +137,8 @@ def main(opts):
            f"{cycles} cycles)", "",
            table(["configuration", "ranks", "-taoreg_mesh_size", "tets", "wall (s)", "iterations",
                   "forward+adjoint solves", "factorizations / PC set-ups", "CG iterations",
-                  "worst organ RMS (mm)", "mean landmark error (mm)", "peak RSS, all ranks (MB)"], rows), "",
+                  "worst organ RMS (mm)", "mean landmark error (mm)", "peak RSS, all ranks (MB)",
+                  "inverted elements"], rows), "",
            "Time split (s); the solver's set-ups and solves are part of the optimization:", "",
            table(["configuration", "tets", "images + meshing", "distance maps", "set-up", "optimization",
                   "of which set-ups", "of which solves", "output"], split),
