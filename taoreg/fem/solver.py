@@ -45,7 +45,8 @@ def predicted_factor_bytes(n_dofs, ranks=1):
 
 
 def machine_memory(comm):
-    """Collective: the RAM (bytes) of the machines the ranks of comm run on, each counted once."""
+    """Collective: the RAM (bytes) of the machines the ranks of comm run on, each counted once
+    (a container's memory limit, when lower, is its RAM)."""
     import os
     import socket
 
@@ -53,6 +54,16 @@ def machine_memory(comm):
         ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
         ram = 0
+    # a container's memory limit (cgroup v2, then v1) bounds what the process may use
+    for limit in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            with open(limit) as fh:
+                text = fh.read().strip()
+        except OSError:
+            continue
+        if text.isdigit() and 0 < int(text) < (ram or float("inf")):
+            ram = int(text)
+        break
     hosts = dict(comm.allgather((socket.gethostname(), int(ram))))
     return int(sum(hosts.values()))
 

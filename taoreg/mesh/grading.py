@@ -127,7 +127,7 @@ def plan(points, tets, regions, organs, box):
     """The Plan of graded(), or None when no region is left to mesh again."""
     faces, inner, outer = boundary_faces(tets, regions)
     one = (outer < 0) | (inner < outer)  # one copy of each interface triangle, out of `inner`
-    faces, inner, outer = faces[one], inner[one], np.maximum(outer[one], 0)  # 0: the outside
+    faces, inner, outer = faces[one], inner[one], outer[one]  # -1: the outside (0 may be a label)
     pair = np.sort(np.stack([inner, outer], axis=1), axis=1)
     redo = [int(r) for r in np.unique(regions) if r not in organs]
     if not redo or not np.isin(pair, organs).any():
@@ -136,9 +136,11 @@ def plan(points, tets, regions, organs, box):
     parts = {r: volumes_of(points, faces, piece, np.where(inner == r, 1.0, -1.0),
                            [k for k, kind in enumerate(kinds) if r in kind]) for r in redo}
     boxed = set()
-    if box is not None:  # a part whose outer loop lies wholly on the outer boundary
+    if box is not None:  # the one part whose outer loop lies wholly on the outer boundary
         boxed = {(r, i) for r, rp in parts.items() for i, loops in enumerate(rp)
-                 if all(kinds[k][0] == 0 for k in loops[0])}
+                 if all(kinds[k][0] == -1 for k in loops[0])}
+        if len(boxed) != 1:  # e.g. debris with outer faces of its own: the box would be meshed twice
+            boxed = set()
     kept = sorted({k for r, rp in parts.items() for i, loops in enumerate(rp)
                    for j, loop in enumerate(loops) if not (j == 0 and (r, i) in boxed) for k in loop})
     return Plan(faces, piece, kinds, parts, boxed, kept)
@@ -169,7 +171,8 @@ def fill(points, p, organs, box, h0, band_mm, rate, h_max):
         distance = field.add("Distance")
         field.setNumbers(distance, "SurfacesList", [s for k, s in surfaces.items() if np.isin(p.kinds[k], organs).any()])
         size = field.add("MathEval")
-        field.setString(size, "F", f"Min({h0!r} + {rate!r} * Max(F{distance} - {band_mm!r}, 0), {h_max!r})")
+        h0, rate, band_mm, h_max = (repr(float(x)) for x in (h0, rate, band_mm, h_max))  # plain numbers for gmsh
+        field.setString(size, "F", f"Min({h0} + {rate} * Max(F{distance} - {band_mm}, 0), {h_max})")
         field.setAsBackgroundMesh(size)
         # the sizes come from the field alone, not from the (fine) surfaces; Delaunay, optimized
         for name, value in (("Mesh.MeshSizeExtendFromBoundary", 0), ("Mesh.MeshSizeFromPoints", 0),

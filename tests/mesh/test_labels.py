@@ -290,3 +290,26 @@ def test_max_tets_bounds_the_mesh(labels):
         mesh_from_labels(img, ORGANS, TISSUE, max_tets=10, **OPTS)
     with pytest.raises(InputError, match="max_tets must be a whole number"):
         MeshingSettings(max_tets=2.5)
+
+
+def test_grading_with_tissue_label_0(labels):
+    """Tissue 0 (as in a mask) with a fixed region: the outside is not a region, so the fixed
+    region is not taken for the box; the organs and the fixed region keep their volumes (their
+    surfaces are CGAL's), the tissue its own to CGAL's outer surface, within 0.05 voxel of the
+    box gmsh meshes instead."""
+    img = to_image(labels, np.eye(3))
+    opts = dict(OPTS, margin_mm=None)
+    graded = mesh_from_labels(img, ORGANS, 0, extra_labels=[5], **opts)
+    uniform = mesh_from_labels(img, ORGANS, 0, extra_labels=[5], tissue_size_mm=3.0, **opts)
+    assert not any("not graded" in n for n in graded.notes) and len(graded.tets) < len(uniform.tets)
+    assert set(graded.labels) == set(uniform.labels) == {0, 2, 3, 5}
+    # the outer boundary is gmsh's box, on the ROI's outer voxel faces exactly
+    faces, _, beyond = boundary_faces(graded.tets, graded.regions)
+    outer = np.unique(faces[beyond < 0])
+    idx = to_index(img, graded.points[outer])
+    lo, hi = graded.roi
+    on_face = np.isclose(idx, lo - 0.5, atol=1e-6) | np.isclose(idx, hi + 0.5, atol=1e-6)
+    assert on_face.any(axis=1).all()
+    for lab in (0, 2, 3, 5):
+        v = [np.abs(signed_volumes(m.points, m.tets[m.regions == lab])).sum() for m in (graded, uniform)]
+        assert v[0] == pytest.approx(v[1], rel=0.01 if lab == 0 else 1e-9)
