@@ -74,10 +74,10 @@ def choose_direct(comm, n_dofs, share=FACTOR_MEMORY_SHARE, max_tets=None, n_tets
     A factor when its predicted memory (predicted_factor_bytes) is at most `share` of the
     machines' RAM; with max_tets given, a factor up to that many tetrahedra instead (the
     user's choice, whatever the memory)."""
-    predicted = predicted_factor_bytes(n_dofs, comm.size)
     if max_tets is not None:
         direct = n_tets <= max_tets
         return direct, f"{'factor' if direct else 'CG + GAMG'}: {n_tets} tetrahedra, `direct_max_tets` {max_tets}"
+    predicted = predicted_factor_bytes(n_dofs, comm.size)
     ram = machine_memory(comm)
     direct = ram > 0 and predicted <= share * ram
     return direct, (f"{'factor' if direct else 'CG + GAMG'}: the factor's predicted {predicted / 1e9:.2g} GB "

@@ -113,7 +113,8 @@ class Plan:
     """What gmsh is given: the interface triangles (faces) split into pieces (piece per
     triangle, the regions on either side of each piece in kinds), and for each region to mesh
     again its parts, each a list of loops of pieces (the outer first); boxed: the parts whose
-    outer loop is the box; kept: the pieces gmsh receives as they are."""
+    outer loop is the box; kept: the pieces gmsh receives as they are, and used the nodes of
+    their triangles."""
 
     faces: np.ndarray
     piece: np.ndarray
@@ -121,6 +122,7 @@ class Plan:
     parts: dict
     boxed: set
     kept: list
+    used: np.ndarray
 
 
 def plan(points, tets, regions, organs, box):
@@ -143,7 +145,7 @@ def plan(points, tets, regions, organs, box):
             boxed = set()
     kept = sorted({k for r, rp in parts.items() for i, loops in enumerate(rp)
                    for j, loop in enumerate(loops) if not (j == 0 and (r, i) in boxed) for k in loop})
-    return Plan(faces, piece, kinds, parts, boxed, kept)
+    return Plan(faces, piece, kinds, parts, boxed, kept, np.unique(faces[np.isin(piece, kept)]))
 
 
 def fill(points, p, organs, box, h0, band_mm, rate, h_max):
@@ -158,8 +160,7 @@ def fill(points, p, organs, box, h0, band_mm, rate, h_max):
         gmsh.model.add("graded")
         geo = gmsh.model.geo
         surfaces = {k: gmsh.model.addDiscreteEntity(2) for k in p.kept}
-        used = np.unique(p.faces[np.isin(p.piece, p.kept)])
-        gmsh.model.mesh.addNodes(2, surfaces[p.kept[0]], used + 1, points[used].ravel())
+        gmsh.model.mesh.addNodes(2, surfaces[p.kept[0]], p.used + 1, points[p.used].ravel())
         for k, s in surfaces.items():
             gmsh.model.mesh.addElementsByType(s, 2, [], (p.faces[p.piece == k] + 1).ravel())
         volumes = [(r, geo.addVolume([box_loop(geo, box) if j == 0 and (r, i) in p.boxed
@@ -232,5 +233,4 @@ def graded(points, tets, regions, organs, band_mm, rate, max_size_mm, box=None):
             return None, str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
     if not sum(len(t) for _, t in made):
         return None, last_line(log) or "gmsh made no tetrahedra"
-    used = np.unique(p.faces[np.isin(p.piece, p.kept)])
-    return merge(points, tets, regions, organs, used, tags, coords, made), None
+    return merge(points, tets, regions, organs, p.used, tags, coords, made), None

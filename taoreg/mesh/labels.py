@@ -249,9 +249,7 @@ def graded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
                          settings.tissue_size(), box=physical_points(label_image, corner))
     if result is None:
         return points, tets, regions, inverted, [f"the tissue is not graded ({why}): CGAL's uniform mesh is used"]
-    points, tets, new_regions = result
-    tets = _positive(points, tets)
-    points, tets, new_regions = _canonical_order(points, tets, new_regions)
+    points, tets, new_regions = _canonical_order(*result)  # gmsh's tetrahedra are positive (make_mesh checks)
     return points, tets, new_regions, inverted, []
 
 
@@ -328,14 +326,6 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
             raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
         finally:
             os.remove(inr)
-
-
-def _positive(points, tets):
-    """The tetrahedra, each with positive volume (two nodes swapped where it had not)."""
-    flip = signed_volumes(points, tets) < 0
-    tets = tets.copy()
-    tets[flip] = tets[flip][:, [0, 2, 1, 3]]
-    return tets
 
 
 def _tetra(raw):
