@@ -246,7 +246,8 @@ def graded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
         return points, tets, regions, inverted, []
     corner = np.array([[(hi[a] + 0.5) if (c >> a) & 1 else (lo[a] - 0.5) for a in range(3)] for c in range(8)])
     result, why = graded(points, tets, regions, organs, settings.grading_band_mm, settings.grading_rate,
-                         settings.tissue_size(), box=physical_points(label_image, corner))
+                         settings.tissue_size(), box=physical_points(label_image, corner),
+                         facet_distance=settings.facet_distance(label_image.GetSpacing()))
     if result is None:
         return points, tets, regions, inverted, [f"the tissue is not graded ({why}): CGAL's uniform mesh is used"]
     points, tets, new_regions = _canonical_order(*result)  # gmsh's tetrahedra are positive (make_mesh checks)

@@ -279,6 +279,46 @@ def test_a_failed_grading_keeps_cgals_mesh(labels, monkeypatch):
     assert any("the tissue is not graded (no 3-D mesh)" in n for n in m.notes)
 
 
+DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data")
+
+
+def test_graded_mesh_keeps_every_region():
+    """The independent pelvic case on which the graded mesh lost the whole tissue (label 4, the
+    largest): at the defaults every label is there with its voxels' volume (CGAL's surfaces
+    approximate the voxel faces), and the tissue is graded."""
+    import SimpleITK as sitk
+
+    img = sitk.ReadImage(os.path.join(DATA, "pelvic_ct_labels.nii.gz"))
+    m = mesh_from_labels(img, [1, 2, 3], 4, extra_labels=[5])
+    assert not any("not graded" in n for n in m.notes), m.notes
+    assert len(m.tets) < 60000  # graded: CGAL's uniform mesh has 102,933
+    voxels = np.bincount(sitk.GetArrayFromImage(img).ravel()) * np.prod(img.GetSpacing())
+    volume = signed_volumes(m.points, m.tets)
+    for lab in (1, 2, 3, 4, 5):
+        assert volume[m.regions == lab].sum() == pytest.approx(voxels[lab], rel=0.1), lab
+    assert quality(m)["inverted"] == 0
+
+
+def test_a_grading_that_loses_a_region_keeps_cgals_mesh(labels, monkeypatch):
+    """Whatever gmsh makes of it, a graded mesh whose regions do not keep CGAL's volumes is not
+    used: CGAL's mesh is, and a note says why."""
+    from taoreg.mesh import grading
+
+    img = to_image(labels, np.eye(3))
+    real = grading.classify
+
+    def loses_the_tissue(*args):
+        regions, why = real(*args)
+        return np.where(regions == TISSUE, ORGANS[0], regions), why  # as if gmsh had put it in an organ
+
+    monkeypatch.setattr(grading, "classify", loses_the_tissue)
+    m = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+    uniform = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, tissue_size_mm=OPTS["size_mm"]))
+    assert np.array_equal(m.tets, uniform.tets)
+    assert any(f"the tissue is not graded (region {TISSUE} came out with 0 mm^3 instead of CGAL's" in n
+               for n in m.notes), m.notes
+
+
 def test_max_tets_bounds_the_mesh(labels):
     img = to_image(labels, np.eye(3))
     full = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
