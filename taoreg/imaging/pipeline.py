@@ -139,7 +139,9 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     points, rows, fmt = landmarks_input(landmark_points)
     truth = reference_landmarks_input(reference_landmarks, points)
     if moving_mesh is None:
-        mesh = mesh_from_labels(ml_img, organs, tissue, meshing, extra_labels=settings.model.fixed_labels)
+        source = "the moving label image" if isinstance(moving_labels, sitk.Image) else f"moving labels image {moving_labels}"
+        mesh = mesh_from_labels(ml_img, organs, tissue, meshing, extra_labels=settings.model.fixed_labels,
+                                source=source)
     elif isinstance(moving_mesh, TetMesh):
         mesh = moving_mesh
     else:

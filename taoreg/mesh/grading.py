@@ -307,7 +307,7 @@ def merge(points, tets, regions, organs, ours, tags, coords, made, made_regions)
     return all_points[used_nodes], renumber[out_tets], out_regions
 
 
-def graded(points, tets, regions, organs, band_mm, rate, max_size_mm, box=None, facet_distance=0.0):
+def graded(points, tets, regions, organs, band_mm, rate, max_size_mm, box=None, facet_distance=0.0, gmsh=None):
     """The mesh with every region but the organs meshed again by gmsh under the size field of
     the module docstring: ((points, tets, regions), None), the organs' tetrahedra and all
     interface triangles unchanged; or (None, the reason) when gmsh cannot, or its mesh does not
@@ -315,7 +315,8 @@ def graded(points, tets, regions, organs, band_mm, rate, max_size_mm, box=None, 
     (mm) from the organs within which the size stays h0; rate: growth of the edge length per
     mm beyond it; max_size_mm: largest circumradius.  box: the 8 corners (i + 2 j + 4 k order)
     of the meshed box: where only one region meets the outer boundary, gmsh meshes its faces
-    again (coarser) too; facet_distance: how far CGAL's outer surface may lie from the box."""
+    again (coarser) too; facet_distance: how far CGAL's outer surface may lie from the box;
+    gmsh: what runs fill (a mesher.Mesher's task "fill"; None: fill itself, in this process)."""
     organs = [int(o) for o in organs]
     h0 = median_edge(points, tets[np.isin(regions, organs)])
     p = plan(points, tets, regions, organs, box, h0)
@@ -324,7 +325,7 @@ def graded(points, tets, regions, organs, band_mm, rate, max_size_mm, box=None, 
     h_max = max(h0, max_size_mm * EDGE_PER_CIRCUMRADIUS)
     with captured_stderr() as log:
         try:
-            tags, coords, made = fill(points, p, organs, box, h0, band_mm, rate, h_max)
+            tags, coords, made = (gmsh or fill)(points, p, organs, box, h0, band_mm, rate, h_max)
         except Exception as exc:  # gmsh raises Exception with its last error
             return None, str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
     if not len(made):

@@ -15,6 +15,7 @@ physical = origin + direction @ (spacing * index).
 import os
 import tempfile
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 from scipy import sparse
@@ -29,6 +30,7 @@ from ..imaging.grid import (
 )
 from ..labels import check_label, check_labels
 from ..quiet import captured_stderr, last_line
+from .mesher import Mesher, MesherError, available_memory
 from .tetmesh import TET_FACES, TetMesh, make_mesh, signed_volumes
 
 # CGAL's exuder works until every tetrahedron's smallest dihedral angle is above this
@@ -132,7 +134,8 @@ class LabelMesh(TetMesh):
     inverted_by_mesher: int = 0
 
 
-def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_labels=(), **changes):
+def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_labels=(), source="label image",
+                     **changes):
     """A conforming multi-material tetrahedral mesh of the organs `labels` and the tissue around them.
 
     label_image: SimpleITK integer image.  labels: the organ labels to mesh (positive ints).
@@ -140,7 +143,8 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     is tissue wherever it is not the tissue's own label).  settings:
     MeshingSettings, with `changes` applied by name (e.g. size_mm=3.0).  extra_labels: labels
     kept as regions of their own where they occur inside the ROI (bone), without enlarging
-    the ROI and without being required.
+    the ROI and without being required.  source: the image in messages (its file's name).
+    CGAL and gmsh run in a child process (mesher.py): interruptible, and bounded in memory.
 
     Returns a LabelMesh in physical coordinates (mm) with positively oriented tetrahedra and
     regions = image labels, nodes sorted by coordinates.
@@ -158,13 +162,14 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
     arr = label_array_xyz(label_image)
     missing = [lab for lab, here in _present(arr, organs).items() if not here]
     if missing:
-        raise InputError(f"label image: label{'s' if len(missing) > 1 else ''} "
+        raise InputError(f"{source}: label{'s' if len(missing) > 1 else ''} "
                          f"{', '.join(map(str, missing))} not in the image (no voxel has it)")
     lo, hi = region_of_interest(arr, organs, spacing, settings.margin_mm)
     roi = arr[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
     codes, region_of_code = cgal_codes(roi, organs, tissue, extra_labels)
-    points, tets, regions, inverted, settings, notes = bounded_mesh(codes, region_of_code, organs, lo, hi,
-                                                                    label_image, settings)
+    with Mesher() as mesher:
+        points, tets, regions, inverted, settings, notes = bounded_mesh(codes, region_of_code, organs, lo, hi,
+                                                                        label_image, settings, mesher, source)
 
     keep = _large_components(tets)
     if not keep.all():
@@ -172,10 +177,10 @@ def mesh_from_labels(label_image, labels, tissue_label, settings=None, extra_lab
         tets, regions = tets[keep], regions[keep]
     lost = [lab for lab in organs if not np.any(regions == lab)]
     if lost:
-        raise InputError(f"label image: label{'s' if len(lost) > 1 else ''} {', '.join(map(str, lost))} "
+        raise InputError(f"{source}: label{'s' if len(lost) > 1 else ''} {', '.join(map(str, lost))} "
                          f"too small to be meshed with `size_mm`={settings.size_mm:g}, "
                          f"`facet_distance_mm`={settings.facet_distance(spacing):g}; use smaller values")
-    mesh = make_mesh(points, tets, regions, source="label image")
+    mesh = make_mesh(points, tets, regions, source=source)
     notes = notes + mesh.notes + [
         f"meshed ROI voxels {lo.tolist()}..{hi.tolist()} (x, y, z): {len(mesh.tets)} tetrahedra, "
         f"{len(mesh.points)} nodes, {inverted} inverted by the mesher"]
@@ -214,59 +219,130 @@ def cgal_codes(roi, organs, tissue, extra_labels):
 MAX_TETS_MARGIN = 1.1
 MAX_TETS_TRIES = 4
 
+# Before CGAL starts, its count is predicted from the image, and sizes that would make more
+# than MESHER_MAX_TETS x max_tets (its mesh of a graded mesh's tissue is the finer one: 668k
+# for 150k on the clinical-size case) are grown first.  The count of a box of volume V whose
+# label boundaries inside it have the area A, at size h and facet distance d on voxels of
+# smallest spacing s, fitted on the pelvic case of tests/data (h 3 to 8 mm, d 0.05 to 0.75 mm,
+# 22k to 1.3M tetrahedra: within 5%):
+#     n = V / (0.23 h^3) + (A / s^2) max(0, 0.19 (d / s)^-1.72 - 2.56 (s / h)^2),
+# the volume's tetrahedra, and the surfaces' where the facet distance makes them finer than h
+# would.  On cases it was not fitted on: the demo's 102,442 within 1%, the clinical-size case's
+# 668,383 within 1%, the tests' image within 12%.  With no max_tets, a mesh whose CGAL pass
+# would need more memory than is available (MESHER_BYTES_PER_TET; 0.6 kB measured) is refused.
+MESHER_MAX_TETS = 4
+CGAL_VOLUME_FIT, CGAL_FACET_FIT, CGAL_FACET_EXPONENT, CGAL_SURFACE_FIT = 0.23, 0.19, 1.72, 2.56
+MESHER_BYTES_PER_TET = 1024
 
-def bounded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
-    """graded_mesh, made again with all sizes grown while it has more than settings.max_tets
-    tetrahedra: (points, tets, regions, inverted, the settings it was made with, notes)."""
-    notes = []
+
+def label_geometry(codes, spacing):
+    """(volume, area) of the meshed box and of the label boundaries inside it (the box's flat
+    faces left out: the facet distance does not refine them), in mm^3 and mm^2, from the codes
+    (with their border of 0)."""
+    voxel = float(np.prod(spacing))
+    inside = codes[1:-1, 1:-1, 1:-1]
+    area = sum(float(np.count_nonzero(np.diff(inside, axis=a))) * voxel / spacing[a] for a in range(3))
+    return float(inside.size) * voxel, area
+
+
+def predicted_tets(geometry, spacing, settings):
+    """CGAL's tetrahedra for a box of this (volume, area), by the fit above."""
+    volume, area = geometry
+    s = float(np.min(spacing))
+    d = settings.facet_distance(spacing)
+    h = settings.size_mm
+    finer = CGAL_FACET_FIT * (d / s) ** -CGAL_FACET_EXPONENT - CGAL_SURFACE_FIT * (s / h) ** 2
+    return volume / (CGAL_VOLUME_FIT * h ** 3) + area / s ** 2 * max(finer, 0.0)
+
+
+def within_reach(geometry, spacing, settings, source):
+    """The settings, with every size grown until CGAL's predicted count is within
+    MESHER_MAX_TETS x max_tets, and a note saying so (None when nothing changed); with no
+    max_tets, an InputError when the mesh would not fit in the memory available."""
+    n = predicted_tets(geometry, spacing, settings)
+    if not settings.max_tets:
+        free = available_memory()
+        if free is not None and n * MESHER_BYTES_PER_TET > free:
+            raise InputError(f"{source}: a mesh at `size_mm` {settings.size_mm:g} (facet distance "
+                             f"{settings.facet_distance(spacing):.3g} mm) would have about {n:.2g} tetrahedra and need "
+                             f"about {n * MESHER_BYTES_PER_TET / 2**30:.3g} GB, more than the {free / 2**30:.1f} GB "
+                             f"available; raise `size_mm` or set `max_tets`", collective=True)
+        return settings, None
+    bound = MESHER_MAX_TETS * settings.max_tets
+    if n <= bound:
+        return settings, None
+    grown, factor = settings, 1.0
+    while predicted_tets(geometry, spacing, grown) > bound:
+        factor *= max(MAX_TETS_MARGIN, (predicted_tets(geometry, spacing, grown) / bound) ** (1 / 3))
+        grown = settings.grown(factor, spacing)
+    return grown, (f"about {n:.2g} tetrahedra predicted at `size_mm` {settings.size_mm:g} (facet distance "
+                   f"{settings.facet_distance(spacing):.3g}) exceed {MESHER_MAX_TETS} x `max_tets` {settings.max_tets}: "
+                   f"meshing at {grown.size_mm:.3g} (tissue {grown.tissue_size():.3g}, facet distance "
+                   f"{grown.facet_distance_mm:.3g})")
+
+
+def bounded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings, mesher, source="label image"):
+    """graded_mesh, its sizes grown first if CGAL's predicted count is beyond reach
+    (within_reach), then made again with all sizes grown while it has more than
+    settings.max_tets tetrahedra: (points, tets, regions, inverted, the settings it was made
+    with, notes)."""
+    spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
+    settings, note = within_reach(label_geometry(codes, spacing), spacing, settings, source)
+    notes = [note] if note else []
     for _ in range(MAX_TETS_TRIES):
         points, tets, regions, inverted, graded_notes = graded_mesh(codes, region_of_code, organs, lo, hi,
-                                                                    label_image, settings)
+                                                                    label_image, settings, mesher, source)
         if not settings.max_tets or len(tets) <= settings.max_tets:
             return points, tets, regions, inverted, settings, notes + graded_notes
         factor = MAX_TETS_MARGIN * (len(tets) / settings.max_tets) ** 0.5
-        grown = settings.grown(factor, label_image.GetSpacing())
+        grown = settings.grown(factor, spacing)
         notes.append(f"{len(tets)} tetrahedra at `size_mm` {settings.size_mm:g} (tissue {settings.tissue_size():g}) "
                      f"exceed `max_tets` {settings.max_tets}: meshed again at {grown.size_mm:.3g} "
                      f"(tissue {grown.tissue_size():.3g}, facet distance {grown.facet_distance_mm:.3g})")
         settings = grown
-    raise InputError(f"label image: no mesh within `max_tets` {settings.max_tets} after {MAX_TETS_TRIES} tries "
+    raise InputError(f"{source}: no mesh within `max_tets` {settings.max_tets} after {MAX_TETS_TRIES} tries "
                      f"(last {len(tets)} tetrahedra); raise it or the mesh size", collective=True)
 
 
-def graded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings):
+def graded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings, mesher, source="label image"):
     """CGAL's mesh at size_mm, its tissue and fixed regions meshed again with gmsh, growing
     away from the organs (grading.graded), unless settings ask for a uniform mesh (tissue
     size = size_mm) or the grading fails (said in a note; CGAL's mesh is kept):
     (points, tets, regions, inverted by CGAL, notes)."""
     from .grading import graded
 
-    points, tets, regions, inverted = cgal_mesh(codes, region_of_code, lo, label_image, settings)
+    points, tets, regions, inverted = cgal_mesh(codes, region_of_code, lo, label_image, settings, mesher, source)
     if settings.tissue_size() == settings.size_mm:
         return points, tets, regions, inverted, []
     corner = np.array([[(hi[a] + 0.5) if (c >> a) & 1 else (lo[a] - 0.5) for a in range(3)] for c in range(8)])
     result, why = graded(points, tets, regions, organs, settings.grading_band_mm, settings.grading_rate,
                          settings.tissue_size(), box=physical_points(label_image, corner),
-                         facet_distance=settings.facet_distance(label_image.GetSpacing()))
+                         facet_distance=settings.facet_distance(label_image.GetSpacing()), gmsh=partial(mesher, "fill"))
     if result is None:
         return points, tets, regions, inverted, [f"the tissue is not graded ({why}): CGAL's uniform mesh is used"]
     points, tets, new_regions = _canonical_order(*result)  # gmsh's tetrahedra are positive (make_mesh checks)
     return points, tets, new_regions, inverted, []
 
 
-def cgal_mesh(codes, region_of_code, lo, label_image, settings):
-    """CGAL's mesh of the codes at settings.size_mm, in physical coordinates with positive
-    tetrahedra: (points, tets, regions, number of tetrahedra the mesher made inverted)."""
+def cgal_mesh(codes, region_of_code, lo, label_image, settings, mesher, source="label image"):
+    """CGAL's mesh of the codes at settings.size_mm (run by mesher, a Mesher or
+    mesher.task's in-process equivalent), in physical coordinates with positive tetrahedra:
+    (points, tets, regions, number of tetrahedra the mesher made inverted)."""
     spacing = np.array(label_image.GetSpacing(), dtype=np.float64)
     # pygalmesh writes the voxel sizes with 6 decimals: in units of the largest spacing
     # they keep 6 significant digits, and the points are divided by the sizes as written,
     # so the mapping back to voxel indices is exact whatever the spacing.
     unit = float(spacing.max())
     written = np.array([float(f"{s:f}") for s in spacing / unit])
-    raw = _run_cgal(codes, tuple(written), settings.size_mm / unit, settings.facet_distance(spacing) / unit,
-                    settings.min_facet_angle, settings.max_radius_edge_ratio, settings.exude_bound, settings.seed)
-    tets, refs = _tetra(raw)
-    cgal = np.asarray(raw.points, dtype=np.float64) / written  # indices into `codes`
+    try:
+        raw, tets, refs = mesher("cgal", codes, tuple(written), settings.size_mm / unit,
+                                 settings.facet_distance(spacing) / unit, settings.min_facet_angle,
+                                 settings.max_radius_edge_ratio, settings.exude_bound, settings.seed)
+    except MesherError as exc:
+        raise InputError(f"{source}: CGAL could not mesh it ({exc})") from None
+    except InputError as exc:
+        raise InputError(f"{source}: {exc.marked}") from None
+    cgal = raw / written  # indices into `codes`
     codes_of_refs = _codes_of_refs(codes, cgal, tets, refs)
     points, tets, refs = _canonical_order(cgal, tets, refs)
     points = physical_points(label_image, points - 1.0 + lo)
@@ -302,7 +378,9 @@ def _present(arr, labels):
 
 # --- CGAL -----------------------------------------------------------------------------------
 
-def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
+def run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
+    """CGAL's mesh of the codes (the mesher's task "cgal"): (points in CGAL's frame, tets,
+    subdomain ids); InputError for what CGAL cannot mesh."""
     import pygalmesh
 
     # No perturbation: CGAL's perturber gives a different mesh on each call in the same
@@ -316,24 +394,27 @@ def _run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_
     with captured_stderr() as log:
         try:
             pygalmesh.save_inr(codes, voxel_size, inr)
-            return pygalmesh.generate_from_inr(
+            raw = pygalmesh.generate_from_inr(
                 inr, max_cell_circumradius=float(size), max_radius_surface_delaunay_ball=float(size),
                 max_facet_distance=float(facet_distance),
                 min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
                 lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
                 verbose=False, seed=int(seed))
+        except MemoryError:
+            raise
         except Exception as exc:  # CGAL's errors arrive as RuntimeError or from meshio's reader
             detail = str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
-            raise InputError(f"label image: CGAL could not mesh it ({detail or type(exc).__name__})") from None
+            raise InputError(f"CGAL could not mesh it ({detail or type(exc).__name__})") from None
         finally:
             os.remove(inr)
+    return (np.asarray(raw.points, dtype=np.float64), *_tetra(raw))
 
 
 def _tetra(raw):
     blocks = [i for i, c in enumerate(raw.cells) if c.type == "tetra" and len(c.data)]
     if not blocks:
-        raise InputError("label image: CGAL returned no tetrahedra (are size_mm and facet_distance_mm "
-                         "too large for the organs?)")
+        raise InputError("CGAL returned no tetrahedra (are size_mm and facet_distance_mm too large for the "
+                         "organs?)")
     tets = np.concatenate([raw.cells[i].data for i in blocks]).astype(np.int64)
     refs = np.concatenate([np.asarray(raw.cell_data["medit:ref"][i]).reshape(-1) for i in blocks]).astype(np.int64)
     return tets, refs

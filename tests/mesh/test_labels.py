@@ -194,11 +194,16 @@ def test_cgal_output_is_kept_off_stderr(labels, capfd):
 
 
 def test_cgal_failures(labels, monkeypatch, capfd):
+    """CGAL's task (what the mesher's child process runs) turns CGAL's failures into one
+    line, with what CGAL printed, and keeps it off the console; mesh_from_labels names the image."""
     import meshio
     import pygalmesh
 
+    from taoreg.mesh import labels as L
+
     img = to_image(labels, np.eye(3))
     before = set(os.listdir(tempfile.gettempdir()))
+    codes = np.pad(np.ones((4, 4, 4), np.uint8), 1)
 
     def fails(*args, **kwargs):
         os.write(2, b"CGAL error: precondition violated\n")
@@ -206,31 +211,56 @@ def test_cgal_failures(labels, monkeypatch, capfd):
 
     monkeypatch.setattr(pygalmesh, "generate_from_inr", fails)
     with pytest.raises(InputError, match="CGAL could not mesh it .CGAL error: precondition violated"):
-        mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+        L.run_cgal(codes, (1.0, 1.0, 1.0), 1.0, 0.5, 25.0, 3.0, 30.0, 0)
     os.write(2, b"fd 2 is back\n")  # restored after the error
     assert capfd.readouterr().err == "fd 2 is back\n"
     monkeypatch.setattr(pygalmesh, "generate_from_inr",
                         lambda *a, **k: meshio.Mesh(np.zeros((3, 3)), [("triangle", np.array([[0, 1, 2]]))]))
     with pytest.raises(InputError, match="CGAL returned no tetrahedra"):
-        mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
+        L.run_cgal(codes, (1.0, 1.0, 1.0), 1.0, 0.5, 25.0, 3.0, 30.0, 0)
     assert not [f for f in os.listdir(tempfile.gettempdir()) if f.endswith(".inr") and f not in before]
+
+    class Failing(L.Mesher):
+        def __call__(self, task, *args, **kwargs):
+            raise InputError("CGAL returned no tetrahedra") if task == "cgal" else AssertionError(task)
+
+    monkeypatch.setattr(L, "Mesher", Failing)
+    with pytest.raises(InputError, match="^moving labels image m.nii.gz: CGAL returned no tetrahedra"):
+        mesh_from_labels(img, ORGANS, TISSUE, source="moving labels image m.nii.gz", **OPTS)
+
+
+class Spy:
+    """A Mesher that records each task's arguments, or fails a task (fail: {task: message})."""
+
+    def __init__(self, fail=None):
+        from taoreg.mesh.mesher import Mesher
+
+        self.seen, self.fail, self.real = [], fail or {}, Mesher
+
+    def __call__(self):
+        spy = self
+
+        class Spied(self.real):
+            def __call__(self, task, *args, **kwargs):
+                from taoreg.mesh.mesher import MesherError
+
+                spy.seen.append((task, args))
+                if task in spy.fail:
+                    raise MesherError(spy.fail[task])
+                return super().__call__(task, *args, **kwargs)
+
+        return Spied()
 
 
 def test_exude_bound_reaches_cgal(labels, monkeypatch):
-    import pygalmesh
+    from taoreg.mesh import labels as L
 
     img = to_image(labels, np.eye(3))
-    seen = []
-    real = pygalmesh.generate_from_inr
-
-    def spy(*args, **kwargs):
-        seen.append(kwargs["exude_sliver_bound"])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pygalmesh, "generate_from_inr", spy)
+    spy = Spy()
+    monkeypatch.setattr(L, "Mesher", spy)
     mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
     mesh_from_labels(img, ORGANS, TISSUE, exude_bound=12.0, **OPTS)
-    assert seen == [EXUDE_BOUND, 12.0]
+    assert [args[6] for task, args in spy.seen if task == "cgal"] == [EXUDE_BOUND, 12.0]
     with pytest.raises(InputError, match="exude_bound"):
         mesh_from_labels(img, ORGANS, TISSUE, exude_bound=120.0, **OPTS)
 
@@ -265,14 +295,10 @@ def test_graded_by_default(labels):
 
 
 def test_a_failed_grading_keeps_cgals_mesh(labels, monkeypatch):
-    import gmsh
+    from taoreg.mesh import labels as L
 
     img = to_image(labels, np.eye(3))
-
-    def fails(*args):
-        raise Exception("no 3-D mesh")
-
-    monkeypatch.setattr(gmsh.model.mesh, "generate", fails)
+    monkeypatch.setattr(L, "Mesher", Spy(fail={"fill": "no 3-D mesh"}))
     m = mesh_from_labels(img, ORGANS, TISSUE, **OPTS)
     uniform = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, tissue_size_mm=OPTS["size_mm"]))
     assert np.array_equal(m.tets, uniform.tets)
@@ -330,6 +356,37 @@ def test_max_tets_bounds_the_mesh(labels):
         mesh_from_labels(img, ORGANS, TISSUE, max_tets=10, **OPTS)
     with pytest.raises(InputError, match="max_tets must be a whole number"):
         MeshingSettings(max_tets=2.5)
+
+
+def test_meshing_is_bounded_before_it_starts(labels):
+    """A mesh size far too small (1e-9 mm: CGAL would mesh without end) is grown before CGAL
+    starts, to about MESHER_MAX_TETS x max_tets predicted; with no bound, one that would not
+    fit in memory is refused at once."""
+    import time
+
+    from taoreg.mesh.labels import MESHER_MAX_TETS
+
+    img = to_image(labels, np.eye(3))
+    t0 = time.time()
+    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, facet_distance_mm=1e-9, max_tets=20000))
+    assert time.time() - t0 < 60 and len(m.tets) <= 20000
+    assert any("predicted at `size_mm` 1e-09" in n and f"exceed {MESHER_MAX_TETS} x `max_tets` 20000" in n
+               for n in m.notes), m.notes
+    with pytest.raises(InputError, match="would have about .* tetrahedra and need about .* GB, more than"):
+        mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=0))
+
+
+def test_the_predicted_count_is_cgals_within_a_third(labels):
+    from taoreg.mesh.labels import cgal_codes, label_geometry, predicted_tets
+
+    img = to_image(labels, np.eye(3))
+    for opts in (OPTS, dict(OPTS, size_mm=2.0), dict(OPTS, size_mm=5.0), dict(OPTS, facet_distance_mm=0.2)):
+        m = mesh_from_labels(img, ORGANS, TISSUE, **dict(opts, tissue_size_mm=opts["size_mm"]))
+        lo, hi = m.roi
+        roi = labels[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
+        codes, _ = cgal_codes(roi, ORGANS, TISSUE, ())
+        n = predicted_tets(label_geometry(codes, SPACING), SPACING, MeshingSettings(**opts))
+        assert 0.75 < n / len(m.tets) < 1.33, (opts, n, len(m.tets))
 
 
 def test_grading_with_tissue_label_0(labels):
