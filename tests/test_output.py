@@ -100,7 +100,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_result(tmp_path):
     # refused before HDF5 starts a file it could not finish (cut short, it crashes the process at exit)
     assert r.stdout.startswith(f"cannot write {tmp_path / 'result.h5'}: it needs about 1.1 MB and the file size "
                                f"limit (ulimit -f) is 0.1 MB") and "Traceback" not in r.stderr
-    assert sorted(os.listdir(tmp_path)) == [".taoreg.lock"]
+    assert os.listdir(tmp_path) == []  # nor the lock file the failed write had made
 
 
 def test_an_output_folder_without_room_is_refused_before_any_work(tmp_path, monkeypatch):

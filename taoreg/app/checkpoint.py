@@ -62,14 +62,14 @@ def changed_settings(recorded, settings):
 
 def saver(comm, folder, settings=None):
     """The registration's on_phase_end hook: rank 0 writes the state to folder/checkpoint.h5
-    (making the folder at the first phase, so that a run refused early leaves nothing)."""
+    (the folder claimed, made if missing)."""
     path = os.path.join(folder, NAME)
     record = settings_record(settings) if settings is not None else {}
 
     def save(state):
         if comm.rank == 0:
-            output.make_folder(folder)
-            output.lock_folder(folder)  # held to the end of the run: no second run writes here meanwhile
+            # the command line claimed the folder before any work; a library caller has not
+            output.claim(folder)
             write(path, state, record)
 
     return save

@@ -1,6 +1,8 @@
 """What `python -m taoreg` runs: a forward simulation, or a registration of a mesh to surfaces
 or of label images.  Each mode reads its options into settings, checks that every option
-given is used, calls the library, writes the results and prints where they are.
+given is used, claims the output folder before any work (check_output: it is held to the
+end, and a run that writes no results leaves nothing there), calls the library, writes the
+results and prints where they are.
 """
 import os
 import shutil
@@ -65,34 +67,31 @@ def print_notes(comm, mesh):
 
 
 def check_output(comm, folder, need_bytes=0):
-    """Refuse, before any work, an output folder that is a file, cannot be made, is held by
-    another run or lacks the space the results need (need_bytes, an estimate) (rank 0
-    checks; nothing is made here, so that a run refused early leaves nothing behind)."""
+    """Claim the output folder for the run (rank 0; taoreg.output.Claim), before any work:
+    refuse in one line a folder that is a file or a dangling symbolic link, cannot be made
+    or written into, is held by another run, holds a lock file that is not a regular one, or
+    lacks the space the results need (need_bytes, an estimate).  The claim is held to the
+    process's end; a run that ends without writing its results removes what the claim made
+    (the folder, its lock file), so that a run refused later for bad input leaves nothing."""
     def check():
-        path = os.path.abspath(folder)
-        if os.path.exists(path) and not os.path.isdir(path):
-            raise InputError(f"-taoreg_output {folder} is a file, not a folder")
-        parent = path
-        while not os.path.exists(parent):
-            parent = os.path.dirname(parent)
-        if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
-            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent} is "
-                             f"{'not a folder' if not os.path.isdir(parent) else 'not writable'})")
-        if os.path.isdir(path):
-            output.lock_folder(path, create=False)  # refuse at once a folder another run is writing
-        # os.access says yes to root everywhere: a file made and removed is the real test
-        # (an immutable folder, /proc, a read-only mount)
+        held, taken = output.claim(folder, label=f"`output` {folder}")
         try:
-            fd, probe = tempfile.mkstemp(prefix=".taoreg-probe-", dir=parent)
-            os.close(fd)
-            os.remove(probe)
-        except OSError as exc:
-            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent}: "
-                             f"{exc.strerror or exc})") from None
-        free = shutil.disk_usage(parent).free
-        if need_bytes > free:
-            raise InputError(f"-taoreg_output {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
-                             f"and {parent} has {free / 2**20:.0f} MB free")
+            # os.access says yes to root everywhere: a file made and removed is the real test
+            # (an immutable folder, /proc, a read-only mount)
+            try:
+                fd, probe = tempfile.mkstemp(prefix=".taoreg-probe-", dir=folder)
+                os.close(fd)
+                os.remove(probe)
+            except OSError as exc:
+                raise InputError(f"`output` {folder}: cannot make or write into it ({exc.strerror or exc})") from None
+            free = shutil.disk_usage(folder).free
+            if need_bytes > free:
+                raise InputError(f"`output` {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
+                                 f"and {folder} has {free / 2**20:.0f} MB free")
+        except BaseException:
+            if taken:
+                held.release()
+            raise
 
     on_root(comm, check)
 

@@ -1,0 +1,114 @@
+"""Containment (issue 29): nothing outside the output folder is read, written, moved or
+deleted because of what is planted inside it (a lock, a commit journal, a staging folder,
+a checkpoint's temporary file), and a run refused for bad input leaves nothing behind.
+
+Each test watches a folder beside the output folder (tests.helpers.watch) that must stay
+untouched.  The command-line runs are the forward simulation of meshes/box_inclusion.msh
+(about 2 s each)."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from taoreg import output
+from taoreg.errors import InputError
+from tests.helpers.cli import ROOT, run_taoreg
+from tests.helpers.watch import plant_outside, untouched
+
+MESH = os.path.join(ROOT, "meshes", "box_inclusion.msh")
+FORWARD = ["-taoreg_mode", "forward", "-taoreg_moving_mesh", MESH, "-taoreg_fix_outer_boundary",
+           "-taoreg_E0", "10,2:30", "-taoreg_pressure", "2:2.0"]
+TRY_LOCK = "import sys; from taoreg import output; output.lock_folder(sys.argv[1])"
+
+
+@pytest.fixture
+def place(tmp_path):
+    """(the output folder, made; the watched folder beside it, with a user's files)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    return out, plant_outside(tmp_path / "outside")
+
+
+def one_line(r, *words):
+    """A run refused with one line, exit status 2, naming every word."""
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("taoreg: error: "), r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+# ------------------------------------------------------------------ the lock
+@pytest.mark.parametrize("target", ["notes.txt", "new.txt"])
+def test_a_lock_planted_as_a_symlink_is_refused_not_followed(place, tmp_path, target):
+    out, outside = place
+    os.symlink(os.path.join(outside, target), out / output.LOCK)  # to a user's file, or dangling
+    with untouched(outside, tmp_path, ignore={"out"}):
+        r = run_taoreg(FORWARD + ["-taoreg_output", str(out)], timeout=120)
+        one_line(r, output.LOCK, "symbolic link", "remove it")
+        with pytest.raises(InputError, match="symbolic link"):  # the library's writes likewise
+            output.Staging(str(out))
+    assert os.listdir(out) == [output.LOCK]
+
+
+def test_a_lock_that_is_not_a_regular_file_is_refused(place):
+    out, _ = place
+    os.mkfifo(out / output.LOCK)
+    with pytest.raises(InputError, match="not a regular file"):
+        output.Staging(str(out))
+
+
+def test_the_folder_is_held_from_the_up_front_check(tmp_path):
+    from taoreg.app import modes
+    from taoreg.parallel import world
+
+    out = tmp_path / "out"
+    modes.check_output(world(), str(out))  # what a run does before any work
+    try:
+        r = subprocess.run([sys.executable, "-c", TRY_LOCK, str(out)], capture_output=True, text=True, cwd=ROOT,
+                           timeout=60)
+        assert r.returncode != 0 and f"is in use by another taoreg run (process {os.getpid()})" in r.stderr
+    finally:
+        output.unlock_folder(str(out), keep=False)
+    assert not out.exists()  # nothing was committed: the folder it made goes with the claim
+
+
+def test_a_run_refused_after_the_check_leaves_nothing(tmp_path):
+    out = tmp_path / "a" / "b"
+    r = run_taoreg(FORWARD[:3] + [str(tmp_path / "missing.msh")] + FORWARD[4:] + ["-taoreg_output", str(out)],
+                   timeout=120)
+    one_line(r, "missing.msh")
+    assert os.listdir(tmp_path) == []  # neither the folders nor the lock file it had made
+    # a folder that was there, with a previous run's lock, stays as it was
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / output.LOCK).write_text("123\n")
+    r = run_taoreg(FORWARD[:3] + [str(tmp_path / "missing.msh")] + FORWARD[4:] + ["-taoreg_output",
+                                                                                  str(tmp_path / "kept")], timeout=120)
+    one_line(r, "missing.msh")
+    assert os.listdir(tmp_path / "kept") == [output.LOCK]
+
+
+# ------------------------------------------------------------------ the output folder itself
+def test_a_dangling_symlink_as_the_output_folder_is_refused_up_front(tmp_path):
+    os.symlink(tmp_path / "nowhere", tmp_path / "out")
+    r = run_taoreg(FORWARD + ["-taoreg_output", str(tmp_path / "out")], timeout=120)
+    one_line(r, "-taoreg_output", "symbolic link", "does not exist")
+    assert "solved" not in r.stdout and sorted(os.listdir(tmp_path)) == ["out"]
+    # a symlink to a folder is the user's choice: the results go there
+    (tmp_path / "real").mkdir()
+    os.symlink(tmp_path / "real", tmp_path / "link")
+    r = run_taoreg(FORWARD + ["-taoreg_output", str(tmp_path / "link")], timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "real" / "summary.json").exists()
+
+
+def test_a_file_as_the_output_folder_is_refused_by_the_library(tmp_path):
+    path = tmp_path / "taken"
+    path.write_text("a file")
+    with pytest.raises(InputError, match=f"the output folder {path} is a file, not a folder"):
+        output.Staging(str(path))
+    with pytest.raises(InputError, match=f"{path} is not a folder"):
+        output.Staging(str(path / "sub"))
+    assert path.read_text() == "a file"
