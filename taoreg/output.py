@@ -18,10 +18,14 @@ between leaves the journal, and the next Staging of that folder completes the re
 its set (`files`), so a reader can tell the set it belongs to.
 
 Containment: nothing outside the output folder is read, written, moved or deleted because
-of what is inside it.  The lock is opened with O_NOFOLLOW (and made with O_EXCL) and must
-be a regular file: anything else of its name is refused in one line naming it, and left as
-it is (never followed, never deleted: the user removes it).  Rank 0 writes; nothing here is
-collective.
+of what is inside it.  The entries taoreg looks for in the folder are examined with lstat
+and opened with O_NOFOLLOW: the lock must be a regular file; the journal is obeyed only
+when it is a regular file naming a staging folder of the form Staging makes (`.taoreg-` and
+tempfile's letters), a real folder directly inside the output folder, and plain base names
+of regular files in it.  Anything else there is refused in one line naming it, and left as
+it is (never followed, never deleted: the user removes it).  Stale staging folders are
+removed only when they are real folders (a symlink of that name is left).  Rank 0 writes;
+nothing here is collective.
 """
 import atexit
 import errno
@@ -29,6 +33,7 @@ import fcntl
 import hashlib
 import json
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -42,6 +47,10 @@ from .errors import InputError
 LOCK = ".taoreg.lock"
 JOURNAL = ".taoreg-commit.json"
 LAST = "summary.json"  # renamed last: its presence and its `files` say the set is complete
+STAGING_PREFIX = ".taoreg-"
+# the names of Staging's folders: tempfile.mkdtemp(prefix=STAGING_PREFIX)'s (its random
+# letters are lower-case letters, digits and "_")
+STAGING_NAME = re.compile(r"\.taoreg-[a-z0-9_]+\Z")
 _claims = {}  # folder (absolute) -> the Claim this process holds on it
 
 
@@ -90,6 +99,14 @@ def _remove_empty(folders):
             os.rmdir(folder)
         except OSError:
             return  # not empty (or gone): neither are its parents
+
+
+def _is_regular(path):
+    """True when path is a regular file (not followed: a symlink is not); False when absent."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except FileNotFoundError:
+        return False
 
 
 def _kind(path):
@@ -240,25 +257,100 @@ def fsync(path):
         os.close(fd)
 
 
-def roll_forward(folder):
-    """Complete a commit that a killed run left half done (its journal is there)."""
+def plain_name(name):
+    """True for a base name of a file in a folder: a non-empty string with no "/" and no NUL,
+    neither "." nor ".."."""
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\0" not in name
+
+
+def _journal(folder):
+    """The staging folder's name and the file names of the journal in folder (None when there
+    is none), refused in one line when it is not one Staging.commit wrote: not a regular file,
+    not JSON, a staging entry that is not a Staging folder's name, a name that is not a plain
+    base name."""
     journal = os.path.join(folder, JOURNAL)
-    if not os.path.exists(journal):
-        return
+    if not os.path.lexists(journal):
+        return None
+
+    def refuse(why):
+        return InputError(f"{journal} is not a commit journal of taoreg's ({why}); taoreg leaves it as it is "
+                          f"and writes nothing into {folder} until you remove it")
+
+    if not _is_regular(journal):
+        raise refuse(f"it is {_kind(journal)}")
     try:
-        with open(journal) as fh:
-            entry = json.load(fh)
-        tmp = os.path.join(folder, os.path.basename(entry["staging"]))
-        names = [os.path.basename(n) for n in entry["files"]]
-    except (OSError, ValueError, KeyError, TypeError):
-        os.remove(journal)  # written atomically, so never torn; unreadable means not ours
+        fd = os.open(journal, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            entry = json.loads(fh.read(1 << 20).decode("utf-8"))
+    except OSError as exc:
+        raise refuse(f"unreadable: {exc.strerror or exc}") from None
+    except ValueError:
+        raise refuse("not JSON") from None
+    if not isinstance(entry, dict) or set(entry) != {"staging", "files"} or not isinstance(entry["files"], list):
+        raise refuse('not {"staging": ..., "files": [...]}')
+    staging, names = entry["staging"], entry["files"]
+    if not isinstance(staging, str) or not STAGING_NAME.match(staging):
+        raise refuse(f"its staging entry {staging!r} is not the name of a staging folder ({STAGING_PREFIX}...)")
+    bad = [n for n in names if not plain_name(n) or n in (LOCK, JOURNAL)]
+    if bad:
+        raise refuse(f"{bad[0]!r} is not the name of a file of a result set")
+    return staging, names
+
+
+def check_journal(folder):
+    """What roll_forward would do in folder: None (no journal), or (the staging folder, the
+    names to move from it); InputError naming the journal when anything in it or what it
+    names is not what Staging.commit leaves (see _journal and the module's docstring): the
+    staging folder must be a real folder in `folder` (or gone: the killed run had moved
+    everything), each staged name there a regular file (or gone: moved already)."""
+    found = _journal(folder)
+    if found is None:
+        return None
+    staging, names = found
+    journal, tmp = os.path.join(folder, JOURNAL), os.path.join(folder, staging)
+    moves = []
+    if os.path.lexists(tmp):
+        if not stat.S_ISDIR(os.lstat(tmp).st_mode):
+            raise InputError(f"{journal} names the staging folder {tmp}, which is {_kind(tmp)}: taoreg does not "
+                             f"follow it; remove the journal to write into {folder}")
+        for name in names:
+            src = os.path.join(tmp, name)
+            if not os.path.lexists(src):
+                continue  # moved before the run was killed
+            if not _is_regular(src):
+                raise InputError(f"{journal} names {src}, which is {_kind(src)}: taoreg does not move it; remove "
+                                 f"the journal to write into {folder}")
+            moves.append(name)
+    return tmp, moves
+
+
+def roll_forward(folder):
+    """Complete a commit that a killed run left half done (its journal is there), once
+    check_journal found every entry of it in order; the caller holds the folder."""
+    plan = check_journal(folder)
+    if plan is None:
         return
-    for name in names:
-        if os.path.exists(os.path.join(tmp, name)):
+    tmp, moves = plan
+    journal = os.path.join(folder, JOURNAL)
+    try:
+        for name in moves:
             os.replace(os.path.join(tmp, name), os.path.join(folder, name))
-    shutil.rmtree(tmp, ignore_errors=True)
-    fsync(folder)
-    os.remove(journal)
+        if os.path.lexists(tmp):
+            shutil.rmtree(tmp)  # a real folder (check_journal); rmtree follows no symlink in it
+        fsync(folder)
+        os.remove(journal)
+    except OSError as exc:
+        raise InputError(f"cannot complete the commit that {journal} records: {exc.strerror or exc}"
+                         f"{f' ({exc.filename})' if exc.filename else ''}") from None
+
+
+def remove_stale_staging(folder):
+    """Remove the staging folders a run killed while writing left (the caller holds the
+    folder): real folders of a Staging's name only; a symlink or a file of that name is left."""
+    for name in os.listdir(folder):
+        path = os.path.join(folder, name)
+        if STAGING_NAME.match(name) and stat.S_ISDIR(os.lstat(path).st_mode):
+            shutil.rmtree(path, ignore_errors=True)
 
 
 class Staging:
@@ -272,10 +364,8 @@ class Staging:
         self.claim, self._release = claim(folder)
         try:
             roll_forward(self.folder)
-            for stale in os.listdir(self.folder):  # left by a run killed while writing (we hold the lock)
-                if stale.startswith(".taoreg-") and os.path.isdir(os.path.join(self.folder, stale)):
-                    shutil.rmtree(os.path.join(self.folder, stale), ignore_errors=True)
-            self.tmp = tempfile.mkdtemp(prefix=".taoreg-", dir=self.folder)
+            remove_stale_staging(self.folder)  # left by a run killed while writing (we hold the lock)
+            self.tmp = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.folder)
         except OSError as exc:
             self._unlock()
             raise InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}") from None

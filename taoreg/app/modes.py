@@ -84,6 +84,7 @@ def check_output(comm, folder, need_bytes=0):
                 os.remove(probe)
             except OSError as exc:
                 raise InputError(f"`output` {folder}: cannot make or write into it ({exc.strerror or exc})") from None
+            output.check_journal(folder)  # a planted one is refused now, not after the work
             free = shutil.disk_usage(folder).free
             if need_bytes > free:
                 raise InputError(f"`output` {folder}: the results need about {need_bytes / 2**20:.0f} MB, "

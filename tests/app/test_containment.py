@@ -112,3 +112,83 @@ def test_a_file_as_the_output_folder_is_refused_by_the_library(tmp_path):
     with pytest.raises(InputError, match=f"{path} is not a folder"):
         output.Staging(str(path / "sub"))
     assert path.read_text() == "a file"
+
+
+# ------------------------------------------------------------------ the commit journal
+def journal(out, entry):
+    (out / output.JOURNAL).write_text(json.dumps(entry) if not isinstance(entry, str) else entry)
+
+
+def refused(out, watched, tmp_path):
+    """Staging into out is refused in one line naming the journal, which stays."""
+    with untouched(watched, tmp_path, ignore={"out"}):
+        before = sorted(os.listdir(out))
+        with pytest.raises(InputError) as err:
+            output.Staging(str(out))
+        assert str(out / output.JOURNAL) in str(err.value) and "\n" not in str(err.value)
+        assert sorted(os.listdir(out)) == before  # the journal is left for the user to remove
+    return str(err.value)
+
+
+@pytest.mark.parametrize("staging", ["..", ".", "", "/", "../outside", ".taoreg-", "x/.taoreg-abc", 7])
+def test_a_journal_naming_a_staging_folder_outside_is_refused(place, tmp_path, staging):
+    out, outside = place
+    journal(out, {"staging": staging, "files": []})
+    assert "staging" in refused(out, outside, tmp_path)
+
+
+def test_a_journal_whose_staging_folder_is_a_symlink_is_refused(place, tmp_path):
+    out, outside = place
+    os.symlink(outside, out / ".taoreg-abc12345")
+    journal(out, {"staging": ".taoreg-abc12345", "files": ["id_rsa"]})
+    assert "symbolic link" in refused(out, outside, tmp_path)
+    assert not (out / "id_rsa").exists()
+
+
+@pytest.mark.parametrize("name", ["../notes.txt", "sub/data.csv", "..", ".", "", "a\0b", output.LOCK, 3])
+def test_a_journal_naming_a_file_that_is_not_a_plain_name_is_refused(place, tmp_path, name):
+    out, outside = place
+    (out / ".taoreg-abc12345").mkdir()
+    journal(out, {"staging": ".taoreg-abc12345", "files": [name]})
+    refused(out, outside, tmp_path)
+
+
+def test_a_journal_naming_a_staged_symlink_is_refused(place, tmp_path):
+    out, outside = place
+    (out / ".taoreg-abc12345").mkdir()
+    os.symlink(os.path.join(outside, "id_rsa"), out / ".taoreg-abc12345" / "summary.json")
+    journal(out, {"staging": ".taoreg-abc12345", "files": ["summary.json"]})
+    assert "symbolic link" in refused(out, outside, tmp_path)
+    assert not (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize("text", ["not json", "[1, 2]", '{"staging": ".taoreg-abc12345"}'])
+def test_a_journal_taoreg_did_not_write_is_refused_and_left(place, tmp_path, text):
+    out, outside = place
+    journal(out, text)
+    refused(out, outside, tmp_path)
+
+
+def test_a_journal_planted_as_a_symlink_is_not_read(place, tmp_path):
+    out, outside = place
+    os.symlink(os.path.join(outside, "notes.txt"), out / output.JOURNAL)
+    assert "symbolic link" in refused(out, outside, tmp_path)
+
+
+def test_a_planted_journal_is_refused_before_any_work(place, tmp_path):
+    out, outside = place
+    journal(out, {"staging": "..", "files": []})
+    with untouched(outside, tmp_path, ignore={"out"}):
+        r = run_taoreg(FORWARD + ["-taoreg_output", str(out)], timeout=120)
+        one_line(r, output.JOURNAL, "remove it")
+    assert "solved" not in r.stdout
+
+
+def test_stale_staging_folders_are_removed_but_a_symlink_of_their_name_is_not_followed(place, tmp_path):
+    out, outside = place
+    (out / ".taoreg-stale123").mkdir()
+    (out / ".taoreg-stale123" / "result.h5").write_text("half written")
+    os.symlink(os.path.join(outside, "sub"), out / ".taoreg-link1234")
+    with untouched(outside, tmp_path, ignore={"out"}):
+        output.Staging(str(out)).abort()
+    assert os.listdir(out) == [".taoreg-link1234"]  # (and the lock file the aborted Staging made is gone)
