@@ -24,8 +24,9 @@ when it is a regular file naming a staging folder of the form Staging makes (`.t
 tempfile's letters), a real folder directly inside the output folder, and plain base names
 of regular files in it.  Anything else there is refused in one line naming it, and left as
 it is (never followed, never deleted: the user removes it).  Stale staging folders are
-removed only when they are real folders (a symlink of that name is left).  Rank 0 writes;
-nothing here is collective.
+removed only when they are real folders (a symlink of that name is left).  Messages name a
+staged file where it would have been (in the output folder), not in the hidden staging
+folder.  Rank 0 writes; nothing here is collective.
 """
 import atexit
 import errno
@@ -376,6 +377,10 @@ class Staging:
     def path(self, name):
         return os.path.join(self.tmp, name)
 
+    def shown(self, text):
+        """text with the staged files named where they will be (in the output folder)."""
+        return text.replace(self.tmp + os.sep, os.path.join(self.folder, ""))
+
     def manifest(self):
         """{name: SHA-256} of the files staged so far (for summary.json's `files`)."""
         return {name: sha256(self.path(name)) for name in sorted(os.listdir(self.tmp))}
@@ -409,14 +414,23 @@ class Staging:
         if kind is None:
             try:
                 self.commit()
-            except OSError as err:
+            except (OSError, InputError) as err:
                 self.abort()
-                raise InputError(f"cannot write the results into {self.folder}: {err.strerror or err}") from None
+                raise self._error(err) from None
             return False
         self.abort()
-        if isinstance(exc, OSError):  # a writer met a full disk, a quota, a file size limit
-            raise InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}") from None
+        if isinstance(exc, (OSError, InputError)):
+            raise self._error(exc) from None
         return False
+
+    def _error(self, exc):
+        """The InputError to raise for exc: an OSError (a writer met a full disk, a quota, a
+        file size limit) said on one line; a staged file named where it would have been."""
+        if isinstance(exc, OSError):
+            return InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}")
+        if self.tmp + os.sep not in exc.marked:
+            return exc
+        return type(exc)(self.shown(exc.marked), collective=exc.collective)
 
 
 def public_mode():
@@ -458,12 +472,19 @@ def check_room(path, nbytes):
         path = os.path.join(os.path.dirname(folder), os.path.basename(path))
     limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     if limit != resource.RLIM_INFINITY and nbytes > limit:
-        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and the file size "
-                         f"limit (ulimit -f) is {limit / 2**20:.1f} MB")
+        raise InputError(f"cannot write {path}: it needs about {megabytes(nbytes)} and the file size "
+                         f"limit (ulimit -f) is {megabytes(limit)}")
     free = shutil.disk_usage(folder).free
     if nbytes > free:
-        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and {folder} has "
-                         f"{free / 2**20:.1f} MB free")
+        shown = os.path.dirname(path) if os.path.basename(folder).startswith(".taoreg-") else folder
+        raise InputError(f"cannot write {path}: it needs about {megabytes(nbytes)} and {shown} has "
+                         f"{megabytes(free)} free")
+
+
+def megabytes(n):
+    """n bytes for a message: "1.1 MB", "0.05 MB" (two digits below 1 MB, never "0.0 MB")."""
+    mb = n / 2**20
+    return f"{mb:.1f} MB" if mb >= 1 else f"{mb:.2g} MB"
 
 
 def hdf5_bytes(arrays):

@@ -99,7 +99,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_result(tmp_path):
     assert r.returncode == 2, (r.stdout, r.stderr)
     # refused before HDF5 starts a file it could not finish (cut short, it crashes the process at exit)
     assert r.stdout.startswith(f"cannot write {tmp_path / 'result.h5'}: it needs about 1.1 MB and the file size "
-                               f"limit (ulimit -f) is 0.1 MB") and "Traceback" not in r.stderr
+                               f"limit (ulimit -f) is 0.095 MB") and "Traceback" not in r.stderr
     assert os.listdir(tmp_path) == []  # nor the lock file the failed write had made
 
 
@@ -129,3 +129,22 @@ def test_an_hdf5_write_error_is_one_line_and_nan_reads_back(tmp_path, monkeypatc
     monkeypatch.setattr(h5py.Group, "create_dataset", fails)
     with pytest.raises(InputError, match=r"cannot write .*s.h5: Can't decrement id ref count"):
         output.write_result(str(tmp_path / "s.h5"), str(tmp_path / "s.xdmf"), pts, tets)
+
+
+def test_an_error_names_a_staged_file_where_it_would_have_been(tmp_path, monkeypatch):
+    import numpy as np
+    import SimpleITK as sitk
+
+    from taoreg.imaging import io
+
+    def full(image, path, compress):
+        raise RuntimeError("ITK ERROR: ImageFileWriter: File too large")
+
+    monkeypatch.setattr(io.sitk, "WriteImage", full)
+    with pytest.raises(InputError) as err:
+        with output.Staging(str(tmp_path)) as st:
+            io.write_image(sitk.GetImageFromArray(np.zeros((4, 4, 4))), st.path("displacement.nii.gz"))
+    message = str(err.value)
+    assert message.startswith(f"cannot write image {tmp_path / 'displacement.nii.gz'}: ") and ".taoreg-" not in message
+    assert os.listdir(tmp_path) == []
+
