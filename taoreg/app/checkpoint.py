@@ -5,13 +5,15 @@ run can resume on any number of ranks.  Rank 0 writes it under a fresh temporary
 (created exclusively, so that nothing planted there, a symlink say, is written through),
 reads it back and checks its SHA-256 before renaming it into place: a killed run leaves the
 previous checkpoint intact, and a write that the disk or a file size limit cut short (h5py
-swallows the error at close) is refused rather than kept.  The checksum is checked again on
-restart.  The file also records the run's settings, and a restart with other settings is
-refused, naming them, unless -taoreg_restart_changes accepts them.  With BLMVM's quasi-Newton memory
+swallows the error at close) is refused rather than kept.  Saving is collective (every rank
+calls the hook after each phase): an error writing it ends every rank with the same line
+and exit status, not the one rank that writes.  The checksum is checked again on restart.
+The file also records the run's settings, and a restart with other settings is refused,
+naming them, unless -taoreg_restart_changes accepts them.  With BLMVM's quasi-Newton memory
 recycled between phases (-tao_blmvm_recycle, the default), a resumed run starts that memory
 afresh, so it follows a slightly different path from an uninterrupted one; with
--tao_blmvm_recycle 0 every phase is a fresh restart and the resumed run is the uninterrupted
-one.
+-tao_blmvm_recycle 0 every phase is a fresh restart and the resumed run is the
+uninterrupted one.
 """
 import hashlib
 import json
@@ -23,6 +25,7 @@ import numpy as np
 from .. import output
 from ..errors import InputError
 from ..inverse.state import RegistrationState
+from ..parallel import on_root
 
 VERSION = 1
 NAME = "checkpoint.h5"
@@ -61,16 +64,18 @@ def changed_settings(recorded, settings):
 
 
 def saver(comm, folder, settings=None):
-    """The registration's on_phase_end hook: rank 0 writes the state to folder/checkpoint.h5
-    (the folder claimed, made if missing)."""
+    """The registration's on_phase_end hook (called on every rank): rank 0 writes the state
+    to folder/checkpoint.h5, and an error there is raised on every rank (collective)."""
     path = os.path.join(folder, NAME)
     record = settings_record(settings) if settings is not None else {}
 
     def save(state):
-        if comm.rank == 0:
+        def write_it():
             # the command line claimed the folder before any work; a library caller has not
             output.claim(folder)
             write(path, state, record)
+
+        on_root(comm, write_it)
 
     return save
 

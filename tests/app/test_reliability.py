@@ -1,7 +1,8 @@
 """Reliability: solver trouble mid-run, a killed run resumed from its checkpoint, an error
-met by one MPI rank only."""
+met by one MPI rank only, a checkpoint that cannot be written under MPI."""
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -114,3 +115,18 @@ def test_sigint_on_one_rank_ends_the_whole_job(case, tmp_path):
     assert r.returncode != 0
     assert "taoreg: interrupted (rank 1)" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "int" / "summary.json").exists()
+
+
+def test_a_checkpoint_that_cannot_be_written_ends_every_rank_with_one_line(case, tmp_path):
+    # a file size limit (ulimit -f 50, in kB) below the checkpoint's 0.1 MB: rank 0, which
+    # writes it, and rank 1 end alike, without MPI_Abort (OpenMPI's page for a non-zero exit
+    # status, and its own complaint about its shared memory under the limit, remain)
+    out = tmp_path / "mpi"
+    run = shlex.join([sys.executable, "-m", "taoreg", *case, "-taoreg_output", str(out), "-taoreg_quiet"])
+    cmd = ["mpirun", "--oversubscribe", "-n", "2", "bash", "-c", f"ulimit -f 50; exec {run}"]
+    r = subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=300)
+    lines = [l for l in r.stderr.splitlines() if l.startswith("taoreg: error")]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"taoreg: error: cannot write {out / 'checkpoint.h5'}: it needs about") and \
+        "ulimit -f" in lines[0], r.stderr
+    assert "MPI_ABORT" not in r.stderr and not out.exists()  # nothing written: the folder it made is gone
