@@ -7,13 +7,15 @@ reads it back and checks its SHA-256 before renaming it into place: a killed run
 previous checkpoint intact, and a write that the disk or a file size limit cut short (h5py
 swallows the error at close) is refused rather than kept.  Saving is collective (every rank
 calls the hook after each phase): an error writing it ends every rank with the same line
-and exit status, not the one rank that writes.  The checksum is checked again on restart.
-The file also records the run's settings, and a restart with other settings is refused,
-naming them, unless -taoreg_restart_changes accepts them.  With BLMVM's quasi-Newton memory
-recycled between phases (-tao_blmvm_recycle, the default), a resumed run starts that memory
-afresh, so it follows a slightly different path from an uninterrupted one; with
--tao_blmvm_recycle 0 every phase is a fresh restart and the resumed run is the
-uninterrupted one.
+and exit status, not the one rank that writes.  The checksum is compulsory and checked
+again on restart.  The file also records the run's settings and the SHA-256 of each of its
+input files (`inputs`: {role: {"path", "sha256"}}, e.g. "reference labels"), and a restart
+with other settings or other inputs is refused, naming them, unless -taoreg_restart_changes
+accepts them.  A checkpoint of version 1 (no inputs recorded) is refused with a message
+saying so.  With BLMVM's quasi-Newton memory recycled between phases (-tao_blmvm_recycle,
+the default), a resumed run starts that memory afresh, so it follows a slightly different
+path from an uninterrupted one; with -tao_blmvm_recycle 0 every phase is a fresh restart
+and the resumed run is the uninterrupted one.
 """
 import hashlib
 import json
@@ -27,14 +29,12 @@ from ..errors import InputError
 from ..inverse.state import RegistrationState
 from ..parallel import on_root
 
-VERSION = 1
+VERSION = 2  # 2: the inputs' SHA-256 recorded, the checksum compulsory
 NAME = "checkpoint.h5"
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
          "adjoint_solves", "load_model")
 ARRAYS = ("labels", "E", "force_nodes", "forces", "coefficients", "nu")
-# what a checkpoint of an earlier version, of nodal loads only, lacks
-DEFAULTS = {"load_model": "nodal"}
 
 
 # settings a restart may change without a word: they change no number of the run
@@ -63,9 +63,41 @@ def changed_settings(recorded, settings):
             for k in sorted(set(recorded) | set(now)) if recorded.get(k) != now.get(k)]
 
 
-def saver(comm, folder, settings=None):
+def input_record(files):
+    """Rank 0: {role: {"path": path, "sha256": its SHA-256}} of a run's input files, given as
+    (role, path) pairs (None paths left out); a file that cannot be read gets None (reading
+    it later says why)."""
+    record = {}
+    for role, path in files:
+        if path is None:
+            continue
+        try:
+            digest = output.sha256(path)
+        except (OSError, ValueError):
+            digest = None
+        record[role] = {"path": str(path), "sha256": digest}
+    return record
+
+
+def changed_inputs(recorded, now):
+    """'ROLE PATH changed' (or 'added', 'not given') for each input whose content differs from
+    a checkpoint's record (one unreadable now is left to its reader)."""
+    out = []
+    for role in sorted(set(recorded) | set(now)):
+        old, new = recorded.get(role), now.get(role)
+        if old is None:
+            out.append(f"{role} {new['path']} added")
+        elif new is None:
+            out.append(f"{role} {old['path']} not given")
+        elif new["sha256"] is not None and new["sha256"] != old.get("sha256"):
+            out.append(f"{role} {new['path']} changed")
+    return out
+
+
+def saver(comm, folder, settings=None, inputs=None):
     """The registration's on_phase_end hook (called on every rank): rank 0 writes the state
-    to folder/checkpoint.h5, and an error there is raised on every rank (collective)."""
+    to folder/checkpoint.h5, and an error there is raised on every rank (collective).
+    settings: the run's settings (recorded); inputs: input_record's (rank 0)."""
     path = os.path.join(folder, NAME)
     record = settings_record(settings) if settings is not None else {}
 
@@ -73,15 +105,15 @@ def saver(comm, folder, settings=None):
         def write_it():
             # the command line claimed the folder before any work; a library caller has not
             output.claim(folder)
-            write(path, state, record)
+            write(path, state, record, inputs)
 
         on_root(comm, write_it)
 
     return save
 
 
-def checksum(values, settings):
-    """SHA-256 of a checkpoint's content: its attributes, arrays, records and settings."""
+def checksum(values, settings, inputs):
+    """SHA-256 of a checkpoint's content: its attributes, arrays, records, settings and inputs."""
     h = hashlib.sha256()
     for k in ATTRS:
         h.update(f"{k}={_canonical(values[k])!r};".encode())
@@ -89,7 +121,7 @@ def checksum(values, settings):
         a = np.ascontiguousarray(values[k])
         h.update(f"{k}:{a.dtype.str}:{a.shape};".encode())
         h.update(a.tobytes())
-    h.update(json.dumps([values["history"], values["reasons"], settings], sort_keys=True).encode())
+    h.update(json.dumps([values["history"], values["reasons"], settings, inputs], sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -109,15 +141,16 @@ def _content(state):
     return v
 
 
-def write(path, state, settings=None):
-    """Rank 0: the state (and the run's settings record) into path: written under a fresh
-    temporary name in its folder, read back and checked, then renamed into place."""
+def write(path, state, settings=None, inputs=None):
+    """Rank 0: the state (and the run's settings and inputs records) into path: written under
+    a fresh temporary name in its folder, read back and checked, then renamed into place."""
     import h5py
 
-    settings = settings or {}
+    settings, inputs = settings or {}, inputs or {}
     values = _content(state)
-    digest = checksum(values, settings)
-    output.check_room(path, output.hdf5_bytes([values[k] for k in ARRAYS]) + len(json.dumps(state.history)))
+    digest = checksum(values, settings, inputs)
+    output.check_room(path, output.hdf5_bytes([values[k] for k in ARRAYS]) + len(json.dumps(state.history))
+                      + len(json.dumps([settings, inputs])))
     fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp",
                                dir=os.path.dirname(path) or ".")
     os.close(fd)  # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)
@@ -129,6 +162,7 @@ def write(path, state, settings=None):
             h5["history"] = json.dumps(state.history)
             h5["reasons"] = json.dumps(state.reasons)
             h5["settings"] = json.dumps(settings)
+            h5["inputs"] = json.dumps(inputs)
         output.fsync(tmp)
         read(tmp, what=f"checkpoint {path} as written")  # checks the checksum
         os.replace(tmp, path)
@@ -142,38 +176,74 @@ def write(path, state, settings=None):
 
 
 def read(path, what=None):
-    """Rank 0: the RegistrationState in a checkpoint, with the settings record of its run
-    (state.settings); a clear error for a missing, corrupt, damaged or foreign file."""
+    """Rank 0: the RegistrationState in a checkpoint, with the settings and inputs records of
+    its run (state.settings, state.inputs); one clear line for a missing, foreign, damaged or
+    earlier version's file."""
     import h5py
 
     what = what or f"checkpoint {path}"
     if not os.path.isfile(path):
-        raise InputError(f"checkpoint {path} does not exist (-taoreg_restart)")
+        raise InputError(f"checkpoint {path} does not exist (`restart`)")
+
+    def damaged(why):
+        return InputError(f"{what} is damaged or not a taoreg checkpoint ({why})")
+
     try:
         with h5py.File(path, "r") as h5:
-            if h5.attrs.get("version") != VERSION:
-                raise InputError(f"{path} is not a taoreg checkpoint (or of another version)")
-            values = {k: h5.attrs[k] if k in h5.attrs else DEFAULTS[k] for k in ATTRS}
-            values.update({k: h5[k][()] for k in ARRAYS if k in h5})
-            history, reasons = json.loads(h5["history"][()]), json.loads(h5["reasons"][()])
-            settings = json.loads(h5["settings"][()]) if "settings" in h5 else {}
-            if "sha256" in h5.attrs:
-                content = dict(values, history=history, reasons=reasons)
-                content.update({k: np.asarray(values[k]) for k in ARRAYS})
-                if checksum(content, settings) != h5.attrs["sha256"]:
-                    raise InputError(f"{what} is damaged: its content does not match its checksum")
+            version = h5.attrs.get("version")
+            if version == 1:
+                raise InputError(f"{what} was written by an earlier taoreg (checkpoint version 1), which did not "
+                                 f"record its inputs, so a restart cannot check them: run again without `restart`")
+            if version != VERSION:
+                raise InputError(f"{what} is not a taoreg checkpoint "
+                                 f"({'no version' if version is None else f'version {version!r}'}; this taoreg "
+                                 f"reads version {VERSION})")
+            if "sha256" not in h5.attrs:
+                raise damaged("it has no checksum")
+            missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
+            if missing:
+                raise damaged(f"it has no {missing[0]}")
+            values = {k: h5.attrs[k] for k in ATTRS}
+            values.update({k: h5[k][()] for k in ARRAYS})
+            history, reasons, settings, inputs = (_json(h5[k][()], k) for k in RECORDS)
+            content = dict(values, history=history, reasons=reasons)
+            content.update({k: np.asarray(values[k]) for k in ARRAYS})
+            if checksum(content, settings, inputs) != _canonical(h5.attrs["sha256"]):
+                raise InputError(f"{what} is damaged: its content does not match its checksum")
             # JSON keys are strings: the labels of the history's E and RMS become ints again
             values["history"] = [dict(e, E={int(k): v for k, v in e["E"].items()},
                                       rms_by_organ={int(k): v for k, v in e["rms_by_organ"].items()})
                                  for e in history]
             values["reasons"] = [tuple(r) for r in reasons]
+        for k in ("cycle", "n_nodes", "n_tets", "forward_solves", "adjoint_solves"):
+            values[k] = int(values[k])
+        values.update(phase=_canonical(values["phase"]), load_model=_canonical(values["load_model"]),
+                      cycle_start_objective=float(values["cycle_start_objective"]),
+                      force_scale=float(values["force_scale"]))
     except InputError:
         raise
-    except Exception as exc:  # h5py raises OSError, KeyError, ... for damaged files
-        raise InputError(f"cannot read checkpoint {path}: {str(exc).splitlines()[0] if str(exc) else 'corrupt'}") from None
-    for k in ("cycle", "n_nodes", "n_tets", "forward_solves", "adjoint_solves"):
-        values[k] = int(values[k])
-    values.update(phase=str(values["phase"]), load_model=str(values["load_model"]),
-                  cycle_start_objective=float(values["cycle_start_objective"]),
-                  force_scale=float(values["force_scale"]))
-    return RegistrationState(**values, source=f"checkpoint {path}", settings=settings)
+    except _Unreadable as exc:
+        raise damaged(str(exc)) from None
+    except Exception as exc:  # h5py raises OSError, KeyError, ...; numpy TypeError, ValueError for odd values
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise damaged(first) from None
+    return RegistrationState(**values, source=f"checkpoint {path}", settings=settings, inputs=inputs)
+
+
+RECORDS = ("history", "reasons", "settings", "inputs")  # JSON text datasets
+
+
+class _Unreadable(Exception):
+    pass
+
+
+def _json(raw, name):
+    """A JSON record of a checkpoint (its text as HDF5 gives it)."""
+    try:
+        raw = raw.tobytes() if isinstance(raw, np.void) else raw
+        text = raw.decode("utf-8") if isinstance(raw, bytes) else str(raw)
+        return json.loads(text)
+    except UnicodeDecodeError:
+        raise _Unreadable(f"its {name} record is not UTF-8 text") from None
+    except ValueError:
+        raise _Unreadable(f"its {name} record is not JSON") from None

@@ -2,7 +2,8 @@
 or of label images.  Each mode reads its options into settings, checks that every option
 given is used, claims the output folder before any work (check_output: it is held to the
 end, and a run that writes no results leaves nothing there), calls the library, writes the
-results and prints where they are.
+results and prints where they are.  A registration records the SHA-256 of each of its input
+files in its checkpoints (registration_inputs), and a restart on other inputs is refused.
 """
 import os
 import shutil
@@ -170,23 +171,36 @@ def run_forward(comm, opts):
     return 0
 
 
-def registration_inputs(comm, opts):
-    """The settings, the checkpoint hook and the state to resume from of a registration."""
+def registration_inputs(comm, opts, files):
+    """The settings, the checkpoint hook and the state to resume from of a registration.
+
+    files: the run's input files as (role, path) pairs (path None: not given), whose SHA-256
+    the checkpoint records and a restart compares."""
     settings = opts.settings(RegistrationSettings)
     folder, restart, changes = opts["output"], opts["restart"], opts["restart_changes"]
-    resume = on_root(comm, resumable, restart, settings, changes) if restart else None
-    return settings, folder, checkpoint.saver(comm, folder, settings), resume
+    inputs = on_root(comm, checkpoint.input_record, files)
+    resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
+    return settings, folder, checkpoint.saver(comm, folder, settings, inputs), resume
 
 
-def resumable(path, settings, accept_changes):
-    """Rank 0: the checkpoint's state, refused when its run had other settings (unless
-    accept_changes): resuming under other options would mix two registrations."""
+def resumable(path, settings, accept_changes, inputs=None):
+    """Rank 0: the checkpoint's state, refused when its run had other settings or other input
+    files (unless accept_changes): resuming under other options or on other data would mix
+    two registrations."""
     state = checkpoint.read(path)
+    if accept_changes:
+        return state
+    parts = []
+    changed = checkpoint.changed_inputs(state.inputs, inputs) if inputs is not None else []
+    if changed:
+        parts.append("for other inputs: " + ", ".join(changed))
     changed = checkpoint.changed_settings(state.settings, settings) if state.settings else []
-    if changed and not accept_changes:
+    if changed:
         shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
-        raise InputError(f"checkpoint {path} was written with other settings ({shown}); resume with the "
-                         f"same options, or accept the changes with -taoreg_restart_changes")
+        parts.append(f"with other settings ({shown})")
+    if parts:
+        raise InputError(f"checkpoint {path} was written {', and '.join(parts)}; resume with the same inputs and "
+                         f"options, or accept the changes with -taoreg_restart_changes")
     return state
 
 
@@ -200,8 +214,9 @@ def run_mesh_registration(comm, opts):
     if not files:
         raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
                          collective=True)
-    settings, folder, save, resume = registration_inputs(comm, opts)
     log, vtu = progress(comm, opts), opts["vtu"]
+    inputs = [("moving mesh", path), *((f"reference surface {l}", p) for l, p in sorted(files.items()))]
+    settings, folder, save, resume = registration_inputs(comm, opts, inputs)
     opts.check_used()
     check_output(comm, folder)
     mesh = on_root(comm, read_mesh, path, key)
@@ -221,7 +236,6 @@ def run_image_registration(comm, opts):
     warped images, carried landmarks, metrics and report."""
     from ..imaging.pipeline import register_images
 
-    settings, folder, save, resume = registration_inputs(comm, opts)
     meshing = opts.settings(MeshingSettings)
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
@@ -230,6 +244,12 @@ def run_image_registration(comm, opts):
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
+    inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),
+              *((f"reference surface {l}", p) for l, p in sorted((surfaces or {}).items())),
+              ("moving image", moving_image), ("reference image", reference_image), ("landmarks", landmarks),
+              ("reference landmarks", truth), *zip(("landmark pairs (moving)", "landmark pairs (reference)"),
+                                                   pairs or (None, None))]
+    settings, folder, save, resume = registration_inputs(comm, opts, inputs)
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)

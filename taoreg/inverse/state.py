@@ -24,7 +24,8 @@ class RegistrationState:
     forward_solves, adjoint_solves: the solves so far; n_nodes, n_tets: the mesh's size;
     source: where the state came from, for messages ("checkpoint out/checkpoint.h5"); nu:
     the Poisson ratio per label (empty: none estimated, or a checkpoint from before);
-    settings: the record of the run's settings (taoreg.app.checkpoint.settings_record).
+    settings: the record of the run's settings (taoreg.app.checkpoint.settings_record);
+    inputs: the record of its input files (taoreg.app.checkpoint.input_record).
     """
 
     labels: np.ndarray
@@ -46,6 +47,7 @@ class RegistrationState:
     coefficients: np.ndarray = field(default_factory=lambda: np.zeros(0))
     settings: dict = field(default_factory=dict)
     nu: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    inputs: dict = field(default_factory=dict)
 
 
 def capture(params, forward, x, cycle, phase, cycle_start, optimizer, problem):

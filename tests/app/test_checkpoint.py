@@ -1,5 +1,6 @@
 """checkpoint.h5: written through a fresh temporary name, read back and checksummed; a
-damaged file, a cut-short write and a restart under other settings refused."""
+damaged file, a cut-short write, a checkpoint without its checksum or of version 1 and a
+restart under other settings or on other inputs refused."""
 import os
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
+from taoreg import output
 from taoreg.app import checkpoint
 from taoreg.errors import InputError
 from taoreg.inverse.settings import RegistrationSettings
@@ -54,6 +56,7 @@ def test_a_planted_symlink_at_the_old_temporary_name_is_not_written_through(tmp_
 
 WRITE_UNDER_A_FILE_SIZE_LIMIT = """
 import resource, signal, sys
+from taoreg import output
 from taoreg.app import checkpoint
 from taoreg.errors import InputError
 from tests.app.test_checkpoint import state
@@ -84,3 +87,54 @@ def test_changed_settings_are_named():
     assert checkpoint.changed_settings(saved, same) == []  # names change no number
     assert checkpoint.changed_settings(saved, same.replace(pressure_modes=3, alternate_cycles=5)) == [
         "alternate_cycles 4 -> 5", "pressure_modes 9 -> 3"]
+
+
+def test_the_checksum_is_compulsory(tmp_path):
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state())
+    with h5py.File(path, "r+") as h5:
+        f = h5["forces"][()]
+        f[10:] = 0.0
+        h5["forces"][...] = f
+        del h5.attrs["sha256"]  # the check is not disabled by removing it
+    with pytest.raises(InputError, match=r"is damaged or not a taoreg checkpoint \(it has no checksum\)"):
+        checkpoint.read(path)
+
+
+def test_a_record_that_is_not_text_is_a_damaged_checkpoint_in_plain_words(tmp_path):
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state())
+    with h5py.File(path, "r+") as h5:
+        del h5["history"]
+        h5["history"] = b"[\xff\xfe]"  # bytes a damaged disk block left
+    with pytest.raises(InputError) as err:
+        checkpoint.read(path)
+    assert str(err.value) == (f"checkpoint {path} is damaged or not a taoreg checkpoint (its history record is "
+                              f"not UTF-8 text)")
+
+
+def test_a_checkpoint_of_version_1_is_refused_saying_why(tmp_path):
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state())
+    with h5py.File(path, "r+") as h5:
+        h5.attrs["version"] = 1
+    with pytest.raises(InputError, match="earlier taoreg .checkpoint version 1., which did not record its inputs"):
+        checkpoint.read(path)
+
+
+def test_the_inputs_are_recorded_and_a_changed_one_named(tmp_path):
+    ref = tmp_path / "ref.nii.gz"
+    ref.write_bytes(b"reference labels")
+    files = [("moving labels", str(tmp_path / "mov.nii.gz")), ("reference labels", str(ref)), ("landmarks", None)]
+    (tmp_path / "mov.nii.gz").write_bytes(b"moving labels")
+    record = checkpoint.input_record(files)
+    assert set(record) == {"moving labels", "reference labels"}
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state(), {}, record)
+    back = checkpoint.read(path)
+    assert back.inputs == record and back.inputs["reference labels"]["sha256"] == output.sha256(str(ref))
+    assert checkpoint.changed_inputs(back.inputs, checkpoint.input_record(files)) == []
+    ref.write_bytes(b"other reference labels")
+    now = checkpoint.input_record(files + [("landmarks", str(ref))])
+    assert checkpoint.changed_inputs(back.inputs, now) == [f"landmarks {ref} added",
+                                                           f"reference labels {ref} changed"]

@@ -1,5 +1,6 @@
-"""Reliability: solver trouble mid-run, a killed run resumed from its checkpoint, an error
-met by one MPI rank only, a checkpoint that cannot be written under MPI."""
+"""Reliability: solver trouble mid-run, a killed run resumed from its checkpoint, a restart
+on other inputs, an error met by one MPI rank only, a checkpoint that cannot be written
+under MPI."""
 import json
 import os
 import shlex
@@ -7,12 +8,14 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import h5py
 import pytest
 
+from tests.app.test_fuzz import label_arrays, register, write_image
 from tests.helpers.cases import P, finished, make_case
-from tests.helpers.cli import env
+from tests.helpers.cli import env, run_taoreg
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +73,41 @@ def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"not hdf5")
     r = taoreg_cli(case + ["-taoreg_restart", str(bad), "-taoreg_output", str(tmp_path / "o")])
-    assert r.returncode == 2 and "cannot read checkpoint" in r.stderr
+    assert r.returncode == 2 and f"checkpoint {bad} is damaged or not a taoreg checkpoint (" in r.stderr
     with h5py.File(tmp_path / "foreign.h5", "w") as h5:
         h5.attrs["version"] = 99
     r = taoreg_cli(case + ["-taoreg_restart", str(tmp_path / "foreign.h5"), "-taoreg_output", str(tmp_path / "o")])
     assert r.returncode == 2 and "not a taoreg checkpoint" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A registration of the fuzz tests' label images (13,500 voxels, 1 cycle, about 4 s):
+    its files and output folder."""
+    d = tmp_path_factory.mktemp("tiny")
+    mov, ref = label_arrays()
+    moving, reference = write_image(d / "m.nii.gz", mov), write_image(d / "r.nii.gz", ref)
+    ref[4:11, 10:18, 8:16] = 2  # the organ grown by a voxel
+    other = write_image(d / "other.nii.gz", ref)
+    out = d / "out"
+    finished(run_taoreg(register(moving, reference) + ["-taoreg_output", str(out)]), out)
+    return SimpleNamespace(moving=moving, reference=reference, other=other, out=out)
+
+
+def test_a_restart_on_other_inputs_is_refused_naming_them(tiny, taoreg_cli):
+    from taoreg.app import checkpoint, modes
+    from taoreg.inverse.settings import RegistrationSettings
+
+    ckpt = tiny.out / "checkpoint.h5"
+    r = taoreg_cli(register(tiny.moving, tiny.other) + ["-taoreg_output", str(tiny.out), "-taoreg_restart", str(ckpt)])
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"taoreg: error: checkpoint {ckpt} was written for other inputs: reference labels {tiny.other} changed; "
+        f"resume with the same inputs and options, or accept the changes with -taoreg_restart_changes"), r.stderr
+    assert "meshed" not in r.stdout  # before any work
+    # accepted when asked
+    files = [("moving labels", tiny.moving), ("reference labels", tiny.other)]
+    state = modes.resumable(str(ckpt), RegistrationSettings(), True, checkpoint.input_record(files))
+    assert state.inputs["reference labels"]["path"] == tiny.reference
 
 
 def test_diverged_solve_keeps_the_best_result(case, tmp_path):
