@@ -12,14 +12,18 @@ again on restart.  The file also records the run's settings and the SHA-256 of e
 input files (`inputs`: {role: {"path", "sha256"}}, e.g. "reference labels"), and a restart
 with other settings or other inputs is refused, naming them, unless -taoreg_restart_changes
 accepts them.  A checkpoint of version 1 (no inputs recorded) is refused with a message
-saying so.  With BLMVM's quasi-Newton memory recycled between phases (-tao_blmvm_recycle,
-the default), a resumed run starts that memory afresh, so it follows a slightly different
-path from an uninterrupted one; with -tao_blmvm_recycle 0 every phase is a fresh restart
-and the resumed run is the uninterrupted one.
+saying so.  A temporary file a killed write left (.checkpoint.h5.*.tmp) is removed by the
+next run that holds the folder (remove_stale).  With BLMVM's quasi-Newton memory recycled
+between phases (-tao_blmvm_recycle, the default), a resumed run starts that memory afresh,
+so it follows a slightly different path from an uninterrupted one; with
+-tao_blmvm_recycle 0 every phase is a fresh restart and the resumed run is the
+uninterrupted one.
 """
 import hashlib
 import json
 import os
+import re
+import stat
 import tempfile
 
 import numpy as np
@@ -31,6 +35,8 @@ from ..parallel import on_root
 
 VERSION = 2  # 2: the inputs' SHA-256 recorded, the checksum compulsory
 NAME = "checkpoint.h5"
+# write()'s temporary names (tempfile.mkstemp(prefix=".checkpoint.h5.", suffix=".tmp"))
+TEMPORARY = re.compile(r"\.checkpoint\.h5\.[a-z0-9_]+\.tmp\Z")
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
          "adjoint_solves", "load_model")
@@ -110,6 +116,15 @@ def saver(comm, folder, settings=None, inputs=None):
         on_root(comm, write_it)
 
     return save
+
+
+def remove_stale(folder):
+    """Rank 0, holding the folder: remove the temporary files a killed write() left there
+    (regular files of write()'s temporary names only: a symlink of that name is left)."""
+    for name in os.listdir(folder):
+        p = os.path.join(folder, name)
+        if TEMPORARY.match(name) and stat.S_ISREG(os.lstat(p).st_mode):
+            os.remove(p)
 
 
 def checksum(values, settings, inputs):

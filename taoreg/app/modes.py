@@ -67,13 +67,16 @@ def print_notes(comm, mesh):
             print(f"taoreg: {mesh.source}: {note}", flush=True)
 
 
-def check_output(comm, folder, need_bytes=0):
+def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
     """Claim the output folder for the run (rank 0; taoreg.output.Claim), before any work:
     refuse in one line a folder that is a file or a dangling symbolic link, cannot be made
     or written into, is held by another run, holds a lock file that is not a regular one, or
     lacks the space the results need (need_bytes, an estimate).  The claim is held to the
     process's end; a run that ends without writing its results removes what the claim made
-    (the folder, its lock file), so that a run refused later for bad input leaves nothing."""
+    (the folder, its lock file), so that a run refused later for bad input leaves nothing.
+    checkpoints (a registration): remove the temporary files a killed checkpoint write left,
+    and say so when the folder's checkpoint.h5 is not the one resumed (restart) and this run
+    will replace it."""
     def check():
         held, taken = output.claim(folder, label=f"`output` {folder}")
         try:
@@ -86,6 +89,9 @@ def check_output(comm, folder, need_bytes=0):
             except OSError as exc:
                 raise InputError(f"`output` {folder}: cannot make or write into it ({exc.strerror or exc})") from None
             output.check_journal(folder)  # a planted one is refused now, not after the work
+            if checkpoints:
+                checkpoint.remove_stale(folder)
+                replaced_checkpoint(folder, restart)
             free = shutil.disk_usage(folder).free
             if need_bytes > free:
                 raise InputError(f"`output` {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
@@ -96,6 +102,21 @@ def check_output(comm, folder, need_bytes=0):
             raise
 
     on_root(comm, check)
+
+
+def replaced_checkpoint(folder, restart):
+    """Rank 0: a line on the console when folder holds a checkpoint.h5 that this run will
+    replace without resuming it; refuse one that is a folder (it could not be replaced)."""
+    path = os.path.join(folder, checkpoint.NAME)
+    if not os.path.lexists(path):
+        return
+    if os.path.isdir(path) and not os.path.islink(path):
+        raise InputError(f"`output` {folder} holds a folder {checkpoint.NAME}, where the checkpoint goes: "
+                         f"remove it or choose another `output`")
+    if restart is not None and os.path.exists(restart) and os.path.samefile(restart, path):
+        return
+    print(f"taoreg: {path} exists (an earlier run's checkpoint): this run replaces it; to resume that run "
+          f"instead, run with -taoreg_restart {path}", flush=True)
 
 
 # Bytes per voxel of the image results, uncompressed (an upper bound).  Per reference voxel:
@@ -144,7 +165,7 @@ def run_forward(comm, opts):
     if not pressure and nodal is None:
         raise InputError("nothing to simulate: give -taoreg_pressure LABEL:kPa or -taoreg_nodal_forces FILE",
                          collective=True)
-    check_output(comm, folder)
+    check_output(comm, folder, checkpoints=False)
     mesh = on_root(comm, read_mesh, path, key)
 
     def loads():
@@ -218,7 +239,7 @@ def run_mesh_registration(comm, opts):
     inputs = [("moving mesh", path), *((f"reference surface {l}", p) for l, p in sorted(files.items()))]
     settings, folder, save, resume = registration_inputs(comm, opts, inputs)
     opts.check_used()
-    check_output(comm, folder)
+    check_output(comm, folder, restart=opts["restart"])
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
@@ -253,7 +274,7 @@ def run_image_registration(comm, opts):
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder, on_root(comm, results_size, reference, moving))
+    check_output(comm, folder, on_root(comm, results_size, reference, moving), restart=opts["restart"])
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,

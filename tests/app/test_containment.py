@@ -192,3 +192,18 @@ def test_stale_staging_folders_are_removed_but_a_symlink_of_their_name_is_not_fo
     with untouched(outside, tmp_path, ignore={"out"}):
         output.Staging(str(out)).abort()
     assert os.listdir(out) == [".taoreg-link1234"]  # (and the lock file the aborted Staging made is gone)
+
+
+# ------------------------------------------------------------------ a checkpoint's temporary files
+def test_stale_checkpoint_temporaries_are_removed_at_the_start_of_a_run(place, tmp_path):
+    from taoreg.app import modes
+    from taoreg.parallel import world
+
+    out, outside = place
+    (out / ".checkpoint.h5.k1ll3d_x.tmp").write_bytes(b"\x89HDF cut short")
+    os.symlink(os.path.join(outside, "notes.txt"), out / ".checkpoint.h5.l1nk0000.tmp")
+    (out / "my.checkpoint.h5.tmp").write_text("not taoreg's")
+    with untouched(outside, tmp_path, ignore={"out"}):
+        modes.check_output(world(), str(out))
+        output.unlock_folder(str(out))
+    assert sorted(os.listdir(out)) == [".checkpoint.h5.l1nk0000.tmp", output.LOCK, "my.checkpoint.h5.tmp"]

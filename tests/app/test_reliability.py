@@ -110,6 +110,23 @@ def test_a_restart_on_other_inputs_is_refused_naming_them(tiny, taoreg_cli):
     assert state.inputs["reference labels"]["path"] == tiny.reference
 
 
+def test_a_run_that_will_replace_a_checkpoint_says_so(tiny, capsys):
+    from taoreg import output
+    from taoreg.app import modes
+    from taoreg.parallel import world
+
+    ckpt = tiny.out / "checkpoint.h5"
+    try:
+        modes.check_output(world(), str(tiny.out), restart=str(ckpt))  # resumed: nothing to say
+        assert capsys.readouterr().out == ""
+        output.unlock_folder(str(tiny.out))
+        modes.check_output(world(), str(tiny.out))
+        assert capsys.readouterr().out == (f"taoreg: {ckpt} exists (an earlier run's checkpoint): this run replaces "
+                                           f"it; to resume that run instead, run with -taoreg_restart {ckpt}\n")
+    finally:
+        output.unlock_folder(str(tiny.out))
+
+
 def test_diverged_solve_keeps_the_best_result(case, tmp_path):
     out = tmp_path / "div"
     r = subprocess.run([sys.executable, "-m", "tests.helpers.faults", "diverge:30", *case,
