@@ -100,22 +100,40 @@ def changed_inputs(recorded, now):
     return out
 
 
-def saver(comm, folder, settings=None, inputs=None):
+def saver(comm, folder, settings=None, inputs=None, results_bytes=None):
     """The registration's on_phase_end hook (called on every rank): rank 0 writes the state
     to folder/checkpoint.h5, and an error there is raised on every rank (collective).
-    settings: the run's settings (recorded); inputs: input_record's (rank 0)."""
+    settings: the run's settings (recorded); inputs: input_record's (rank 0);
+    results_bytes(state): an upper bound of the bytes of the run's results for the mesh of
+    the state, checked against the folder's free space after the first checkpoint (the
+    mesh is known only then; the run can then resume once space is freed)."""
     path = os.path.join(folder, NAME)
     record = settings_record(settings) if settings is not None else {}
+    first = [True]
 
     def save(state):
         def write_it():
             # the command line claimed the folder before any work; a library caller has not
             output.claim(folder)
             write(path, state, record, inputs)
+            if first[0] and results_bytes is not None:
+                check_results_room(folder, path, results_bytes(state), state)
+            first[0] = False
 
         on_root(comm, write_it)
 
     return save
+
+
+def check_results_room(folder, path, need, state):
+    """Rank 0: refuse a folder whose free space cannot hold `need` bytes of results."""
+    import shutil
+
+    free = shutil.disk_usage(folder).free
+    if need > free:
+        raise InputError(f"the results of this mesh ({state.n_nodes} nodes, {state.n_tets} tetrahedra) need about "
+                         f"{need / 2**20:.0f} MB, and the output folder {folder} has {free / 2**20:.0f} MB free: "
+                         f"free some space, then resume with `restart` {path}")
 
 
 def remove_stale(folder):

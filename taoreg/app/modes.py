@@ -121,19 +121,31 @@ def replaced_checkpoint(folder, restart):
 
 # Bytes per voxel of the image results, uncompressed (an upper bound).  Per reference voxel:
 # the field and transform.h5 (3 float64 each), the Jacobian (float32), the warped labels
-# (int32) and image (float64), the mask (uint8); per moving voxel: the inverse field and
-# inverse_transform.h5, its mask.  And the rest (meshes, result.h5).
-RESULT_BYTES_PER_VOXEL = {"reference": 65, "moving": 49}
-RESULT_BYTES_BESIDES = 50 * 2**20
+# (int32), the mask (uint8) and, with a moving image, the warped image (float64); per moving
+# voxel: the inverse field and inverse_transform.h5, its mask.
+RESULT_BYTES_PER_VOXEL = {"reference": 57, "moving": 49, "warped image": 8}
+# The reference surfaces made from the reference labels (STL, 50 bytes a triangle): an
+# allowance per reference voxel, for all organs (0.9 to 2.6 bytes on the tests' images).
+SURFACE_BYTES_PER_VOXEL = 8
+# The results besides the images and the mesh's: summary.json, taoreg.log, the XDMF files,
+# report.png (about 130 kB).
+RESULT_BYTES_SMALL = 2 * 2**20
+# A file given as input and written again among the results (a reference surface as STL,
+# the landmarks with their moved points), at most this many times its size.
+RESULT_BYTES_PER_INPUT_BYTE = 4
 
 
-def results_size(reference_path, moving_path):
-    """Rank 0: an upper bound of the bytes the image results take, from the label images'
-    headers (0 when one cannot be read: reading it later says why)."""
+def results_size(reference_path, moving_path, moving_image=None, reference_surfaces=None, landmarks=None):
+    """Rank 0: an upper bound of the bytes the results of a registration of label images take
+    before the mesh is known: the images, from the label images' headers; the reference
+    surfaces; the landmarks; the small files (0 when a header cannot be read: reading it later
+    says why).  The mesh's files are counted once it is known (mesh_results_size, at the
+    first checkpoint)."""
     from ..imaging.io import header_size
     from ..quiet import captured_stderr
 
-    total = RESULT_BYTES_BESIDES
+    total = RESULT_BYTES_SMALL
+    voxels = {}
     for which, path in (("reference", reference_path), ("moving", moving_path)):
         if path is None:
             continue
@@ -142,7 +154,41 @@ def results_size(reference_path, moving_path):
                 size, _ = header_size(path)
         except RuntimeError:
             return 0
-        total += int(np.prod(size, dtype=np.float64)) * RESULT_BYTES_PER_VOXEL[which]
+        voxels[which] = int(np.prod(size, dtype=np.float64))
+        total += voxels[which] * RESULT_BYTES_PER_VOXEL[which]
+    if moving_image is not None:
+        total += voxels.get("reference", 0) * RESULT_BYTES_PER_VOXEL["warped image"]
+    given = list((reference_surfaces or {}).values()) + ([landmarks] if landmarks else [])
+    total += sum(RESULT_BYTES_PER_INPUT_BYTE * _file_size(p) for p in given)
+    if not reference_surfaces:
+        total += voxels.get("reference", 0) * SURFACE_BYTES_PER_VOXEL
+    return total
+
+
+def _file_size(path):
+    try:
+        return os.path.getsize(path)
+    except OSError:
+        return 0  # reading it later says why
+
+
+def mesh_results_size(n_nodes, n_tets, images=False, vtu=False):
+    """An upper bound of the bytes of the results that hold the mesh: result.h5 (points,
+    displacement and force per node; tetrahedra, region and E per tetrahedron, in 8-byte
+    numbers), the checkpoint (forces per node), result.vtu (vtu: the same, base64) and, for
+    a registration of images (images), moving_mesh.h5 and the moving and registered organ
+    surfaces (STL, 50 bytes a triangle; all organs' surfaces together counted at 4
+    triangles per node: a closed surface on n nodes has 2n - 4)."""
+    V, T = int(n_nodes), int(n_tets)
+
+    def h5(*shapes):  # arrays of 8-byte numbers of these shapes, never allocated
+        return output.hdf5_bytes([np.broadcast_to(np.float64(0), shape) for shape in shapes])
+
+    total = h5((V, 3), (V, 3), (V, 3), (T, 4), (T,), (T,)) + h5((V,), (V, 3))
+    if vtu:
+        total += int((V * 72 + T * 57) * 4 / 3) + 2**16
+    if images:
+        total += h5((V, 3), (T, 4), (T,)) + 2 * 50 * 4 * V + 2**14  # (+ the STL headers, 84 bytes each)
     return total
 
 
@@ -192,16 +238,17 @@ def run_forward(comm, opts):
     return 0
 
 
-def registration_inputs(comm, opts, files):
+def registration_inputs(comm, opts, files, results_bytes=None):
     """The settings, the checkpoint hook and the state to resume from of a registration.
 
     files: the run's input files as (role, path) pairs (path None: not given), whose SHA-256
-    the checkpoint records and a restart compares."""
+    the checkpoint records and a restart compares; results_bytes(state): the bytes of the
+    results for the mesh of a state (checked at the first checkpoint)."""
     settings = opts.settings(RegistrationSettings)
     folder, restart, changes = opts["output"], opts["restart"], opts["restart_changes"]
     inputs = on_root(comm, checkpoint.input_record, files)
     resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
-    return settings, folder, checkpoint.saver(comm, folder, settings, inputs), resume
+    return settings, folder, checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume
 
 
 def resumable(path, settings, accept_changes, inputs=None):
@@ -237,9 +284,10 @@ def run_mesh_registration(comm, opts):
                          collective=True)
     log, vtu = progress(comm, opts), opts["vtu"]
     inputs = [("moving mesh", path), *((f"reference surface {l}", p) for l, p in sorted(files.items()))]
-    settings, folder, save, resume = registration_inputs(comm, opts, inputs)
+    settings, folder, save, resume = registration_inputs(
+        comm, opts, inputs, lambda state: RESULT_BYTES_SMALL + mesh_results_size(state.n_nodes, state.n_tets, vtu=vtu))
     opts.check_used()
-    check_output(comm, folder, restart=opts["restart"])
+    check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"])
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
@@ -270,11 +318,14 @@ def run_image_registration(comm, opts):
               ("moving image", moving_image), ("reference image", reference_image), ("landmarks", landmarks),
               ("reference landmarks", truth), *zip(("landmark pairs (moving)", "landmark pairs (reference)"),
                                                    pairs or (None, None))]
-    settings, folder, save, resume = registration_inputs(comm, opts, inputs)
+    images = on_root(comm, results_size, reference, moving, moving_image, surfaces, landmarks)
+    settings, folder, save, resume = registration_inputs(
+        comm, opts, inputs, lambda state: images + mesh_results_size(state.n_nodes, state.n_tets, images=True,
+                                                                      vtu=vtu))
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder, on_root(comm, results_size, reference, moving), restart=opts["restart"])
+    check_output(comm, folder, images, restart=opts["restart"])
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,

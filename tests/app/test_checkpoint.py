@@ -138,3 +138,20 @@ def test_the_inputs_are_recorded_and_a_changed_one_named(tmp_path):
     now = checkpoint.input_record(files + [("landmarks", str(ref))])
     assert checkpoint.changed_inputs(back.inputs, now) == [f"landmarks {ref} added",
                                                            f"reference labels {ref} changed"]
+
+
+def test_the_results_room_is_checked_once_the_mesh_is_known(tmp_path, monkeypatch):
+    import shutil
+
+    from taoreg.parallel import world
+
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10, 10, 2 ** 20))
+    save = checkpoint.saver(world(), str(tmp_path), results_bytes=lambda s: 100 * 2 ** 20 + s.n_nodes)
+    try:
+        with pytest.raises(InputError, match=r"the results of this mesh \(400 nodes, 1500 tetrahedra\) need about "
+                                             r"100 MB, and the output folder .* has 1 MB free: free some space, "
+                                             r"then resume with restart .*checkpoint.h5"):
+            save(state())
+    finally:
+        output.unlock_folder(str(tmp_path))
+    assert checkpoint.read(str(tmp_path / "checkpoint.h5")).cycle == 2  # written first: the run can resume

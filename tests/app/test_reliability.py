@@ -127,6 +127,27 @@ def test_a_run_that_will_replace_a_checkpoint_says_so(tiny, capsys):
         output.unlock_folder(str(tiny.out))
 
 
+def test_the_room_needed_is_the_results_not_a_flat_50_mb(tiny, tmp_path, monkeypatch):
+    """The estimate is an upper bound of what the run wrote, and a few MB, not the 52 MB a
+    flat 50 MB margin asked."""
+    import shutil
+
+    from taoreg import output
+    from taoreg.app import modes
+    from taoreg.parallel import world
+
+    # a folder with 10 MB free holds them
+    images = modes.results_size(tiny.reference, tiny.moving)
+    monkeypatch.setattr(modes.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10, 10, 10 * 2 ** 20))
+    modes.check_output(world(), str(tmp_path / "small"), images)
+    output.unlock_folder(str(tmp_path / "small"), keep=False)
+    # what the run wrote, and its mesh's part counted once the mesh is known
+    written = sum(os.path.getsize(tiny.out / n) for n in os.listdir(tiny.out))
+    q = summary(tiny.out)["mesh_quality"]
+    need = images + modes.mesh_results_size(q["nodes"], q["tetrahedra"], images=True)
+    assert written <= need <= 4 * written and need < 8 * 2**20, (written, images, need)
+
+
 def test_diverged_solve_keeps_the_best_result(case, tmp_path):
     out = tmp_path / "div"
     r = subprocess.run([sys.executable, "-m", "tests.helpers.faults", "diverge:30", *case,
