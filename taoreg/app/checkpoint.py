@@ -259,6 +259,8 @@ def read(path, what=None):
         raise damaged(str(exc)) from None
     except Exception as exc:  # h5py raises OSError, KeyError, ...; numpy TypeError, ValueError for odd values
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        # h5py's "Unable to open file (file signature not found)" -> "HDF5: unable to open file: ..."
+        first = re.sub(r"^Unable to (.*?) \((.*)\)$", r"HDF5: unable to \1: \2", first)
         raise damaged(first) from None
     return RegistrationState(**values, source=f"checkpoint {path}", settings=settings, inputs=inputs)
 

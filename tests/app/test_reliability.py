@@ -73,7 +73,8 @@ def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"not hdf5")
     r = taoreg_cli(case + ["-taoreg_restart", str(bad), "-taoreg_output", str(tmp_path / "o")])
-    assert r.returncode == 2 and f"checkpoint {bad} is damaged or not a taoreg checkpoint (" in r.stderr
+    assert r.returncode == 2 and r.stderr.strip() == (f"taoreg: error: checkpoint {bad} is damaged or not a taoreg "
+                                                      f"checkpoint (HDF5: unable to open file: file signature not found)")
     with h5py.File(tmp_path / "foreign.h5", "w") as h5:
         h5.attrs["version"] = 99
     r = taoreg_cli(case + ["-taoreg_restart", str(tmp_path / "foreign.h5"), "-taoreg_output", str(tmp_path / "o")])
