@@ -1,20 +1,42 @@
 """Writing results: every file is written under a temporary name and renamed into place,
 so a folder never holds a half-written result, and a run's files are committed as a set.
 
-A run holds an exclusive lock on its output folder (flock on `.taoreg.lock`) from its
-first write to its end, so that a second run into the same folder is refused with one line
-instead of deleting the first one's staging folder.  A set is committed by a journal: the
-staged names go into `.taoreg-commit.json` (written atomically) before the renames, and
-the journal is removed after them; a run killed in between leaves the journal, and the
-next Staging of that folder completes the renames first (roll forward).  summary.json is
-renamed last and lists the SHA-256 of every other file of its set (`files`), so a reader
-can tell the set it belongs to.  Rank 0 writes; nothing here is collective.
+A run claims its output folder (Claim): it makes the folder if it is missing and holds an
+exclusive lock on it (flock on `.taoreg.lock`), so that a second run into the same folder
+is refused with one line instead of deleting the first one's staging folder.  The command
+line claims the folder before any work (taoreg.app.modes.check_output) and holds it to the
+process's end; a library caller's Staging claims it while it writes.  A claim knows what it
+made: a claim released without a committed set (a run refused for bad input, a failed
+write) removes the lock file it created and the folders it made, when they are empty, so
+that such a run leaves nothing behind.  At the process's end, every claim still held is
+released that way (atexit).
+
+A set is committed by a journal: the staged names go into `.taoreg-commit.json` (written
+atomically) before the renames, and the journal is removed after them; a run killed in
+between leaves the journal, and the next Staging of that folder completes the renames first
+(roll forward).  summary.json is renamed last and lists the SHA-256 of every other file of
+its set (`files`), so a reader can tell the set it belongs to.
+
+Containment: nothing outside the output folder is read, written, moved or deleted because
+of what is inside it.  The entries taoreg looks for in the folder are examined with lstat
+and opened with O_NOFOLLOW: the lock must be a regular file; the journal is obeyed only
+when it is a regular file naming a staging folder of the form Staging makes (`.taoreg-` and
+tempfile's letters), a real folder directly inside the output folder, and plain base names
+of regular files in it.  Anything else there is refused in one line naming it, and left as
+it is (never followed, never deleted: the user removes it).  Stale staging folders are
+removed only when they are real folders (a symlink of that name is left).  Messages name a
+staged file where it would have been (in the output folder), not in the hidden staging
+folder.  Rank 0 writes; nothing here is collective.
 """
+import atexit
+import errno
 import fcntl
 import hashlib
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
 from xml.sax.saxutils import escape
 
@@ -23,53 +45,200 @@ import numpy as np
 from .errors import InputError
 
 
-def make_folder(path):
-    os.makedirs(path, exist_ok=True)
-    return path
-
-
 LOCK = ".taoreg.lock"
 JOURNAL = ".taoreg-commit.json"
 LAST = "summary.json"  # renamed last: its presence and its `files` say the set is complete
-_locks = {}  # folder (absolute) -> the open lock file this process holds
+STAGING_PREFIX = ".taoreg-"
+# the names of Staging's folders: tempfile.mkdtemp(prefix=STAGING_PREFIX)'s (its random
+# letters are lower-case letters, digits and "_")
+STAGING_NAME = re.compile(r"\.taoreg-[a-z0-9_]+\Z")
+_claims = {}  # folder (absolute) -> the Claim this process holds on it
 
 
-def lock_folder(folder, create=True):
-    """Hold an exclusive lock on folder (flock on its .taoreg.lock; create=False: only when a
-    run has made that file before) until unlock_folder or the process's end; True when it
-    was taken now.  InputError when another process holds it."""
-    path = os.path.abspath(folder)
-    if path in _locks:
-        return False
-    lock = os.path.join(path, LOCK)
-    if not create and not os.path.exists(lock):
-        return False
+def _subject(folder, label):
+    return label or f"the output folder {folder}"
+
+
+def make_folder(path, label=None):
+    """Make the folder path and its missing parents; returns the folders made (outermost
+    first, [] when it was there).  InputError naming it (label: how, default "the output
+    folder PATH") when it or a parent is a file or a dangling symbolic link, or cannot be
+    made."""
+    subject = _subject(path, label)
+    missing, at = [], os.path.abspath(path)
+    while not os.path.isdir(at):
+        if os.path.islink(at) and not os.path.exists(at):
+            where = subject if at == os.path.abspath(path) else f"{subject}: {at}"
+            raise InputError(f"{where} is a symbolic link to {os.readlink(at)}, which does not exist")
+        if os.path.lexists(at):
+            if at == os.path.abspath(path):
+                raise InputError(f"{subject} is a file, not a folder")
+            raise InputError(f"{subject}: cannot make or write into it ({at} is not a folder)")
+        missing.append(at)
+        at = os.path.dirname(at)
+    made = []
+    for folder in reversed(missing):
+        try:
+            os.mkdir(folder)
+        except FileExistsError:
+            if os.path.isdir(folder) and not os.path.islink(folder):
+                continue  # made meanwhile by another process: not ours
+            _remove_empty(made)
+            raise InputError(f"{subject}: cannot make or write into it ({folder} is not a folder)") from None
+        except OSError as exc:
+            _remove_empty(made)
+            raise InputError(f"{subject}: cannot make or write into it ({os.path.dirname(folder)}: "
+                             f"{exc.strerror or exc})") from None
+        made.append(folder)
+    return made
+
+
+def _remove_empty(folders):
+    """Remove these folders (innermost last in the list) where they are empty."""
+    for folder in reversed(folders):
+        try:
+            os.rmdir(folder)
+        except OSError:
+            return  # not empty (or gone): neither are its parents
+
+
+def _is_regular(path):
+    """True when path is a regular file (not followed: a symlink is not); False when absent."""
     try:
-        fh = open(lock, "a+")
-    except OSError as exc:
-        raise InputError(f"cannot write into the output folder {folder}: {exc.strerror or exc}") from None
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.seek(0)
-        owner = fh.read().strip()
-        fh.close()
-        raise InputError(f"the output folder {folder} is in use by another taoreg run"
-                         f"{f' (process {owner})' if owner else ''}; choose another `output`") from None
-    fh.seek(0)
-    fh.truncate()
-    fh.write(f"{os.getpid()}\n")
-    fh.flush()
-    _locks[path] = fh
-    return True
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except FileNotFoundError:
+        return False
 
 
-def unlock_folder(folder):
-    """Release the lock lock_folder took (the file stays: removing it would race a waiter)."""
-    fh = _locks.pop(os.path.abspath(folder), None)
-    if fh is not None:
-        fcntl.flock(fh, fcntl.LOCK_UN)
-        fh.close()
+def _kind(path):
+    """What an entry is, for messages: 'a symbolic link to X', 'a folder', ..."""
+    st = os.lstat(path)
+    if stat.S_ISLNK(st.st_mode):
+        return f"a symbolic link (to {os.readlink(path)})"
+    if stat.S_ISDIR(st.st_mode):
+        return "a folder"
+    return "not a regular file"
+
+
+class Claim:
+    """A process's hold on an output folder: the folder made if it was missing, its lock file
+    (never opened through a symbolic link: O_NOFOLLOW, and O_CREAT|O_EXCL when it is made)
+    locked with flock.  `made` and `made_lock` are what it created; `committed` is set when
+    a set of results went into the folder (Staging.commit)."""
+
+    def __init__(self, folder, label=None):
+        self.folder, self.label = folder, label
+        self.path = os.path.abspath(folder)
+        self.made = make_folder(folder, label)
+        self.committed = False
+        try:
+            self.fd, self.made_lock = self._lock()
+        except BaseException:
+            _remove_empty(self.made)
+            raise
+
+    def _lock(self):
+        lock, subject = os.path.join(self.path, LOCK), _subject(self.folder, self.label)
+        flags = os.O_RDWR | os.O_NOFOLLOW | os.O_NOCTTY | os.O_NONBLOCK | os.O_CLOEXEC
+        for _ in range(10):
+            made = True
+            try:
+                fd = os.open(lock, flags | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:  # there already (O_EXCL does not follow a symlink either)
+                made = False
+                try:
+                    fd = os.open(lock, flags)
+                except FileNotFoundError:
+                    continue  # removed meanwhile by the run that made it: again
+                except OSError as exc:
+                    if exc.errno == errno.ELOOP:
+                        raise InputError(f"{subject} holds {LOCK}, which is {_kind(lock)}: taoreg never "
+                                         f"follows one; remove it") from None
+                    raise InputError(f"{subject}: cannot make or write into it ({lock}: "
+                                     f"{exc.strerror or exc})") from None
+            except OSError as exc:
+                raise InputError(f"{subject}: cannot make or write into it ({lock}: {exc.strerror or exc})") from None
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                os.close(fd)
+                raise InputError(f"{subject} holds {LOCK}, which is not a regular file; remove it")
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                owner = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                os.close(fd)
+                raise InputError(f"the output folder {self.folder} is in use by another taoreg run"
+                                 f"{f' (process {owner})' if owner.isdigit() else ''}; choose another "
+                                 f"`output`") from None
+            # the run that held it may have removed the name between our open and our lock: a
+            # lock on a file no one else opens would be no lock
+            try:
+                now = os.lstat(lock)
+            except FileNotFoundError:
+                now = None
+            if now is None or (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino):
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            return fd, made
+        raise InputError(f"cannot lock the output folder {self.folder}: its {LOCK} keeps changing")
+
+    def release(self, keep=None):
+        """Unlock; and unless the folder got a committed set (or keep is True), remove what
+        the claim made: its lock file, then the folders it made, where empty."""
+        if self.fd is None:
+            return
+        keep = self.committed if keep is None else keep
+        if not keep and self.made_lock:
+            lock = os.path.join(self.path, LOCK)
+            try:
+                st, now = os.fstat(self.fd), os.lstat(lock)
+                if (now.st_dev, now.st_ino) == (st.st_dev, st.st_ino):
+                    os.remove(lock)  # ours and still locked: a waiter rechecks the name (_lock)
+            except OSError:
+                pass
+        fcntl.flock(self.fd, fcntl.LOCK_UN)
+        os.close(self.fd)
+        self.fd = None
+        if _claims.get(self.path) is self:
+            del _claims[self.path]
+        if not keep:
+            _remove_empty(self.made)
+
+
+def claim(folder, label=None):
+    """(the Claim this process holds on folder, True when it was taken now): a new Claim
+    when it holds none.  InputError (naming it, label: how) when the folder cannot be made or
+    locked, or another process holds it."""
+    held = _claims.get(os.path.abspath(folder))
+    if held is not None:
+        return held, False
+    c = Claim(folder, label)
+    _claims[c.path] = c
+    return c, True
+
+
+def lock_folder(folder):
+    """Hold the folder (claim) until unlock_folder or the process's end; True when taken now."""
+    return claim(folder)[1]
+
+
+def unlock_folder(folder, keep=True):
+    """Release the claim lock_folder took (keep: leave the lock file and the folder)."""
+    held = _claims.get(os.path.abspath(folder))
+    if held is not None:
+        held.release(keep=keep)
+
+
+@atexit.register
+def _release_claims():
+    """At the process's end: a claim without a committed set removes what it made."""
+    for held in list(_claims.values()):
+        try:
+            held.release()
+        except OSError:
+            pass
 
 
 def sha256(path):
@@ -89,25 +258,100 @@ def fsync(path):
         os.close(fd)
 
 
-def roll_forward(folder):
-    """Complete a commit that a killed run left half done (its journal is there)."""
+def plain_name(name):
+    """True for a base name of a file in a folder: a non-empty string with no "/" and no NUL,
+    neither "." nor ".."."""
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\0" not in name
+
+
+def _journal(folder):
+    """The staging folder's name and the file names of the journal in folder (None when there
+    is none), refused in one line when it is not one Staging.commit wrote: not a regular file,
+    not JSON, a staging entry that is not a Staging folder's name, a name that is not a plain
+    base name."""
     journal = os.path.join(folder, JOURNAL)
-    if not os.path.exists(journal):
-        return
+    if not os.path.lexists(journal):
+        return None
+
+    def refuse(why):
+        return InputError(f"{journal} is not a commit journal of taoreg's ({why}); taoreg leaves it as it is "
+                          f"and writes nothing into {folder} until you remove it")
+
+    if not _is_regular(journal):
+        raise refuse(f"it is {_kind(journal)}")
     try:
-        with open(journal) as fh:
-            entry = json.load(fh)
-        tmp = os.path.join(folder, os.path.basename(entry["staging"]))
-        names = [os.path.basename(n) for n in entry["files"]]
-    except (OSError, ValueError, KeyError, TypeError):
-        os.remove(journal)  # written atomically, so never torn; unreadable means not ours
+        fd = os.open(journal, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            entry = json.loads(fh.read(1 << 20).decode("utf-8"))
+    except OSError as exc:
+        raise refuse(f"unreadable: {exc.strerror or exc}") from None
+    except ValueError:
+        raise refuse("not JSON") from None
+    if not isinstance(entry, dict) or set(entry) != {"staging", "files"} or not isinstance(entry["files"], list):
+        raise refuse('not {"staging": ..., "files": [...]}')
+    staging, names = entry["staging"], entry["files"]
+    if not isinstance(staging, str) or not STAGING_NAME.match(staging):
+        raise refuse(f"its staging entry {staging!r} is not the name of a staging folder ({STAGING_PREFIX}...)")
+    bad = [n for n in names if not plain_name(n) or n in (LOCK, JOURNAL)]
+    if bad:
+        raise refuse(f"{bad[0]!r} is not the name of a file of a result set")
+    return staging, names
+
+
+def check_journal(folder):
+    """What roll_forward would do in folder: None (no journal), or (the staging folder, the
+    names to move from it); InputError naming the journal when anything in it or what it
+    names is not what Staging.commit leaves (see _journal and the module's docstring): the
+    staging folder must be a real folder in `folder` (or gone: the killed run had moved
+    everything), each staged name there a regular file (or gone: moved already)."""
+    found = _journal(folder)
+    if found is None:
+        return None
+    staging, names = found
+    journal, tmp = os.path.join(folder, JOURNAL), os.path.join(folder, staging)
+    moves = []
+    if os.path.lexists(tmp):
+        if not stat.S_ISDIR(os.lstat(tmp).st_mode):
+            raise InputError(f"{journal} names the staging folder {tmp}, which is {_kind(tmp)}: taoreg does not "
+                             f"follow it; remove the journal to write into {folder}")
+        for name in names:
+            src = os.path.join(tmp, name)
+            if not os.path.lexists(src):
+                continue  # moved before the run was killed
+            if not _is_regular(src):
+                raise InputError(f"{journal} names {src}, which is {_kind(src)}: taoreg does not move it; remove "
+                                 f"the journal to write into {folder}")
+            moves.append(name)
+    return tmp, moves
+
+
+def roll_forward(folder):
+    """Complete a commit that a killed run left half done (its journal is there), once
+    check_journal found every entry of it in order; the caller holds the folder."""
+    plan = check_journal(folder)
+    if plan is None:
         return
-    for name in names:
-        if os.path.exists(os.path.join(tmp, name)):
+    tmp, moves = plan
+    journal = os.path.join(folder, JOURNAL)
+    try:
+        for name in moves:
             os.replace(os.path.join(tmp, name), os.path.join(folder, name))
-    shutil.rmtree(tmp, ignore_errors=True)
-    fsync(folder)
-    os.remove(journal)
+        if os.path.lexists(tmp):
+            shutil.rmtree(tmp)  # a real folder (check_journal); rmtree follows no symlink in it
+        fsync(folder)
+        os.remove(journal)
+    except OSError as exc:
+        raise InputError(f"cannot complete the commit that {journal} records: {exc.strerror or exc}"
+                         f"{f' ({exc.filename})' if exc.filename else ''}") from None
+
+
+def remove_stale_staging(folder):
+    """Remove the staging folders a run killed while writing left (the caller holds the
+    folder): real folders of a Staging's name only; a symlink or a file of that name is left."""
+    for name in os.listdir(folder):
+        path = os.path.join(folder, name)
+        if STAGING_NAME.match(name) and stat.S_ISDIR(os.lstat(path).st_mode):
+            shutil.rmtree(path, ignore_errors=True)
 
 
 class Staging:
@@ -115,18 +359,27 @@ class Staging:
     as one set (see the module's docstring)."""
 
     def __init__(self, folder):
-        self.folder = make_folder(folder)
-        # a command-line run holds the lock from its start to its end; a library caller's
-        # Staging holds it while it writes
-        self._release = lock_folder(self.folder)
-        roll_forward(self.folder)
-        for stale in os.listdir(self.folder):  # left by a run killed while writing (we hold the lock)
-            if stale.startswith(".taoreg-") and os.path.isdir(os.path.join(self.folder, stale)):
-                shutil.rmtree(os.path.join(self.folder, stale), ignore_errors=True)
-        self.tmp = tempfile.mkdtemp(prefix=".taoreg-", dir=self.folder)
+        self.folder = folder
+        # a command-line run holds the folder from its start to its end; a library caller's
+        # Staging claims it while it writes
+        self.claim, self._release = claim(folder)
+        try:
+            roll_forward(self.folder)
+            remove_stale_staging(self.folder)  # left by a run killed while writing (we hold the lock)
+            self.tmp = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.folder)
+        except OSError as exc:
+            self._unlock()
+            raise InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}") from None
+        except BaseException:
+            self._unlock()
+            raise
 
     def path(self, name):
         return os.path.join(self.tmp, name)
+
+    def shown(self, text):
+        """text with the staged files named where they will be (in the output folder)."""
+        return text.replace(self.tmp + os.sep, os.path.join(self.folder, ""))
 
     def manifest(self):
         """{name: SHA-256} of the files staged so far (for summary.json's `files`)."""
@@ -140,6 +393,7 @@ class Staging:
                          lambda tmp: write_json(tmp, {"staging": os.path.basename(self.tmp), "files": names}))
         for name in names:
             os.replace(self.path(name), os.path.join(self.folder, name))
+        self.claim.committed = True
         os.rmdir(self.tmp)
         fsync(self.folder)
         os.remove(os.path.join(self.folder, JOURNAL))
@@ -151,7 +405,7 @@ class Staging:
 
     def _unlock(self):
         if self._release:
-            unlock_folder(self.folder)
+            self.claim.release()
 
     def __enter__(self):
         return self
@@ -160,14 +414,23 @@ class Staging:
         if kind is None:
             try:
                 self.commit()
-            except OSError as err:
+            except (OSError, InputError) as err:
                 self.abort()
-                raise InputError(f"cannot write the results into {self.folder}: {err.strerror or err}") from None
+                raise self._error(err) from None
             return False
         self.abort()
-        if isinstance(exc, OSError):  # a writer met a full disk, a quota, a file size limit
-            raise InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}") from None
+        if isinstance(exc, (OSError, InputError)):
+            raise self._error(exc) from None
         return False
+
+    def _error(self, exc):
+        """The InputError to raise for exc: an OSError (a writer met a full disk, a quota, a
+        file size limit) said on one line; a staged file named where it would have been."""
+        if isinstance(exc, OSError):
+            return InputError(f"cannot write the results into {self.folder}: {exc.strerror or exc}")
+        if self.tmp + os.sep not in exc.marked:
+            return exc
+        return type(exc)(self.shown(exc.marked), collective=exc.collective)
 
 
 def public_mode():
@@ -209,12 +472,19 @@ def check_room(path, nbytes):
         path = os.path.join(os.path.dirname(folder), os.path.basename(path))
     limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     if limit != resource.RLIM_INFINITY and nbytes > limit:
-        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and the file size "
-                         f"limit (ulimit -f) is {limit / 2**20:.1f} MB")
+        raise InputError(f"cannot write {path}: it needs about {megabytes(nbytes)} and the file size "
+                         f"limit (ulimit -f) is {megabytes(limit)}")
     free = shutil.disk_usage(folder).free
     if nbytes > free:
-        raise InputError(f"cannot write {path}: it needs about {nbytes / 2**20:.1f} MB and {folder} has "
-                         f"{free / 2**20:.1f} MB free")
+        shown = os.path.dirname(path) if os.path.basename(folder).startswith(".taoreg-") else folder
+        raise InputError(f"cannot write {path}: it needs about {megabytes(nbytes)} and {shown} has "
+                         f"{megabytes(free)} free")
+
+
+def megabytes(n):
+    """n bytes for a message: "1.1 MB", "0.05 MB" (two digits below 1 MB, never "0.0 MB")."""
+    mb = n / 2**20
+    return f"{mb:.1f} MB" if mb >= 1 else f"{mb:.2g} MB"
 
 
 def hdf5_bytes(arrays):

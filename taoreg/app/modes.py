@@ -1,6 +1,9 @@
 """What `python -m taoreg` runs: a forward simulation, or a registration of a mesh to surfaces
 or of label images.  Each mode reads its options into settings, checks that every option
-given is used, calls the library, writes the results and prints where they are.
+given is used, claims the output folder before any work (check_output: it is held to the
+end, and a run that writes no results leaves nothing there), calls the library, writes the
+results and prints where they are.  A registration records the SHA-256 of each of its input
+files in its checkpoints (registration_inputs), and a restart on other inputs is refused.
 """
 import os
 import shutil
@@ -64,54 +67,85 @@ def print_notes(comm, mesh):
             print(f"taoreg: {mesh.source}: {note}", flush=True)
 
 
-def check_output(comm, folder, need_bytes=0):
-    """Refuse, before any work, an output folder that is a file, cannot be made, is held by
-    another run or lacks the space the results need (need_bytes, an estimate) (rank 0
-    checks; nothing is made here, so that a run refused early leaves nothing behind)."""
+def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
+    """Claim the output folder for the run (rank 0; taoreg.output.Claim), before any work:
+    refuse in one line a folder that is a file or a dangling symbolic link, cannot be made
+    or written into, is held by another run, holds a lock file that is not a regular one, or
+    lacks the space the results need (need_bytes, an estimate).  The claim is held to the
+    process's end; a run that ends without writing its results removes what the claim made
+    (the folder, its lock file), so that a run refused later for bad input leaves nothing.
+    checkpoints (a registration): remove the temporary files a killed checkpoint write left,
+    and say so when the folder's checkpoint.h5 is not the one resumed (restart) and this run
+    will replace it."""
     def check():
-        path = os.path.abspath(folder)
-        if os.path.exists(path) and not os.path.isdir(path):
-            raise InputError(f"-taoreg_output {folder} is a file, not a folder")
-        parent = path
-        while not os.path.exists(parent):
-            parent = os.path.dirname(parent)
-        if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
-            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent} is "
-                             f"{'not a folder' if not os.path.isdir(parent) else 'not writable'})")
-        if os.path.isdir(path):
-            output.lock_folder(path, create=False)  # refuse at once a folder another run is writing
-        # os.access says yes to root everywhere: a file made and removed is the real test
-        # (an immutable folder, /proc, a read-only mount)
+        held, taken = output.claim(folder, label=f"`output` {folder}")
         try:
-            fd, probe = tempfile.mkstemp(prefix=".taoreg-probe-", dir=parent)
-            os.close(fd)
-            os.remove(probe)
-        except OSError as exc:
-            raise InputError(f"-taoreg_output {folder}: cannot make or write into it ({parent}: "
-                             f"{exc.strerror or exc})") from None
-        free = shutil.disk_usage(parent).free
-        if need_bytes > free:
-            raise InputError(f"-taoreg_output {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
-                             f"and {parent} has {free / 2**20:.0f} MB free")
+            # os.access says yes to root everywhere: a file made and removed is the real test
+            # (an immutable folder, /proc, a read-only mount)
+            try:
+                fd, probe = tempfile.mkstemp(prefix=".taoreg-probe-", dir=folder)
+                os.close(fd)
+                os.remove(probe)
+            except OSError as exc:
+                raise InputError(f"`output` {folder}: cannot make or write into it ({exc.strerror or exc})") from None
+            output.check_journal(folder)  # a planted one is refused now, not after the work
+            if checkpoints:
+                checkpoint.remove_stale(folder)
+                replaced_checkpoint(folder, restart)
+            free = shutil.disk_usage(folder).free
+            if need_bytes > free:
+                raise InputError(f"`output` {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
+                                 f"and {folder} has {free / 2**20:.0f} MB free")
+        except BaseException:
+            if taken:
+                held.release()
+            raise
 
     on_root(comm, check)
 
 
+def replaced_checkpoint(folder, restart):
+    """Rank 0: a line on the console when folder holds a checkpoint.h5 that this run will
+    replace without resuming it; refuse one that is a folder (it could not be replaced)."""
+    path = os.path.join(folder, checkpoint.NAME)
+    if not os.path.lexists(path):
+        return
+    if os.path.isdir(path) and not os.path.islink(path):
+        raise InputError(f"`output` {folder} holds a folder {checkpoint.NAME}, where the checkpoint goes: "
+                         f"remove it or choose another `output`")
+    if restart is not None and os.path.exists(restart) and os.path.samefile(restart, path):
+        return
+    print(f"taoreg: {path} exists (an earlier run's checkpoint): this run replaces it; to resume that run "
+          f"instead, run with -taoreg_restart {path}", flush=True)
+
+
 # Bytes per voxel of the image results, uncompressed (an upper bound).  Per reference voxel:
 # the field and transform.h5 (3 float64 each), the Jacobian (float32), the warped labels
-# (int32) and image (float64), the mask (uint8); per moving voxel: the inverse field and
-# inverse_transform.h5, its mask.  And the rest (meshes, result.h5).
-RESULT_BYTES_PER_VOXEL = {"reference": 65, "moving": 49}
-RESULT_BYTES_BESIDES = 50 * 2**20
+# (int32), the mask (uint8) and, with a moving image, the warped image (float64); per moving
+# voxel: the inverse field and inverse_transform.h5, its mask.
+RESULT_BYTES_PER_VOXEL = {"reference": 57, "moving": 49, "warped image": 8}
+# The reference surfaces made from the reference labels (STL, 50 bytes a triangle): an
+# allowance per reference voxel, for all organs (0.9 to 2.6 bytes on the tests' images).
+SURFACE_BYTES_PER_VOXEL = 8
+# The results besides the images and the mesh's: summary.json, taoreg.log, the XDMF files,
+# report.png (about 130 kB).
+RESULT_BYTES_SMALL = 2 * 2**20
+# A file given as input and written again among the results (a reference surface as STL,
+# the landmarks with their moved points), at most this many times its size.
+RESULT_BYTES_PER_INPUT_BYTE = 4
 
 
-def results_size(reference_path, moving_path):
-    """Rank 0: an upper bound of the bytes the image results take, from the label images'
-    headers (0 when one cannot be read: reading it later says why)."""
+def results_size(reference_path, moving_path, moving_image=None, reference_surfaces=None, landmarks=None):
+    """Rank 0: an upper bound of the bytes the results of a registration of label images take
+    before the mesh is known: the images, from the label images' headers; the reference
+    surfaces; the landmarks; the small files (0 when a header cannot be read: reading it later
+    says why).  The mesh's files are counted once it is known (mesh_results_size, at the
+    first checkpoint)."""
     from ..imaging.io import header_size
     from ..quiet import captured_stderr
 
-    total = RESULT_BYTES_BESIDES
+    total = RESULT_BYTES_SMALL
+    voxels = {}
     for which, path in (("reference", reference_path), ("moving", moving_path)):
         if path is None:
             continue
@@ -120,7 +154,41 @@ def results_size(reference_path, moving_path):
                 size, _ = header_size(path)
         except RuntimeError:
             return 0
-        total += int(np.prod(size, dtype=np.float64)) * RESULT_BYTES_PER_VOXEL[which]
+        voxels[which] = int(np.prod(size, dtype=np.float64))
+        total += voxels[which] * RESULT_BYTES_PER_VOXEL[which]
+    if moving_image is not None:
+        total += voxels.get("reference", 0) * RESULT_BYTES_PER_VOXEL["warped image"]
+    given = list((reference_surfaces or {}).values()) + ([landmarks] if landmarks else [])
+    total += sum(RESULT_BYTES_PER_INPUT_BYTE * _file_size(p) for p in given)
+    if not reference_surfaces:
+        total += voxels.get("reference", 0) * SURFACE_BYTES_PER_VOXEL
+    return total
+
+
+def _file_size(path):
+    try:
+        return os.path.getsize(path)
+    except OSError:
+        return 0  # reading it later says why
+
+
+def mesh_results_size(n_nodes, n_tets, images=False, vtu=False):
+    """An upper bound of the bytes of the results that hold the mesh: result.h5 (points,
+    displacement and force per node; tetrahedra, region and E per tetrahedron, in 8-byte
+    numbers), the checkpoint (forces per node), result.vtu (vtu: the same, base64) and, for
+    a registration of images (images), moving_mesh.h5 and the moving and registered organ
+    surfaces (STL, 50 bytes a triangle; all organs' surfaces together counted at 4
+    triangles per node: a closed surface on n nodes has 2n - 4)."""
+    V, T = int(n_nodes), int(n_tets)
+
+    def h5(*shapes):  # arrays of 8-byte numbers of these shapes, never allocated
+        return output.hdf5_bytes([np.broadcast_to(np.float64(0), shape) for shape in shapes])
+
+    total = h5((V, 3), (V, 3), (V, 3), (T, 4), (T,), (T,)) + h5((V,), (V, 3))
+    if vtu:
+        total += int((V * 72 + T * 57) * 4 / 3) + 2**16
+    if images:
+        total += h5((V, 3), (T, 4), (T,)) + 2 * 50 * 4 * V + 2**14  # (+ the STL headers, 84 bytes each)
     return total
 
 
@@ -143,7 +211,7 @@ def run_forward(comm, opts):
     if not pressure and nodal is None:
         raise InputError("nothing to simulate: give -taoreg_pressure LABEL:kPa or -taoreg_nodal_forces FILE",
                          collective=True)
-    check_output(comm, folder)
+    check_output(comm, folder, checkpoints=False)
     mesh = on_root(comm, read_mesh, path, key)
 
     def loads():
@@ -170,23 +238,37 @@ def run_forward(comm, opts):
     return 0
 
 
-def registration_inputs(comm, opts):
-    """The settings, the checkpoint hook and the state to resume from of a registration."""
+def registration_inputs(comm, opts, files, results_bytes=None):
+    """The settings, the checkpoint hook and the state to resume from of a registration.
+
+    files: the run's input files as (role, path) pairs (path None: not given), whose SHA-256
+    the checkpoint records and a restart compares; results_bytes(state): the bytes of the
+    results for the mesh of a state (checked at the first checkpoint)."""
     settings = opts.settings(RegistrationSettings)
     folder, restart, changes = opts["output"], opts["restart"], opts["restart_changes"]
-    resume = on_root(comm, resumable, restart, settings, changes) if restart else None
-    return settings, folder, checkpoint.saver(comm, folder, settings), resume
+    inputs = on_root(comm, checkpoint.input_record, files)
+    resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
+    return settings, folder, checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume
 
 
-def resumable(path, settings, accept_changes):
-    """Rank 0: the checkpoint's state, refused when its run had other settings (unless
-    accept_changes): resuming under other options would mix two registrations."""
+def resumable(path, settings, accept_changes, inputs=None):
+    """Rank 0: the checkpoint's state, refused when its run had other settings or other input
+    files (unless accept_changes): resuming under other options or on other data would mix
+    two registrations."""
     state = checkpoint.read(path)
+    if accept_changes:
+        return state
+    parts = []
+    changed = checkpoint.changed_inputs(state.inputs, inputs) if inputs is not None else []
+    if changed:
+        parts.append("for other inputs: " + ", ".join(changed))
     changed = checkpoint.changed_settings(state.settings, settings) if state.settings else []
-    if changed and not accept_changes:
+    if changed:
         shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
-        raise InputError(f"checkpoint {path} was written with other settings ({shown}); resume with the "
-                         f"same options, or accept the changes with -taoreg_restart_changes")
+        parts.append(f"with other settings ({shown})")
+    if parts:
+        raise InputError(f"checkpoint {path} was written {', and '.join(parts)}; resume with the same inputs and "
+                         f"options, or accept the changes with -taoreg_restart_changes")
     return state
 
 
@@ -200,10 +282,12 @@ def run_mesh_registration(comm, opts):
     if not files:
         raise InputError("no reference: set -taoreg_reference_surfaces LABEL:FILE,... (closed surfaces)",
                          collective=True)
-    settings, folder, save, resume = registration_inputs(comm, opts)
     log, vtu = progress(comm, opts), opts["vtu"]
+    inputs = [("moving mesh", path), *((f"reference surface {l}", p) for l, p in sorted(files.items()))]
+    settings, folder, save, resume = registration_inputs(
+        comm, opts, inputs, lambda state: RESULT_BYTES_SMALL + mesh_results_size(state.n_nodes, state.n_tets, vtu=vtu))
     opts.check_used()
-    check_output(comm, folder)
+    check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"])
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
@@ -221,7 +305,6 @@ def run_image_registration(comm, opts):
     warped images, carried landmarks, metrics and report."""
     from ..imaging.pipeline import register_images
 
-    settings, folder, save, resume = registration_inputs(comm, opts)
     meshing = opts.settings(MeshingSettings)
     moving, reference = opts["moving_labels"], opts["reference_labels"]
     moving_image, landmarks, mesh = opts["moving_image"], opts["landmarks"], opts["moving_mesh"]
@@ -230,10 +313,19 @@ def run_image_registration(comm, opts):
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
     key = opts["region_key"] if mesh is not None else None
     log = progress(comm, opts)
+    inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),
+              *((f"reference surface {l}", p) for l, p in sorted((surfaces or {}).items())),
+              ("moving image", moving_image), ("reference image", reference_image), ("landmarks", landmarks),
+              ("reference landmarks", truth), *zip(("landmark pairs (moving)", "landmark pairs (reference)"),
+                                                   pairs or (None, None))]
+    images = on_root(comm, results_size, reference, moving, moving_image, surfaces, landmarks)
+    settings, folder, save, resume = registration_inputs(
+        comm, opts, inputs, lambda state: images + mesh_results_size(state.n_nodes, state.n_tets, images=True,
+                                                                      vtu=vtu))
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder, on_root(comm, results_size, reference, moving))
+    check_output(comm, folder, images, restart=opts["restart"])
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,
