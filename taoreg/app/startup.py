@@ -28,6 +28,7 @@ line.  PETSc's syntax:
   *.yaml, *.yml, *.json or FILE:yaml, or beginning with '%YAML ' or '---', is YAML (a
   mapping of option names, nested mappings adding prefixes).
 """
+import contextlib
 import os
 import re
 import socket
@@ -578,10 +579,9 @@ READ_BY_PETSC = ("log_", "options_", "malloc", "memory_", "objects_", "on_error"
                  "start_in_debugger", "stop_for_debugger", "checkstack", "mpi_", "use_gpu", "device_")
 
 
-def unused_petsc_options():
-    """The options in PETSc's database that nothing has read so far, as '-name' strings
-    (this rank).  PetscOptionsLeftGet is not in petsc4py 3.18, so it is called through ctypes
-    on the libpetsc the process has loaded; where that fails, nothing is reported."""
+def petsc_library():
+    """The libpetsc this process has loaded, through ctypes (for what petsc4py 3.18 lacks), and
+    the C type of PetscInt; None where that fails."""
     import ctypes
     import re
 
@@ -592,15 +592,72 @@ def unused_petsc_options():
         with open("/proc/self/maps") as fh:
             lib = sorted(set(re.findall(r"(/\S*libpetsc\S*\.so\S*)", fh.read())))[0]
         petsc = ctypes.CDLL(lib)
-        int_t = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int
+    except (OSError, IndexError):
+        return None
+    return petsc, ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int
+
+
+def options_left():
+    """[(name, value)] of the options in PETSc's database that nothing has read so far (this
+    rank; value None for a flag), their values as given (petsc4py's getAll splits a value at
+    its spaces, and reading a value marks it used); None where ctypes cannot reach PETSc."""
+    import ctypes
+
+    found = petsc_library()
+    if found is None:
+        return None
+    petsc, int_t = found
+    try:
         n, names, values = int_t(), ctypes.POINTER(ctypes.c_char_p)(), ctypes.POINTER(ctypes.c_char_p)()
         args = [ctypes.c_void_p, ctypes.POINTER(int_t), ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p)),
                 ctypes.POINTER(ctypes.POINTER(ctypes.c_char_p))]
         petsc.PetscOptionsLeftGet.argtypes = petsc.PetscOptionsLeftRestore.argtypes = args
         if petsc.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values)):
-            return []
-        left = [names[i].decode() for i in range(n.value)]
+            return None
+        left = [(names[i].decode(errors="replace"), None if values[i] is None else values[i].decode(errors="replace"))
+                for i in range(n.value)]
         petsc.PetscOptionsLeftRestore(None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values))
-    except (OSError, IndexError, AttributeError):
-        return []
-    return ["-" + name for name in left if not name.startswith(READ_BY_PETSC)]
+    except AttributeError:
+        return None
+    return left
+
+
+@contextlib.contextmanager
+def scratch_options(pairs):
+    """Inside: a new PETSc options database holding pairs [(name, value)] is the default one
+    (PetscOptionsPush), so that objects made there read it while the run's database keeps
+    its record of what was read (options_left).  Yields False (and changes nothing) where
+    ctypes cannot reach PETSc."""
+    import ctypes
+
+    found = petsc_library()
+    db = ctypes.c_void_p()
+    try:
+        petsc = found[0]
+        petsc.PetscOptionsCreate.argtypes = petsc.PetscOptionsDestroy.argtypes = [ctypes.POINTER(ctypes.c_void_p)]
+        petsc.PetscOptionsSetValue.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p]
+        petsc.PetscOptionsPush.argtypes = [ctypes.c_void_p]
+        petsc.PetscOptionsPop.argtypes = []
+        made = not petsc.PetscOptionsCreate(ctypes.byref(db))
+    except (TypeError, AttributeError):
+        made = False
+    if not made:
+        yield False
+        return
+    try:
+        for name, value in pairs:
+            petsc.PetscOptionsSetValue(db, ("-" + name).encode(), None if value is None else value.encode())
+        pushed = not petsc.PetscOptionsPush(db)
+        try:
+            yield pushed
+        finally:
+            if pushed:
+                petsc.PetscOptionsPop()
+    finally:
+        petsc.PetscOptionsDestroy(ctypes.byref(db))
+
+
+def unused_petsc_options():
+    """The options in PETSc's database that nothing has read so far, as '-name' strings
+    (this rank); where ctypes cannot reach PETSc, nothing is reported."""
+    return ["-" + name for name, _ in options_left() or () if not name.startswith(READ_BY_PETSC)]

@@ -73,6 +73,9 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     # PETSc's own options: its reason, without its call stack
     (["-elast_ksp_type", "bogus"], "PETSc refused an option: Unable to find requested KSP type bogus"),
     (["-elast_pc_type", "bogus"], "PETSc refused an option: Unable to find requested PC type bogus"),
+    # a value PETSc cannot parse, also where this run (a direct solve) would never read it
+    (["-elast_ksp_rtol", "abc"], "PETSc refused an option: Input string abc has no numeric value (-elast_ksp_rtol abc)"),
+    (["-elast_ksp_norm_type", "bogus"], "Unknown option bogus for -elast_ksp_norm_type"),
     # control characters in a value are shown escaped, not sent to the terminal
     (["-elast_ksp_type", "bo\x1b[31mgus"], "Unable to find requested KSP type bo\\x1b[31mgus"),
     (["-taoreg_moving_mesh", "/tmp/a\x07b.msh"], "mesh file /tmp/a\\x07b.msh does not exist"),
@@ -84,6 +87,15 @@ def test_bad_options_are_one_clear_line(tmp_path, taoreg_cli, extra, message):
     assert len(lines) == 1 and message in lines[0], r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_petsc_option_values_are_checked_before_any_work(tmp_path, taoreg_cli):
+    # before the mesh is read: its absence is not what the run says
+    r = taoreg_cli(["-taoreg_mode", "forward", "-taoreg_moving_mesh", str(tmp_path / "no.msh"), "-taoreg_pressure", "2:1",
+                    "-taoreg_output", str(tmp_path / "out"), "-tao_max_it", "1.5"])
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == ("taoreg: error: PETSc refused an option: Input string 1.5 has no integer value (do not "
+                                "include . in it) (-tao_max_it 1.5)")
 
 
 def test_no_fixed_node_refused(tmp_path, taoreg_cli):
