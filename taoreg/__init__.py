@@ -82,9 +82,18 @@ def register(moving, reference, settings=None, **kwargs):
     ...) or register_mesh (log, on_phase_end, resume, comm).
     Collective: the inputs are read on rank 0.
     """
+    from .errors import InputError
+    from .inverse.settings import RegistrationSettings, setting_names
     from .mesh.tetmesh import TetMesh
     from .parallel import on_root, world
 
+    if settings is not None and not isinstance(settings, RegistrationSettings):
+        raise InputError(f"`settings` must be a RegistrationSettings (got {type(settings).__name__}); its fields "
+                         f"can be given by name instead", collective=True)
+    # the settings are checked before any input is read
+    names = setting_names()
+    settings = (settings or RegistrationSettings()).replace(**{k: v for k, v in kwargs.items() if k in names})
+    kwargs = {k: v for k, v in kwargs.items() if k not in names}
     comm = kwargs.get("comm") or world()
     # rank 0 holds the inputs (the other ranks may pass None): it chooses the route for all
     is_mesh = comm.bcast(isinstance(moving, TetMesh) or (isinstance(moving, (str, os.PathLike))

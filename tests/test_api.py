@@ -87,8 +87,81 @@ def test_settings_by_name_and_their_errors():
     assert taoreg.RegistrationSettings().replace() == taoreg.RegistrationSettings()
     with pytest.raises(TypeError, match="no setting 'alternate_cycle'"):
         taoreg.RegistrationSettings().replace(alternate_cycle=7)
-    with pytest.raises(taoreg.InputError, match="^alternate_its and alternate_cycles must be at least 1$") as e:
+    with pytest.raises(taoreg.InputError, match="^alternate_cycles must be a whole number of at least 1 \\(got 0\\)$") as e:
         taoreg.OptimizerSettings(alternate_cycles=0)
-    assert e.value.marked == "`alternate_its` and `alternate_cycles` must be at least 1"
+    assert e.value.marked == "`alternate_cycles` must be a whole number of at least 1 (got 0)"
     with pytest.raises(taoreg.InputError, match="size_mm must be a positive number"):
         taoreg.MeshingSettings(size_mm=-1)
+
+
+@pytest.mark.parametrize("changes, message", [
+    # ranges of every numeric setting, at construction
+    (dict(rms_tol=-1), "`rms_tol` must be a non-negative number (got -1)"),
+    (dict(alternate_rtol=-0.1), "`alternate_rtol` must be a non-negative number"),
+    (dict(alternate_its=0), "`alternate_its` must be a whole number of at least 1"),
+    (dict(alternate_cycles=2.5), "`alternate_cycles` must be a whole number of at least 1 (got 2.5)"),
+    (dict(lag_max_its=0), "`lag_max_its` must be a whole number of at least 1"),
+    (dict(step_bound=-1), "`step_bound` must be a non-negative number"),
+    (dict(factor_memory_share=0), "`factor_memory_share` must be in (0, 1] (got 0)"),
+    (dict(direct_max_tets=-1), "`direct_max_tets` must be a non-negative whole number"),
+    (dict(distance_spacing=0), "`distance_spacing` must be a positive number"),
+    (dict(image_window=float("inf")), "`image_window` must be a positive number (got inf)"),
+    (dict(init_smoothing=-1), "`init_smoothing` must be a non-negative whole number"),
+    (dict(contour_uncertainty=float("nan")), "`contour_uncertainty` must be a non-negative number (got nan)"),
+    (dict(poisson_max=0.5), "`poisson_max` must be in [0, 0.5) (got 0.5)"),
+    (dict(poisson_min=0.3, poisson_max=0.2), "`poisson_min` and `poisson_max` must satisfy 0 <= min < max < 0.5"),
+    # E and nu: positive, finite, E_min <= E0 <= E_max, nu in (-1, 0.5), before any mesh
+    (dict(E0=-1), "`E0`: -1 (the default) is out of range (0 < value)"),
+    (dict(E0={None: 10.0, 3: 0.0}), "`E0`: 0 for label 3 is out of range (0 < value)"),
+    (dict(E0={None: 10.0, 3: float("inf")}), "`E0`: the value of label 3 must be a finite number (got inf)"),
+    (dict(E_min={None: -1.0}), "`E_min`: -1 (the default) is out of range"),
+    (dict(poisson=0.7), "`poisson`: 0.7 (the default) is out of range (-1 < value < 0.5)"),
+    (dict(poisson={None: 0.3, 2: -1.0}), "`poisson`: -1 for label 2 is out of range"),
+    (dict(E_min=20.0), "`E0` 10 (the default) is outside its bounds [`E_min` 20, `E_max` 10000]"),
+    (dict(E_max={3: 5.0}), "`E0` 10 of label 3 is outside its bounds [`E_min` 0.1, `E_max` 5]"),
+    (dict(E_min={3: 20.0}, E_max={3: 10.0}, E0={None: 10.0, 3: 15.0}), "`E_min` 20 is above `E_max` 10 for label 3"),
+    (dict(estimate_labels=(2,), E0={None: 10.0, 2: 1e5}), "`E0` 100000 of label 2 is outside its bounds"),
+    # types, named
+    (dict(E0="abc"), "`E0` must be a number or {label: number}"),
+    (dict(E0={"2": 30.0}), "`E0`: '2' is not a label"),
+    (dict(label_names=["prostate"]), "`label_names` must be {label: name} (got ['prostate'])"),
+    (dict(label_names={2: 7}), "`label_names`: the name of label 2 must be text (got 7)"),
+    (dict(fixed_labels="5"), "`fixed_labels` must be a label or a list of labels (got '5')"),
+    (dict(organs=(2, 2.5)), "`organs`: 2.5 is not a label"),
+    (dict(force_labels=(2**40,)), "`force_labels`: 1099511627776 is not a label (an integer from 0 to 2147483647)"),
+    (dict(tissue_label="1"), "`tissue_label`: '1' is not a label"),
+    (dict(fix_outer_boundary="yes"), "`fix_outer_boundary` must be True or False (got 'yes')"),
+    (dict(alternate=1), "`alternate` must be True or False (got 1)"),
+    (dict(rms_tol="0.1"), "`rms_tol` must be a non-negative number (got '0.1')"),
+    (dict(pressure_modes=True), "`pressure_modes` must be a whole number of at least 1 (got True)"),
+    (dict(model={"E0": 5.0}), "`model` must be a ModelSettings (got dict)"),
+])
+def test_every_setting_is_checked_when_made(changes, message):
+    with pytest.raises(taoreg.InputError) as e:
+        taoreg.RegistrationSettings().replace(**changes)
+    assert e.value.marked == message or e.value.marked.startswith(message), e.value.marked
+    assert e.value.collective
+
+
+def test_settings_are_normalized():
+    s = taoreg.RegistrationSettings().replace(E0=12, fixed_labels=np.int64(5), E_max={None: 1e3, np.int32(2): 50},
+                                              label_names={np.int64(2): "prostate"}, estimate_labels=[2])
+    assert s.model.E0 == {None: 12.0} and s.model.fixed_labels == (5,) and s.E_max == {None: 1000.0, 2: 50.0}
+    assert s.label_names == {2: "prostate"} and s.estimate_labels == (2,)
+    assert all(type(k) is int for k in s.E_max if k is not None) and type(s.model.E0[None]) is float
+    # a fixed region stiffer than the bounds of the estimated ones is no error
+    taoreg.RegistrationSettings().replace(E0={None: 10.0, 5: 1e6}, fixed_labels=(5,))
+
+
+@pytest.mark.parametrize("changes, message", [
+    (dict(E0=-1), "E0: -1 (the default) is out of range"),
+    (dict(E0="abc"), "E0 must be a number or {label: number}"),
+    (dict(label_names=["prostate"]), "label_names must be {label: name}"),
+    (dict(settings={"E0": 1.0}), "settings must be a RegistrationSettings (got dict)"),
+])
+@pytest.mark.parametrize("route", ["images", "mesh"])
+def test_register_checks_its_settings_before_reading_anything(tmp_path, route, changes, message):
+    """InputError naming the parameter, before any input is read (the files do not exist)."""
+    moving, reference = (("moving.nii.gz", "reference.nii.gz") if route == "images" else ("moving.msh", {2: "a.stl"}))
+    with pytest.raises(taoreg.InputError, match="^" + re.escape(message)):
+        taoreg.register(str(tmp_path / moving), reference, **changes)

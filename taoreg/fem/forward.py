@@ -15,7 +15,7 @@ from petsc4py import PETSc
 
 from .. import output
 from ..errors import InputError
-from ..labels import region_values
+from ..labels import check_flag, check_label_list, check_labelmap, check_number, region_values
 from ..mesh.distribute import distribute
 from ..parallel import on_root, world
 from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, choose_direct
@@ -50,16 +50,20 @@ class ModelSettings:
     material: str = MATERIALS[0]
 
     def __post_init__(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         if self.material not in MATERIALS:
             raise InputError(f"`material` must be one of {', '.join(MATERIALS)} (got {self.material!r})",
                              collective=True)
         if self.partition not in PARTITIONS:
             raise InputError(f"`partition` must be one of {', '.join(PARTITIONS)} (got {self.partition!r})",
                              collective=True)
-        object.__setattr__(self, "fixed_labels", tuple(int(l) for l in self.fixed_labels))
-        if not 0 < self.factor_memory_share <= 1:
-            raise InputError(f"`factor_memory_share` must be in (0, 1] (got {self.factor_memory_share!r})",
-                             collective=True)
+        set_("E0", check_labelmap(self.E0, "E0", low=0.0, low_open=True))
+        set_("poisson", check_labelmap(self.poisson, "poisson", low=-1.0, high=0.5, low_open=True, high_open=True))
+        set_("fixed_labels", check_label_list(self.fixed_labels, "fixed_labels"))
+        set_("fix_outer_boundary", check_flag(self.fix_outer_boundary, "fix_outer_boundary"))
+        set_("direct_max_tets", check_number(self.direct_max_tets, "direct_max_tets", low=0, integer=True, none=True))
+        set_("factor_memory_share", check_number(self.factor_memory_share, "factor_memory_share", low=0.0, high=1.0,
+                                                 low_open=True))
 
 
 def make_model(comm, mesh, fixed, settings, variable_poisson=()):

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from ..errors import InputError, SolverError
+from ..errors import SolverError
 from ..fem.solver import LAG_MAX_ITS, reason_name
-from ..labels import label_name
+from ..labels import check_flag, check_number, label_name
 
 # An alternating phase ends when its projected gradient has dropped by this factor (TAO's
 # gttol): the E phases (a few moduli) get there in a few iterations, after which further
@@ -61,12 +61,15 @@ class OptimizerSettings:
     step_bound: float = None
 
     def __post_init__(self):
-        if self.alternate_its < 1 or self.alternate_cycles < 1:
-            raise InputError("`alternate_its` and `alternate_cycles` must be at least 1", collective=True)
-        if self.lag_max_its < 1:
-            raise InputError("`lag_max_its` must be at least 1", collective=True)
-        if self.step_bound is not None and not self.step_bound >= 0:
-            raise InputError("`step_bound` must be >= 0", collective=True)
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        set_("alternate", check_flag(self.alternate, "alternate", none=True))
+        for name in ("alternate_its", "alternate_cycles", "lag_max_its"):
+            set_(name, check_number(getattr(self, name), name, low=1, integer=True))
+        for name in ("alternate_rtol", "rms_tol"):
+            set_(name, check_number(getattr(self, name), name, low=0.0))
+        set_("step_bound", check_number(self.step_bound, "step_bound", low=0.0, none=True))
+        for name in ("lag_pc", "E_gauss_newton"):
+            set_(name, check_flag(getattr(self, name), name))
 
 
 # The step bound with a nonlinear forward model (OptimizerSettings.step_bound): the

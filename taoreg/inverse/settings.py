@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from ..errors import InputError
 from ..fem.forward import ModelSettings
+from ..labels import check_label_list, check_label_value, check_labelmap, check_names, check_number, lookup_or_none
 from .image import IMAGE_METRICS
 from .initial import INITS
 from .loads import LOADS
@@ -102,40 +103,72 @@ class RegistrationSettings:
     pair_weight: float = 1000.0  # tuned on seed 11, as the image weight
 
     def __post_init__(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        for name, cls in (("model", ModelSettings), ("optimizer", OptimizerSettings)):
+            if not isinstance(getattr(self, name), cls):
+                raise InputError(f"`{name}` must be a {cls.__name__} (got {type(getattr(self, name)).__name__}); "
+                                 f"its fields can be given by name instead", collective=True)
         for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS), ("loads", LOADS),
                               ("image_metric", IMAGE_METRICS)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"`{name}` must be one of {', '.join(allowed)} (got {getattr(self, name)!r})",
                                  collective=True)
-        if self.distance_spacing <= 0 or self.distance_margin < 0:
-            raise InputError("`distance_spacing` must be > 0 and `distance_margin` >= 0", collective=True)
-        if min(self.force_penalty, self.energy_penalty, self.force_scale, self.init_smoothing,
-               self.traction_smoothing) < 0:
-            raise InputError("`force_penalty`, `energy_penalty`, `force_scale`, `init_smoothing` and "
-                             "`traction_smoothing` must be >= 0", collective=True)
-        if min(self.image_weight, self.image_smoothing, self.pair_weight, self.image_margin) < 0 or not self.image_window > 0:
-            raise InputError("`image_weight`, `image_smoothing`, `image_margin` and `pair_weight` must be >= 0, `image_window` > 0 "
-                             "(mm)", collective=True)
-        if not (isinstance(self.pressure_modes, int) and self.pressure_modes >= 1):
-            raise InputError(f"`pressure_modes` must be at least 1 (got {self.pressure_modes})", collective=True)
-        if self.contour_uncertainty is not None and not self.contour_uncertainty >= 0:
-            raise InputError(f"`contour_uncertainty` must be >= 0 (mm), got {self.contour_uncertainty}",
-                             collective=True)
-        if not 0.0 <= self.poisson_min < self.poisson_max < 0.5:
+        for name in ("organs", "estimate_labels", "force_labels", "image_exclude"):
+            set_(name, check_label_list(getattr(self, name), name, none=True))
+        set_("estimate_poisson", check_label_list(self.estimate_poisson, "estimate_poisson"))
+        if self.tissue_label is not None:
+            set_("tissue_label", check_label_value(self.tissue_label, "tissue_label"))
+        set_("label_names", check_names(self.label_names, "label_names"))
+        for name in ("E_min", "E_max"):
+            set_(name, check_labelmap(getattr(self, name), name, low=0.0, low_open=True))
+        set_("distance_spacing", check_number(self.distance_spacing, "distance_spacing", low=0.0, low_open=True))
+        set_("image_window", check_number(self.image_window, "image_window", low=0.0, low_open=True))
+        for name in ("distance_margin", "force_penalty", "energy_penalty", "force_scale", "traction_smoothing",
+                     "image_weight", "image_smoothing", "image_margin", "pair_weight"):
+            set_(name, check_number(getattr(self, name), name, low=0.0))
+        set_("contour_uncertainty", check_number(self.contour_uncertainty, "contour_uncertainty", low=0.0, none=True))
+        set_("init_smoothing", check_number(self.init_smoothing, "init_smoothing", low=0, integer=True))
+        set_("pressure_modes", check_number(self.pressure_modes, "pressure_modes", low=1, integer=True))
+        for name in ("poisson_min", "poisson_max"):
+            set_(name, check_number(getattr(self, name), name, low=0.0, high=0.5, high_open=True))
+        if not self.poisson_min < self.poisson_max:
             raise InputError(f"`poisson_min` and `poisson_max` must satisfy 0 <= min < max < 0.5 (got "
                              f"{self.poisson_min}, {self.poisson_max})", collective=True)
-        if self.tissue_label is not None and self.tissue_label < 0:
-            raise InputError(f"`tissue_label` must be a label (>= 0), got {self.tissue_label}; without it the "
-                             f"tissue is the largest region that is neither an organ nor fixed", collective=True)
-        for name in ("organs", "estimate_labels", "force_labels", "estimate_poisson", "image_exclude"):
-            value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, tuple(int(l) for l in value))
+        self._check_moduli()
+
+    def _check_moduli(self):
+        """E_min <= E0 <= E_max, before any mesh: for every label whose bounds are given, for
+        the estimated labels when they are known (estimate_labels, or else the organs), and
+        otherwise for the defaults (the values of every label not listed), which an estimated
+        organ takes unless it has its own."""
+        E0, lo, hi = self.model.E0, self.E_min, self.E_max
+        labels = sorted(set(lo) | set(hi), key=lambda l: -1 if l is None else l)
+        for l in labels:
+            if None in (bounds := (lookup_or_none(lo, l), lookup_or_none(hi, l))) or bounds[0] <= bounds[1]:
+                continue
+            at = "the defaults" if l is None else f"label {l}"
+            raise InputError(f"`E_min` {bounds[0]:g} is above `E_max` {bounds[1]:g} for {at}", collective=True)
+        estimated = self.estimate_labels if self.estimate_labels is not None else self.organs
+        for l in ([None] if estimated is None else list(estimated)) + [l for l in labels if l is not None]:
+            e, a, b = lookup_or_none(E0, l), lookup_or_none(lo, l), lookup_or_none(hi, l)
+            if None not in (e, a, b) and not a <= e <= b:
+                at = "(the default)" if l is None else f"of label {l}"
+                raise InputError(f"`E0` {e:g} {at} is outside its bounds [`E_min` {a:g}, `E_max` {b:g}]",
+                                 collective=True)
 
     def replace(self, **changes):
         """A copy with the given fields changed, also fields of the nested settings (model,
         optimizer) by their own names."""
         return replace_nested(self, changes)
+
+
+def setting_names(cls=RegistrationSettings):
+    """The names replace() takes: the fields of cls and of its nested settings."""
+    names = set()
+    for f in fields(cls):
+        default = f.default_factory() if callable(f.default_factory) else f.default
+        names |= {f.name} | (setting_names(type(default)) if is_dataclass(default) else set())
+    return names
 
 
 def replace_nested(settings, changes):

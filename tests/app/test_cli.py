@@ -67,7 +67,7 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     (["-taoreg_tissue"], "unknown option -taoreg_tissue"),
     (["-taoreg_E0", "10,2:abc"], "option -taoreg_E0: 'abc' is not a number"),
     (["-taoreg_E0", "10,2:-1"], "-taoreg_E0: -1 for label 2 is out of range"),
-    (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 for label 1 is out of range"),
+    (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 (the default) is out of range (-1 < value < 0.5)"),
     (["-taoreg_partition", "metis"], "option -taoreg_partition: 'metis' is not one of petsc, rcb"),
     (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label(s) 7 not in the mesh"),
     # PETSc's own options: its reason, without its call stack
@@ -96,6 +96,19 @@ def test_petsc_option_values_are_checked_before_any_work(tmp_path, taoreg_cli):
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip() == ("taoreg: error: PETSc refused an option: Input string 1.5 has no integer value (do not "
                                 "include . in it) (-tao_max_it 1.5)")
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["-taoreg_E0", "-1"], "-taoreg_E0: -1 (the default) is out of range (0 < value)"),
+    (["-taoreg_poisson", "0.7"], "-taoreg_poisson: 0.7 (the default) is out of range (-1 < value < 0.5)"),
+    (["-taoreg_E_min", "20"], "-taoreg_E0 10 (the default) is outside its bounds [-taoreg_E_min 20, -taoreg_E_max 10000]"),
+    (["-taoreg_rms_tol", "-1"], "-taoreg_rms_tol must be a non-negative number (got -1.0)"),
+])
+def test_settings_are_refused_before_any_file_is_read(tmp_path, taoreg_cli, extra, message):
+    # the label images do not exist: the settings are refused first, before reading or meshing
+    r = taoreg_cli(["-taoreg_moving_labels", str(tmp_path / "m.nii.gz"), "-taoreg_reference_labels",
+                    str(tmp_path / "r.nii.gz"), "-taoreg_output", str(tmp_path / "out")] + extra, timeout=60)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.strip() == f"taoreg: error: {message}", r.stderr
 
 
 def test_no_fixed_node_refused(tmp_path, taoreg_cli):
