@@ -140,6 +140,18 @@ def check_names(value, what):
     return out
 
 
+def check_regions(regions, given, source, names=None):
+    """Refuse labels that are not regions of a mesh: given is [(parameter, labels)], labels an
+    iterable of labels (a labelmap's None key, the value of every other label, is skipped);
+    source names the mesh.  Rank 0 (where the mesh is)."""
+    present = sorted(int(r) for r in regions)
+    for what, labels in given:
+        for label in labels or ():
+            if label is not None and int(label) not in present:
+                raise InputError(f"`{what}`: label {label_text(label, names or {})} is not a region of the mesh "
+                                 f"{source} (regions: {', '.join(map(str, present))})")
+
+
 def label_name(label, names):
     """'bladder' when the label has a name, else '2': how progress lines show a region."""
     label = int(label)

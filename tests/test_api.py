@@ -165,3 +165,29 @@ def test_register_checks_its_settings_before_reading_anything(tmp_path, route, c
     moving, reference = (("moving.nii.gz", "reference.nii.gz") if route == "images" else ("moving.msh", {2: "a.stl"}))
     with pytest.raises(taoreg.InputError, match="^" + re.escape(message)):
         taoreg.register(str(tmp_path / moving), reference, **changes)
+
+
+def test_per_label_settings_must_name_regions_of_the_mesh():
+    """A labelmap or label list naming a label that is no region of the mesh would be ignored
+    (E0 of region 9 in a mesh of regions 1 and 2): refused, naming the parameter, the label
+    and the regions there are."""
+    from tests.helpers.meshes import cube_with_organ
+
+    mesh = cube_with_organ()
+    s = taoreg.RegistrationSettings()
+    s.check_regions(mesh)
+    for changes, what in ((dict(E0={None: 10.0, 9: 30.0}), "E0"), (dict(poisson={None: 0.4, 9: 0.3}), "poisson"),
+                          (dict(E_min={9: 1.0}), "E_min"), (dict(E_max={9: 100.0}), "E_max"),
+                          (dict(fixed_labels=(9,)), "fixed_labels"), (dict(estimate_labels=(9,)), "estimate_labels"),
+                          (dict(force_labels=(2, 9)), "force_labels"), (dict(estimate_poisson=(9,)), "estimate_poisson"),
+                          (dict(image_exclude=(9,)), "image_exclude"), (dict(tissue_label=9), "tissue_label")):
+        with pytest.raises(taoreg.InputError) as e:
+            s.replace(**changes).check_regions(mesh)
+        assert e.value.marked == f"`{what}`: label 9 is not a region of the mesh {mesh.source} (regions: 1, 2)"
+    with pytest.raises(taoreg.InputError, match=r"label 9 \(liver\) is not a region"):
+        s.replace(E0={None: 10.0, 9: 30.0}, label_names={9: "liver"}).check_regions(mesh)
+    # where a registration meets its mesh, before any work on it
+    from tests.helpers.meshes import ball_surface
+
+    with pytest.raises(taoreg.InputError, match=r"^E_max: label 9 is not a region of the mesh"):
+        taoreg.register(mesh, {2: ball_surface((6.0, 6.0, 6.0), 2.9)}, fix_outer_boundary=True, E_max={None: 1e4, 9: 100.0})

@@ -15,7 +15,7 @@ from petsc4py import PETSc
 
 from .. import output
 from ..errors import InputError
-from ..labels import check_flag, check_label_list, check_labelmap, check_number, region_values
+from ..labels import check_flag, check_label_list, check_labelmap, check_number, check_regions, region_values
 from ..mesh.distribute import distribute
 from ..parallel import on_root, world
 from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, choose_direct
@@ -64,6 +64,12 @@ class ModelSettings:
         set_("direct_max_tets", check_number(self.direct_max_tets, "direct_max_tets", low=0, integer=True, none=True))
         set_("factor_memory_share", check_number(self.factor_memory_share, "factor_memory_share", low=0.0, high=1.0,
                                                  low_open=True))
+
+    def check_regions(self, mesh, names=None):
+        """Refuse a label of E0, poisson or fixed_labels that is not a region of the mesh
+        (rank 0): its value would be ignored."""
+        check_regions(mesh.labels, [("E0", self.E0), ("poisson", self.poisson), ("fixed_labels", self.fixed_labels)],
+                      mesh.source, names)
 
 
 def make_model(comm, mesh, fixed, settings, variable_poisson=()):
@@ -270,7 +276,8 @@ class Simulation:
 
 def simulate(mesh, forces, settings=None, *, comm=None, **changes):
     """Solve K(E) u = F once (or the neo-Hookean equilibrium, settings.material): E from settings.E0, the supports from settings.fixed_labels and
-    fix_outer_boundary (a model that nothing holds in place is refused).
+    fix_outer_boundary (a model that nothing holds in place is refused, as is a label of the
+    settings that is no region of the mesh).
 
     Collective.  mesh: TetMesh and forces: (n, 3) nodal forces (mN) in its node order, both
     on rank 0; settings: ModelSettings, with `changes` applied by name.  Returns a Simulation.
@@ -280,6 +287,7 @@ def simulate(mesh, forces, settings=None, *, comm=None, **changes):
     t0 = time.perf_counter()
     settings = replace(settings or ModelSettings(), **changes)
     comm = world() if comm is None else comm
+    on_root(comm, settings.check_regions, mesh)
     fixed = on_root(comm, boundary.fixed_nodes, mesh, settings.fixed_labels, settings.fix_outer_boundary)
     model = make_model(comm, mesh, fixed, settings)
     try:

@@ -135,6 +135,7 @@ def surface_roles(mesh, reference_surfaces, settings):
     """Rank 0: the Roles of the regions, and in file order the fixed nodes, the organs'
     surface nodes with their weights and the force nodes."""
     m = settings.model
+    settings.check_regions(mesh)  # a per-label setting naming no region would be ignored
     organs = sorted(reference_surfaces)
     volume = signed_volumes(mesh.points, mesh.tets)
     sizes = {int(l): float(volume[mesh.regions == l].sum()) for l in mesh.labels}

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from ..errors import InputError
 from ..fem.forward import ModelSettings
-from ..labels import check_label_list, check_label_value, check_labelmap, check_names, check_number, lookup_or_none
+from ..labels import (check_label_list, check_label_value, check_labelmap, check_names, check_number, check_regions,
+                      lookup_or_none)
 from .image import IMAGE_METRICS
 from .initial import INITS
 from .loads import LOADS
@@ -155,6 +156,15 @@ class RegistrationSettings:
                 at = "(the default)" if l is None else f"of label {l}"
                 raise InputError(f"`E0` {e:g} {at} is outside its bounds [`E_min` {a:g}, `E_max` {b:g}]",
                                  collective=True)
+
+    def check_regions(self, mesh):
+        """Refuse a label of a per-label setting (E0, poisson, E_min, E_max, the label lists)
+        that is not a region of the mesh (rank 0): its value would be ignored."""
+        self.model.check_regions(mesh, self.label_names)
+        check_regions(mesh.labels, [(name, getattr(self, name)) for name in
+                                    ("E_min", "E_max", "estimate_labels", "force_labels", "estimate_poisson",
+                                     "image_exclude")] + [("tissue_label", (self.tissue_label,))],
+                      mesh.source, self.label_names)
 
     def replace(self, **changes):
         """A copy with the given fields changed, also fields of the nested settings (model,

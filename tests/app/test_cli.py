@@ -69,7 +69,9 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     (["-taoreg_E0", "10,2:-1"], "-taoreg_E0: -1 for label 2 is out of range"),
     (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 (the default) is out of range (-1 < value < 0.5)"),
     (["-taoreg_partition", "metis"], "option -taoreg_partition: 'metis' is not one of petsc, rcb"),
-    (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label(s) 7 not in the mesh"),
+    # a label that is no region of the mesh: its value would be ignored
+    (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label 7 is not a region of the mesh"),
+    (["-taoreg_E0", "10,9:30"], f"-taoreg_E0: label 9 is not a region of the mesh {MESH} (regions: 1, 2)"),
     # PETSc's own options: its reason, without its call stack
     (["-elast_ksp_type", "bogus"], "PETSc refused an option: Unable to find requested KSP type bogus"),
     (["-elast_pc_type", "bogus"], "PETSc refused an option: Unable to find requested PC type bogus"),
