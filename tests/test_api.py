@@ -167,6 +167,20 @@ def test_register_checks_its_settings_before_reading_anything(tmp_path, route, c
         taoreg.register(str(tmp_path / moving), reference, **changes)
 
 
+def test_labels_beyond_32_bits_name_the_file(tmp_path):
+    import SimpleITK as sitk
+
+    a = np.ones((12, 12, 12), np.int64)
+    a[4:8, 4:8, 4:8] = 2**40
+    path = str(tmp_path / "moving.nrrd")
+    sitk.WriteImage(sitk.GetImageFromArray(a), path)
+    with pytest.raises(taoreg.InputError, match=f"^moving labels image {re.escape(path)} holds label 1099511627776: "
+                                                f"labels must be 32-bit integers$"):
+        taoreg.register(path, path, fix_outer_boundary=True)
+    with pytest.raises(taoreg.InputError, match=r"^box\.vtu: region id 1099511627776 is beyond 32-bit integers$"):
+        taoreg.make_mesh(np.eye(4, 3), [[0, 1, 2, 3]], np.array([2**40]), source="box.vtu")
+
+
 def test_per_label_settings_must_name_regions_of_the_mesh():
     """A labelmap or label list naming a label that is no region of the mesh would be ignored
     (E0 of region 9 in a mesh of regions 1 and 2): refused, naming the parameter, the label

@@ -253,6 +253,11 @@ def as_labels(image, where):
                          f"voxel; a label image has one")
     array = sitk.GetArrayFromImage(image)
     if np.issubdtype(array.dtype, np.integer):
+        if array.size and array.dtype.itemsize >= 4:  # a label beyond 32 bits would wrap in the mesh
+            lo, hi = int(array.min()), int(array.max())
+            if lo < np.iinfo(np.int32).min or hi > np.iinfo(np.int32).max:
+                big = hi if hi > np.iinfo(np.int32).max else lo
+                raise InputError(f"{where} holds label {big}: labels must be 32-bit integers")
         return image, array
     if not np.issubdtype(array.dtype, np.floating):
         raise InputError(f"{where}: pixel type {image.GetPixelIDTypeAsString()} is not a label type")

@@ -65,6 +65,9 @@ def make_mesh(points, tets, regions, source="mesh"):
         if not np.all(np.isfinite(r)) or np.any(r != np.round(r)):
             raise InputError(f"{source}: region ids must be integers")
         regions = r
+    if len(regions) and (regions.min() < np.iinfo(np.int32).min or regions.max() > np.iinfo(np.int32).max):
+        big = regions.max() if regions.max() > np.iinfo(np.int32).max else regions.min()
+        raise InputError(f"{source}: region id {int(big)} is beyond 32-bit integers")
     regions = regions.astype(np.int32)
 
     used = np.zeros(len(points), dtype=bool)
