@@ -56,7 +56,8 @@ def check_petsc_options(prefix):
     set-up (the levels of GAMG, MUMPS's) are checked when the run reads them."""
     from .startup import options_left, scratch_options
 
-    left = [(n, v) for n, v in options_left() or () if not n.lower().startswith(prefix.lower())]
+    # (-help in an options file would make the scratch objects print their help too)
+    left = [(n, v) for n, v in options_left() or () if not n.lower().startswith(prefix.lower()) and n != "help"]
     if not left:
         return
     made = []
