@@ -6,8 +6,11 @@ nested settings object is set by name through replace():
 
     RegistrationSettings().replace(fixed_labels=(5,), alternate_cycles=10, energy_penalty=0.1)
 
-Checks run when an object is made, and raise InputError naming the parameter.  They
-depend on the values alone, so on every rank alike (collective).
+Checks run when an object is made, and raise InputError naming the parameter: the type and
+range of every field (taoreg.labels.check_*), and E_min <= E0 <= E_max where that can be
+told without a mesh.  They depend on the values alone, so on every rank alike (collective).
+check_regions(mesh) refuses, where a registration meets its mesh, a label of a per-label
+setting that is no region of it.
 """
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
