@@ -42,8 +42,9 @@ MAX_PREFIXES = 25
 MAX_ALIASES = 25
 MAX_OPTIONS = 512
 MAX_PATH = 4096
-# Options PETSc reads from the command line before anything else; their value is a truth value.
-PRECEDENT = ("-petsc_ci", "-options_monitor", "-options_monitor_cancel", "-help", "-skip_petscrc")
+# Options PETSc reads from the command line before anything else; their value is a truth value
+# (and -help's, which taoreg takes for itself, may be 'intro').
+PRECEDENT = ("-petsc_ci", "-options_monitor", "-options_monitor_cancel", "-skip_petscrc")
 TRUE_WORDS = ("", "true", "yes", "1", "on")
 FALSE_WORDS = ("false", "no", "0", "off")
 # PetscStrreplace's own names in a file name; any other ${VAR} comes from the environment.
@@ -224,11 +225,9 @@ class OptionsReader:
             raise StartupError(f"unexpected argument '{shown(args[0])}': arguments are options (-name value); "
                                f"an options file is given as -options_file FILE")
         for i, a in enumerate(args):
-            if a.lower() in PRECEDENT and a.lower() != "-help" and i + 1 < len(args) and args[i + 1][:1] != "-":
-                value = args[i + 1]
-                if value.lower() not in TRUE_WORDS + FALSE_WORDS and not (a.lower() == "-help" and
-                                                                          value.lower() == "intro"):
-                    raise StartupError(f"{a} '{shown(value)}': PETSc reads it before anything else, and as "
+            if a.lower() in PRECEDENT and i + 1 < len(args) and args[i + 1][:1] != "-":
+                if args[i + 1].lower() not in TRUE_WORDS + FALSE_WORDS:
+                    raise StartupError(f"{a} '{shown(args[i + 1])}': PETSc reads it before anything else, and as "
                                        f"true or false")
         return self.words(args, lambda i: "", file_words=False)
 
@@ -245,7 +244,7 @@ class OptionsReader:
             self.yaml_text(environ["PETSC_OPTIONS_YAML"], "PETSC_OPTIONS_YAML")
         return self
 
-    def finish(self, where="the command line"):
+    def finish(self):
         """After every source: a prefix still pushed would be put before the options taoreg
         sets itself."""
         if self.prefixes:
@@ -361,7 +360,7 @@ class OptionsReader:
                 raise StartupError(f"{where}: expected '-option value', found '{shown(first, 40)}'")
             if not valid_key(first):
                 raise StartupError(f"{where}: '{shown(first, 40)}' is not an option: an option is '-' and a "
-                                   f"letter, e.g. -taoreg_E0")
+                                   f"letter (-name value)")
             if len(found) > 1 and valid_key(found[1][0]):
                 raise StartupError(f"{where}: two options on one line ({shown(first)} {shown(found[1][0])}): "
                                    f"one option per line, and a value may not begin with '-' and a letter")
@@ -404,8 +403,8 @@ class OptionsReader:
                 self.yaml_layer(yaml, document, label)
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
-            at = f", line {mark.line + 1}" if mark is not None else ""
-            raise StartupError(f"{label}{at}: not valid YAML ({getattr(exc, 'problem', None) or exc})") from None
+            line = f", line {mark.line + 1}" if mark is not None else ""
+            raise StartupError(f"{label}{line}: not valid YAML ({getattr(exc, 'problem', None) or exc})") from None
 
     def yaml_layer(self, yaml, node, label):
         if node is None or (isinstance(node, yaml.ScalarNode) and node.value == ""):
