@@ -67,12 +67,17 @@ def test_options_file_and_petsc_solver_options(tmp_path, taoreg_cli):
     (["-taoreg_tissue"], "unknown option -taoreg_tissue"),
     (["-taoreg_E0", "10,2:abc"], "option -taoreg_E0: 'abc' is not a number"),
     (["-taoreg_E0", "10,2:-1"], "-taoreg_E0: -1 for label 2 is out of range"),
-    (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 for label 1 is out of range"),
+    (["-taoreg_poisson", "0.5"], "-taoreg_poisson: 0.5 (the default) is out of range (-1 < value < 0.5)"),
     (["-taoreg_partition", "metis"], "option -taoreg_partition: 'metis' is not one of petsc, rcb"),
-    (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label(s) 7 not in the mesh"),
+    # a label that is no region of the mesh: its value would be ignored
+    (["-taoreg_fixed_labels", "7"], "-taoreg_fixed_labels: label 7 is not a region of the mesh"),
+    (["-taoreg_E0", "10,9:30"], f"-taoreg_E0: label 9 is not a region of the mesh {MESH} (regions: 1, 2)"),
     # PETSc's own options: its reason, without its call stack
     (["-elast_ksp_type", "bogus"], "PETSc refused an option: Unable to find requested KSP type bogus"),
     (["-elast_pc_type", "bogus"], "PETSc refused an option: Unable to find requested PC type bogus"),
+    # a value PETSc cannot parse, also where this run (a direct solve) would never read it
+    (["-elast_ksp_rtol", "abc"], "PETSc refused an option: Input string abc has no numeric value (-elast_ksp_rtol abc)"),
+    (["-elast_ksp_norm_type", "bogus"], "Unknown option bogus for -elast_ksp_norm_type"),
     # control characters in a value are shown escaped, not sent to the terminal
     (["-elast_ksp_type", "bo\x1b[31mgus"], "Unable to find requested KSP type bo\\x1b[31mgus"),
     (["-taoreg_moving_mesh", "/tmp/a\x07b.msh"], "mesh file /tmp/a\\x07b.msh does not exist"),
@@ -84,6 +89,28 @@ def test_bad_options_are_one_clear_line(tmp_path, taoreg_cli, extra, message):
     assert len(lines) == 1 and message in lines[0], r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_petsc_option_values_are_checked_before_any_work(tmp_path, taoreg_cli):
+    # before the mesh is read: its absence is not what the run says
+    r = taoreg_cli(["-taoreg_mode", "forward", "-taoreg_moving_mesh", str(tmp_path / "no.msh"), "-taoreg_pressure", "2:1",
+                    "-taoreg_output", str(tmp_path / "out"), "-tao_max_it", "1.5"])
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == ("taoreg: error: PETSc refused an option: Input string 1.5 has no integer value (do not "
+                                "include . in it) (-tao_max_it 1.5)")
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["-taoreg_E0", "-1"], "-taoreg_E0: -1 (the default) is out of range (0 < value)"),
+    (["-taoreg_poisson", "0.7"], "-taoreg_poisson: 0.7 (the default) is out of range (-1 < value < 0.5)"),
+    (["-taoreg_E_min", "20"], "-taoreg_E0 10 (the default) is outside its bounds [-taoreg_E_min 20, -taoreg_E_max 10000]"),
+    (["-taoreg_rms_tol", "-1"], "-taoreg_rms_tol must be a non-negative number (got -1.0)"),
+])
+def test_settings_are_refused_before_any_file_is_read(tmp_path, taoreg_cli, extra, message):
+    # the label images do not exist: the settings are refused first, before reading or meshing
+    r = taoreg_cli(["-taoreg_moving_labels", str(tmp_path / "m.nii.gz"), "-taoreg_reference_labels",
+                    str(tmp_path / "r.nii.gz"), "-taoreg_output", str(tmp_path / "out")] + extra, timeout=60)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.strip() == f"taoreg: error: {message}", r.stderr
 
 
 def test_no_fixed_node_refused(tmp_path, taoreg_cli):
