@@ -48,6 +48,40 @@ def _sitk_reason(exc):
     return lines[-1] if lines else "unknown error"
 
 
+def _nifti_header(path):
+    """The fields of a NIfTI-1 or NIfTI-2 header that taoreg checks itself: a dict with
+    version (1 or 2), order (struct byte order), size (header bytes), dims (dim[0..7]),
+    pixdim (pixdim[0..7]), datatype, bitpix and offset (vox_offset); None when the file
+    is not NIfTI (.nii, .nii.gz, or the .hdr of a .hdr/.img pair) or cannot be read here
+    (ITK's verdict then stands)."""
+    import gzip
+    import struct
+    import zlib
+
+    name = path.lower()
+    if not name.endswith((".nii", ".nii.gz", ".hdr", ".hdr.gz")):
+        return None
+    try:
+        with (gzip.open(path, "rb") if name.endswith(".gz") else open(path, "rb")) as fh:
+            head = fh.read(540)
+    except (OSError, EOFError, zlib.error):
+        return None  # SimpleITK reads it or says why
+    for order in "<>":
+        if len(head) >= 348 and struct.unpack(order + "i", head[:4])[0] == 348:
+            return dict(version=1, order=order, size=348, dims=struct.unpack(order + "8h", head[40:56]),
+                        datatype=struct.unpack(order + "h", head[70:72])[0],
+                        bitpix=struct.unpack(order + "h", head[72:74])[0],
+                        pixdim=struct.unpack(order + "8f", head[76:108]),
+                        offset=int(struct.unpack(order + "f", head[108:112])[0]))
+        if len(head) >= 540 and struct.unpack(order + "i", head[:4])[0] == 540:
+            return dict(version=2, order=order, size=540, dims=struct.unpack(order + "8q", head[16:80]),
+                        datatype=struct.unpack(order + "h", head[12:14])[0],
+                        bitpix=struct.unpack(order + "h", head[14:16])[0],
+                        pixdim=struct.unpack(order + "8d", head[104:168]),
+                        offset=struct.unpack(order + "q", head[168:176])[0])
+    return None
+
+
 def _nifti_shortfall(path):
     """Why a NIfTI file's voxel data is cut short (a one-line reason), or None.
 
@@ -60,24 +94,10 @@ def _nifti_shortfall(path):
     gz = path.lower().endswith(".nii.gz")
     if not (gz or path.lower().endswith(".nii")):
         return None
-    try:
-        with (gzip.open(path, "rb") if gz else open(path, "rb")) as fh:
-            head = fh.read(540)
-    except (OSError, EOFError, zlib.error):
-        return None  # SimpleITK read it; leave the verdict to it
-    for order in "<>":
-        if len(head) >= 348 and struct.unpack(order + "i", head[:4])[0] == 348:
-            dims = struct.unpack(order + "8h", head[40:56])
-            bitpix = struct.unpack(order + "h", head[72:74])[0]
-            offset = int(struct.unpack(order + "f", head[108:112])[0])
-            break
-        if len(head) >= 540 and struct.unpack(order + "i", head[:4])[0] == 540:
-            dims = struct.unpack(order + "8q", head[16:80])
-            bitpix = struct.unpack(order + "h", head[14:16])[0]
-            offset = struct.unpack(order + "q", head[168:176])[0]
-            break
-    else:
+    h = _nifti_header(path)
+    if h is None:
         return None
+    dims, bitpix, offset = h["dims"], h["bitpix"], h["offset"]
     if not 1 <= dims[0] <= 7:
         return None
     expected = max(offset, 352) + int(np.prod([max(d, 1) for d in dims[1:dims[0] + 1]])) * bitpix // 8
@@ -103,6 +123,77 @@ def _nifti_shortfall(path):
     return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
 
 
+def _nifti_nonfinite_voxel(path):
+    """(x, y, z, value) of the first NaN or infinite voxel of a floating-point NIfTI file
+    (NIfTI-1 or -2: .nii, .nii.gz, or a .hdr with its .img), or None.  ITK's NIfTI reader
+    turns NaN and +-inf into 0 (so a NaN label would pass for background, an inf intensity
+    for air): the voxels are read here from the file itself, a block at a time."""
+    import gzip
+
+    h = _nifti_header(path)
+    # float32, float64, complex64, complex128: (component type, components per voxel)
+    kinds = {16: ("f4", 1), 64: ("f8", 1), 32: ("f4", 2), 1792: ("f8", 2)}
+    if h is None or h["datatype"] not in kinds or not 1 <= h["dims"][0] <= 7:
+        return None
+    kind, per_voxel = kinds[h["datatype"]]
+    dtype = np.dtype(h["order"] + kind)
+    name = path.lower()
+    if name.endswith((".nii", ".nii.gz")):
+        data, start = path, max(h["offset"], h["size"] + 4)
+    else:  # a pair: the voxels are in the .img beside the .hdr
+        stem = path[:-7] if name.endswith(".hdr.gz") else path[:-4]
+        data = next((stem + e for e in (".img", ".img.gz", ".IMG", ".IMG.GZ") if os.path.isfile(stem + e)), None)
+        if data is None:
+            return None
+        start = max(h["offset"], 0)
+    dims = [max(int(d), 1) for d in h["dims"][1:4]]
+    try:
+        with (gzip.open(data, "rb") if data.lower().endswith(".gz") else open(data, "rb")) as fh:
+            fh.seek(start)
+            seen = 0
+            while True:
+                block = fh.read(dtype.itemsize * CHUNK)
+                if not block:
+                    return None
+                values = np.frombuffer(block[:len(block) - len(block) % dtype.itemsize], dtype=dtype)
+                finite = np.isfinite(values)
+                if not finite.all():
+                    k = int(np.argmin(finite))
+                    i = (seen + k) // per_voxel
+                    return i % dims[0], (i // dims[0]) % dims[1], (i // (dims[0] * dims[1])) % dims[2], \
+                        float(values[k])
+                seen += len(values)
+    except (OSError, EOFError, ValueError):
+        return None  # a corrupt file: ITK's reader, or the size check, says why
+
+
+def _nonfinite_voxel(image):
+    """(x, y, z, value) of the first NaN or infinite voxel of a floating-point SimpleITK
+    image (any component), or None."""
+    array = sitk.GetArrayViewFromImage(image)
+    if not np.issubdtype(array.dtype, np.floating) and not np.issubdtype(array.dtype, np.complexfloating):
+        return None
+    flat = array.reshape(-1)
+    per_voxel = image.GetNumberOfComponentsPerPixel()
+    for s in range(0, len(flat), CHUNK):
+        finite = np.isfinite(flat[s:s + CHUNK])
+        if not finite.all():
+            i = s + int(np.argmin(finite))
+            z, y, x = np.unravel_index(i // per_voxel, array.shape[:3])
+            return int(x), int(y), int(z), complex(flat[i]) if np.iscomplexobj(flat) else float(flat[i])
+    return None
+
+
+def _refuse_nonfinite(where, voxel, labels):
+    """The InputError of a NaN or infinite voxel (x, y, z, value) of an image named `where`."""
+    x, y, z, value = voxel
+    if labels:
+        return InputError(f"{where} holds non-integer values (e.g. {value!r} at voxel x={x}, y={y}, z={z}); "
+                          f"labels must be integers")
+    return InputError(f"{where} holds a value that is not finite ({value!r} at voxel x={x}, y={y}, z={z}); "
+                      f"intensities must be finite numbers")
+
+
 def header_size(path):
     """(size, bytes of its voxels) of an image file from its header alone; RuntimeError
     (SimpleITK's) for a file it cannot read."""
@@ -121,7 +212,7 @@ def _check_fits_in_memory(path, what):
     size, need = header_size(path)
     free = _available_memory()
     if free is not None and need > free:
-        raise InputError(f"cannot read {what} image {path}: its header says {size} voxels "
+        raise InputError(f"cannot read {_called(what)} {path}: its header says {size} voxels "
                          f"({need / 2**30:.1f} GB), more than the {free / 2**30:.1f} GB of memory available")
 
 
@@ -156,10 +247,20 @@ def check_geometry(image, where):
         raise InputError(f"{where} has no voxels")
 
 
+def _called(what):
+    """How messages call an input image: "moving labels" -> "moving labels image"; "moving
+    image" stays as it is."""
+    return what if what.endswith("image") else f"{what} image"
+
+
 def image_input(image, what):
-    """An image given as a file name (read and checked) or as a SimpleITK image (checked)."""
+    """An image given as a file name (read and checked) or as a SimpleITK image (checked:
+    its geometry, and every voxel finite)."""
     if isinstance(image, sitk.Image):
-        check_geometry(image, f"{what} image")
+        check_geometry(image, _called(what))
+        bad = _nonfinite_voxel(image)
+        if bad is not None:
+            raise _refuse_nonfinite(_called(what), bad, labels=False)
         return image
     return read_image(os.fspath(image), what)
 
@@ -167,27 +268,35 @@ def image_input(image, what):
 def labels_input(image, what):
     """(image, array [z, y, x]) of a label image given as a file name or a SimpleITK image."""
     if isinstance(image, sitk.Image):
-        check_geometry(image, f"{what} image")
-        return as_labels(image, f"{what} image")
+        check_geometry(image, _called(what))
+        return as_labels(image, _called(what))
     return read_labels(os.fspath(image), what)
 
 
-def read_image(path, what):
-    """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels")."""
+def read_image(path, what, labels=False):
+    """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels",
+    "moving image").  Refused with one line: a NIfTI file cut short, more voxels than the
+    memory holds (both before ITK reads the voxels), a geometry check_geometry refuses, and a NaN or infinite voxel (read
+    from the file itself for NIfTI, whose reader turns them into 0); labels: the message
+    says that labels must be integers."""
+    where = f"{_called(what)} {path}"
     if not os.path.isfile(path):
-        raise InputError(f"{what} image {path} does not exist")
+        raise InputError(f"{where} does not exist")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
     # the 1 GB first and fail after
     short = _nifti_shortfall(path)
     if short:
-        raise InputError(f"cannot read {what} image {path}: {short}")
+        raise InputError(f"cannot read {where}: {short}")
     try:
         with captured_stderr():  # ITK's MetaIO/NIfTI readers complain on the console
             _check_fits_in_memory(path, what)
             image = sitk.ReadImage(path)
     except RuntimeError as exc:
-        raise InputError(f"cannot read {what} image {path}: {_sitk_reason(exc)}") from None
-    check_geometry(image, f"{what} image {path}")
+        raise InputError(f"cannot read {where}: {_sitk_reason(exc)}") from None
+    check_geometry(image, where)
+    bad = _nifti_nonfinite_voxel(path) or _nonfinite_voxel(image)
+    if bad is not None:
+        raise _refuse_nonfinite(where, bad, labels)
     return image
 
 
@@ -196,53 +305,8 @@ def read_labels(path, what):
 
     A floating-point image is accepted when every voxel holds an integer (some tools save
     label maps as float); it is converted to 32-bit integers."""
-    image = read_image(path, what)
-    nan = _nifti_nan_voxel(path)
-    if nan is not None:
-        x, y, z = nan
-        raise InputError(f"{what} image {path} holds non-integer values (e.g. nan at voxel x={x}, y={y}, z={z}); "
-                         f"labels must be integers")
-    return as_labels(image, f"{what} image {path}")
-
-
-def _nifti_nan_voxel(path):
-    """(x, y, z) of the first NaN voxel of a floating-point NIfTI-1 file, or None.  ITK's
-    NIfTI reader turns NaN into 0 (so a NaN label would pass for background): the voxels
-    are read here from the file itself, a block at a time."""
-    import gzip
-    import struct
-
-    name = path.lower()
-    if not name.endswith((".nii", ".nii.gz")):
-        return None
-    opener = gzip.open if name.endswith(".gz") else open
-    with opener(path, "rb") as fh:
-        head = fh.read(348)
-        for order in "<>":
-            if len(head) == 348 and struct.unpack(order + "i", head[:4])[0] == 348:
-                break
-        else:
-            return None  # NIfTI-2 or not NIfTI: ITK's verdict stands
-        datatype = struct.unpack(order + "h", head[70:72])[0]
-        kinds = {16: "f4", 64: "f8"}
-        if datatype not in kinds:
-            return None
-        dims = struct.unpack(order + "8h", head[40:56])
-        offset = int(struct.unpack(order + "f", head[108:112])[0])
-        dtype = np.dtype(order + kinds[datatype])
-        fh.read(max(offset, 352) - 348)
-        seen = 0
-        while True:
-            block = fh.read(dtype.itemsize * CHUNK)
-            if not block:
-                return None
-            values = np.frombuffer(block[:len(block) - len(block) % dtype.itemsize], dtype=dtype)
-            bad = np.flatnonzero(np.isnan(values))
-            if len(bad):
-                nx, ny = max(dims[1], 1), max(dims[2], 1)
-                i = seen + int(bad[0])
-                return i % nx, (i // nx) % ny, i // (nx * ny)
-            seen += len(values)
+    image = read_image(path, what, labels=True)
+    return as_labels(image, f"{_called(what)} {path}")
 
 
 def as_labels(image, where):

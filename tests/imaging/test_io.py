@@ -158,3 +158,44 @@ def test_a_write_cut_short_by_a_file_size_limit_is_refused_and_leaves_nothing(tm
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert r.stdout.startswith(f"cannot write image {path}") and "Traceback" not in r.stderr
     assert list(tmp_path.iterdir()) == []  # neither the result nor a temporary file
+
+
+def nonfinite_array(value, where=(1, 2, 3)):
+    """A float32 label array [z, y, x] of 0s and 2s with `value` at voxel z, y, x = where."""
+    a = np.zeros((3, 4, 5), dtype=np.float32)
+    a[0, 0, :2] = 2
+    a[where] = value
+    return a
+
+
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("name", ["labels.nii", "labels.nii.gz", "labels.hdr", "labels.mha", "labels.nrrd"])
+def test_a_label_image_with_a_non_finite_voxel_is_refused(tmp_path, name, value):
+    """ITK's NIfTI reader turns NaN and +-inf into 0 (background): the voxels of a NIfTI file
+    (single or .hdr/.img pair) are read from the file itself; other formats keep them."""
+    path = str(tmp_path / name)
+    sitk.WriteImage(sitk.GetImageFromArray(nonfinite_array(value)), path)
+    with pytest.raises(InputError, match=rf"moving labels image {path} holds non-integer values \(e.g. "
+                                         rf"{float(value)!r} at voxel x=3, y=2, z=1\); labels must be integers$"):
+        read_labels(path, "moving labels")
+
+
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("name", ["image.nii.gz", "image.mha", "image.nrrd"])
+def test_an_intensity_image_with_a_non_finite_voxel_is_refused(tmp_path, name, value):
+    """A NaN or inf intensity would poison the image term and the warped image: refused,
+    in a file (as ITK reads it, or from the NIfTI file itself) and given as an image."""
+    from taoreg.imaging.io import image_input
+
+    a = RNG.random((3, 4, 5)).astype(np.float32)
+    a[2, 0, 4] = value
+    path = str(tmp_path / name)
+    sitk.WriteImage(sitk.GetImageFromArray(a), path)
+    says = rf"holds a value that is not finite \({float(value)!r} at voxel x=4, y=0, z=2\); intensities must be"
+    with pytest.raises(InputError, match=rf"^moving image {path} {says}"):
+        image_input(path, "moving image")
+    with pytest.raises(InputError, match=rf"^reference image {says}"):
+        image_input(sitk.GetImageFromArray(a.astype(np.float64)), "reference image")
+    a[2, 0, 4] = 0.5
+    sitk.WriteImage(sitk.GetImageFromArray(a), path)
+    assert image_input(path, "moving image").GetSize() == (5, 4, 3)
