@@ -123,6 +123,52 @@ def _nifti_shortfall(path):
     return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
 
 
+def _header_spacing(path):
+    """Why the voxel spacing an image file's header gives is unusable (a one-line reason),
+    or None; read from the header itself, before ITK reads the image.  ITK's NIfTI reader
+    reads a pixdim of 0 or NaN as 1 mm, and NIfTI's, MetaImage's and NRRD's readers a
+    negative spacing as positive with the axis flipped; NRRD's reads `spacings` NaN as 1 mm:
+    an image on a made-up grid."""
+    values, field = None, None
+    h = _nifti_header(path)
+    if h is not None:
+        if 1 <= h["dims"][0] <= 7:
+            n = min(h["dims"][0], 3)
+            values, field = list(h["pixdim"][1:n + 1]), f"pixdim[1..{n}]"
+    elif _image_ext(path) in (".mha", ".mhd"):
+        values, field = _text_header_values(path, r"ElementSpacing\s*=", "ElementDataFile"), "ElementSpacing"
+    elif _image_ext(path) in (".nrrd", ".nhdr"):
+        values, field = _text_header_values(path, r"spacings\s*:", None), "spacings"
+    if not values or all(np.isfinite(v) and v > 0 for v in values):
+        return None
+    shown = " ".join(f"{v:g}" for v in values)
+    return f"the voxel spacing in its header ({field} {shown}) must be finite and positive"
+
+
+def _text_header_values(path, key, last):
+    """The numbers of the first line of a text header (MetaImage, NRRD) that starts with
+    the regular expression `key` (case-insensitive), at most 3; None when there is none or
+    a value is not a number (ITK's verdict then stands).  The header ends at a line that
+    starts with `last` (MetaImage's ElementDataFile), else at the first empty line (NRRD)."""
+    import re
+
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read(1 << 16).decode("latin-1")
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if (last is not None and line.strip().startswith(last)) or (last is None and not line.strip()):
+            return None
+        m = re.match(key, line.strip(), re.IGNORECASE)
+        if m:
+            try:
+                return [float(t) for t in line.strip()[m.end():].split()[:3]]
+            except ValueError:
+                return None
+    return None
+
+
 def _nifti_nonfinite_voxel(path):
     """(x, y, z, value) of the first NaN or infinite voxel of a floating-point NIfTI file
     (NIfTI-1 or -2: .nii, .nii.gz, or a .hdr with its .img), or None.  ITK's NIfTI reader
@@ -275,16 +321,17 @@ def labels_input(image, what):
 
 def read_image(path, what, labels=False):
     """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels",
-    "moving image").  Refused with one line: a NIfTI file cut short, more voxels than the
-    memory holds (both before ITK reads the voxels), a geometry check_geometry refuses, and a NaN or infinite voxel (read
+    "moving image").  Refused with one line: a header whose voxel spacing is not finite and
+    positive, a NIfTI file cut short, more voxels than the memory holds (all before ITK
+    reads the voxels), a geometry check_geometry refuses, and a NaN or infinite voxel (read
     from the file itself for NIfTI, whose reader turns them into 0); labels: the message
     says that labels must be integers."""
     where = f"{_called(what)} {path}"
     if not os.path.isfile(path):
         raise InputError(f"{where} does not exist")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
-    # the 1 GB first and fail after
-    short = _nifti_shortfall(path)
+    # the 1 GB first and fail after; ITK makes a spacing of 0 or NaN 1 mm without a word
+    short = _nifti_shortfall(path) or _header_spacing(path)
     if short:
         raise InputError(f"cannot read {where}: {short}")
     try:
@@ -292,7 +339,11 @@ def read_image(path, what, labels=False):
             _check_fits_in_memory(path, what)
             image = sitk.ReadImage(path)
     except RuntimeError as exc:
-        raise InputError(f"cannot read {where}: {_sitk_reason(exc)}") from None
+        reason = _sitk_reason(exc)
+        h = _nifti_header(path)
+        if h is not None and h["version"] == 2:
+            reason += "; it is a NIfTI-2 file, which this SimpleITK may not read (save it as NIfTI-1, .mha or .nrrd)"
+        raise InputError(f"cannot read {where}: {reason}") from None
     check_geometry(image, where)
     bad = _nifti_nonfinite_voxel(path) or _nonfinite_voxel(image)
     if bad is not None:
