@@ -133,9 +133,11 @@ def data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log):
 
 def surface_roles(mesh, reference_surfaces, settings):
     """Rank 0: the Roles of the regions, and in file order the fixed nodes, the organs'
-    surface nodes with their weights and the force nodes."""
+    surface nodes with their weights and the force nodes; the reference surfaces checked
+    against the mesh first (surfaces.check_placement: in mm, in its frame)."""
     m = settings.model
     organs = sorted(reference_surfaces)
+    surfaces.check_placement(mesh, reference_surfaces, settings.label_names)
     volume = signed_volumes(mesh.points, mesh.tets)
     sizes = {int(l): float(volume[mesh.regions == l].sum()) for l in mesh.labels}
     roles = label_roles(sizes, organs, m.fixed_labels, settings.tissue_label, settings.estimate_labels,

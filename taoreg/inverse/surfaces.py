@@ -11,10 +11,17 @@ import numpy as np
 from scipy import sparse
 
 from ..errors import InputError
+from ..labels import label_text
 from ..mesh.tetmesh import boundary_faces, face_area_normals
 
 # How a surface node is weighted in the misfit: 1 (the seed), or its share of the organ's area.
 WEIGHTS = ("unit", "area")
+# A reference surface and the mesh region of its organ are one organ in mm in one frame: their
+# bounding boxes meet, and their sizes (the boxes' diagonals) differ by at most SIZE_FACTOR
+# (a bladder that fills changes its size by less than 3; metres against mm is 1000, cm 10).
+SIZE_FACTOR = 5.0
+# No coordinate in mm of a body, even in a scanner's frame, is beyond 100 m of the origin.
+MAX_COORDINATE_MM = 1e5
 
 
 @dataclass
@@ -117,6 +124,49 @@ def count_open_edges(triangles):
     e = np.sort(triangles[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
     return int(np.sum(counts != 2))
+
+
+def check_placement(mesh, reference_surfaces, names=None):
+    """Rank 0: refuse, with one line naming the surface file, reference surfaces that cannot
+    be the mesh's organs as they are placed: coordinates (the mesh's too) that are not finite
+    or lie beyond MAX_COORDINATE_MM, a surface whose bounding box does not meet that of its
+    organ's region of the mesh, or whose size (the box's diagonal) differs from the region's
+    by more than SIZE_FACTOR.  Without it a mesh 1000 mm away, in metres or scaled by 1e30
+    ran to its end on garbage.  An organ that is no region of the mesh is left to
+    taoreg.inverse.roles, which says so."""
+    names = names or {}
+    _check_coordinates(mesh.points, f"mesh {mesh.source}")
+    for label, s in reference_surfaces.items():
+        _check_coordinates(s.vertices, f"reference surface {label}:{s.source}")
+    for label, s in reference_surfaces.items():
+        inside = mesh.regions == label
+        if not inside.any():
+            continue
+        nodes = mesh.points[np.unique(mesh.tets[inside])]
+        mlo, mhi = nodes.min(axis=0), nodes.max(axis=0)
+        slo, shi = s.vertices.min(axis=0), s.vertices.max(axis=0)
+        what = f"reference surface {label}:{s.source}"
+        region = f"the mesh's region {label_text(label, names)}"
+        dm, ds = float(np.linalg.norm(mhi - mlo)), float(np.linalg.norm(shi - slo))
+        ratio = max(dm, ds) / max(min(dm, ds), 1e-300)
+        if ratio > SIZE_FACTOR:
+            raise InputError(f"{what} is {ratio:.4g} times {'larger' if ds > dm else 'smaller'} than {region} "
+                             f"(bounding-box diagonals {ds:.4g} mm and {dm:.4g} mm; one organ's differ by at most "
+                             f"a factor {SIZE_FACTOR:g}): are both in mm?")
+        gap = np.maximum(0.0, np.maximum(slo - mhi, mlo - shi))
+        if np.any(gap > 0):
+            raise InputError(f"{what} lies {float(np.linalg.norm(gap)):.4g} mm from {region} (boxes do not "
+                             f"overlap): are both in mm, in the same frame?")
+
+
+def _check_coordinates(points, what):
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        raise InputError(f"{what}: {int((~finite).sum())} points have non-finite coordinates")
+    reach = float(np.abs(points).max()) if len(points) else 0.0
+    if reach > MAX_COORDINATE_MM:
+        raise InputError(f"{what}: coordinates reach {reach:.3g} mm, beyond {MAX_COORDINATE_MM:g} mm (100 m) "
+                         f"of the origin: are they in mm?")
 
 
 def boundary_surface(mesh, label):

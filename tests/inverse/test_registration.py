@@ -236,3 +236,28 @@ def test_neohookean_registration_one_and_two_ranks(case, taoreg_cli, tmp_path):
     assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
     for k in s1["E"]:
         assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda p: p + [1000.0, 0.0, 0.0], r"reference surface 2:ball lies 994.8 mm from the mesh's region 2 \(prostate\) "
+                                       r"\(boxes do not overlap\): are both in mm, in the same frame\?$"),
+    (lambda p: p * 1e-3, r"reference surface 2:ball is 1448 times larger than the mesh's region 2 \(prostate\) "
+                         r"\(bounding-box diagonals 10.03 mm and 0.006928 mm; one organ's differ by at most a "
+                         r"factor 5\): are both in mm\?$"),
+    (lambda p: p * 1e30, r"mesh cube: coordinates reach 1.2e\+31 mm, beyond 100000 mm \(100 m\) of the origin: "
+                         r"are they in mm\?$"),
+], ids=["1000 mm away", "metres", "1e30"])
+def test_a_mesh_elsewhere_than_its_surfaces_is_refused_by_the_library(edit, message):
+    """The check of the placement is in register_mesh (surface_roles, on rank 0), so that the
+    library refuses what the command line does: a reference surface whose box misses its
+    region's, of another size (metres against mm), or absurd coordinates."""
+    import taoreg
+    from taoreg.errors import InputError
+    from tests.helpers.meshes import ball_surface, cube_with_organ
+
+    mesh = cube_with_organ()
+    mesh.points = edit(mesh.points)
+    mesh.source = "cube"
+    with pytest.raises(InputError, match=message):
+        taoreg.register(mesh, {2: ball_surface((6.3, 5.8, 6.1), 2.9)}, loads="nodal", fix_outer_boundary=True,
+                        label_names={2: "prostate"}, log=lambda text: None)

@@ -1,0 +1,53 @@
+"""The command line's inputs and console (issue 29): a mesh elsewhere than its reference
+surfaces refused with one line, what -taoreg_quiet may not hide, control characters escaped
+on the console and in taoreg.log, and non-finite voxels and spacings of the images refused."""
+import os
+import subprocess
+import sys
+
+import meshio
+import numpy as np
+import pytest
+
+from tests.helpers.cli import env, run_taoreg
+from tests.helpers.meshes import ball_surface, cube_with_organ
+
+
+def write_case(folder, shift=0.0, scale=1.0):
+    """A 12 mm cube with a cubic organ (label 2) as a .vtu, and a ball as the organ's reference
+    surface (moved by shift mm along x, scaled by scale) as an .stl; the arguments of a short
+    registration of one to the other (1-2 s)."""
+    m = cube_with_organ()
+    meshio.write(os.path.join(folder, "cube.vtu"), meshio.Mesh(m.points, [("tetra", m.tets)],
+                                                                cell_data={"region": [m.regions]}))
+    s = ball_surface((6.3, 5.8, 6.1), 2.9)
+    v = s.vertices * scale + np.array([shift, 0.0, 0.0])
+    meshio.write(os.path.join(folder, "ball.stl"), meshio.Mesh(v, [("triangle", s.triangles)]))
+    return ["-taoreg_moving_mesh", os.path.join(folder, "cube.vtu"), "-taoreg_reference_surfaces",
+            f"2:{os.path.join(folder, 'ball.stl')}", "-taoreg_fix_outer_boundary", "-taoreg_loads", "nodal",
+            "-taoreg_distance_spacing", "0.5", "-taoreg_alternate_cycles", "3",
+            "-taoreg_output", os.path.join(folder, "out")]
+
+
+def one_error_line(r):
+    """The message of a run refused with one line (exit status 2, nothing else on stderr)."""
+    assert r.returncode == 2, (r.returncode, r.stdout[-2000:], r.stderr[-2000:])
+    lines = r.stderr.strip("\n").split("\n")
+    assert len(lines) == 1 and lines[0].startswith("taoreg: error: "), r.stderr
+    return lines[0][len("taoreg: error: "):]
+
+
+@pytest.mark.parametrize("shift,scale,says", [
+    (1000.0, 1.0, "lies 995.4 mm from the mesh's region 2 (prostate) (boxes do not overlap): are both in mm, in "
+                  "the same frame?"),
+    (0.0, 1e-3, "is 690.5 times smaller than the mesh's region 2 (prostate) (bounding-box diagonals 0.01003 mm "
+                "and 6.928 mm; one organ's differ by at most a factor 5): are both in mm?"),
+], ids=["1000 mm away", "metres"])
+def test_a_reference_surface_elsewhere_than_its_organ_is_refused(tmp_path, shift, scale, says):
+    """Mesh mode had no check of where the surfaces are (image mode checks that the images
+    overlap): a surface 1000 mm away, or in metres, ran to its end on garbage with exit 4."""
+    args = write_case(str(tmp_path), shift, scale)
+    r = run_taoreg(args + ["-taoreg_label_names", "2:prostate"])
+    message = one_error_line(r)
+    assert message.startswith(f"reference surface 2:{tmp_path / 'ball.stl'} ") and says in message, message
+    assert not (tmp_path / "out").exists()
