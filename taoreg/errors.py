@@ -54,6 +54,14 @@ class NoEquilibrium(SolverError):
     of the run."""
 
 
+class Alert(str):
+    """A console line that must be seen: a warning, or why a run stopped early or failed.
+
+    The library passes it to its log callback as it does progress lines (it is a str, so a
+    callback that keeps text keeps it); the command line prints it on stderr, also when
+    told to be quiet, which hides only progress lines."""
+
+
 def everywhere(exc):
     """Mark an error as raised on every rank (collective) and return it."""
     exc.collective = True

@@ -4,13 +4,14 @@ given is used, calls the library, writes the results and prints where they are.
 """
 import os
 import shutil
+import sys
 import tempfile
 import time
 
 import numpy as np
 
 from .. import output
-from ..errors import InputError, SolverError
+from ..errors import Alert, InputError, SolverError
 from ..fem import boundary
 from ..fem.forward import ModelSettings, simulate
 from ..inverse.settings import RegistrationSettings
@@ -43,10 +44,17 @@ def dispatch(comm, opts):
 
 
 def progress(comm, opts):
-    """The progress lines of the library, printed by rank 0 with its parameters as options."""
-    if opts["quiet"]:
-        return lambda text: None
-    return lambda text: print0(comm, opts.render(text))
+    """The log of the library calls: rank 0 prints its lines with their parameters as
+    options, progress lines on stdout (none with -taoreg_quiet), warnings and why a run
+    stopped early or failed (taoreg.errors.Alert) on stderr, also with -taoreg_quiet."""
+    quiet = opts["quiet"]
+
+    def log(text):
+        alert = isinstance(text, Alert)
+        if alert or not quiet:
+            print0(comm, opts.render(text), file=sys.stderr if alert else sys.stdout)
+
+    return log
 
 
 def moving_mesh(opts):
@@ -259,4 +267,4 @@ def landmark_pairs_option(text):
 
 def hint_after_solver_failure(log, res):
     if res.solver_failure:
-        log(f"taoreg: the elasticity solver failed: see the options it names, {SOLVER_HINT}")
+        log(Alert(f"taoreg: the elasticity solver failed: see the options it names, {SOLVER_HINT}"))

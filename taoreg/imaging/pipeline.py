@@ -15,10 +15,10 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import SimpleITK as sitk
 
-from ..errors import InputError, plain
+from ..errors import Alert, InputError
 from ..inverse.dataterms import ImageData
 from ..inverse.image import Volume
-from ..inverse.register import register_mesh
+from ..inverse.register import console_log, register_mesh
 from ..inverse.roles import largest_label
 from ..inverse.settings import RegistrationSettings
 from ..inverse.surfaces import surface_input
@@ -27,7 +27,7 @@ from ..mesh.io import read_mesh
 from ..mesh.labels import MeshingSettings, mesh_from_labels
 from ..mesh.quality import quality
 from ..mesh.tetmesh import TetMesh
-from ..parallel import bcast_on_root, on_root, print0, world
+from ..parallel import bcast_on_root, on_root, world
 from . import fields as maps
 from . import grid, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
@@ -83,7 +83,7 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
                          collective=True)
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
     comm = world() if comm is None else comm
-    log = (lambda text: print0(comm, plain(text))) if log is None else log
+    log = console_log(comm) if log is None else log
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     inputs = on_root(comm, read_inputs, moving_labels, reference_labels, settings, meshing, moving_image,
@@ -322,5 +322,6 @@ def log_outcome(log, summary, names):
         log(f"taoreg: landmark error ({e['count']} reference landmarks): mean {e['before']['mean']:.2f} -> "
             f"{e['after']['mean']:.2f} mm, max {e['before']['max']:.2f} -> {e['after']['max']:.2f} mm")
     if summary.get("landmarks_outside_mesh"):
-        log(f"taoreg: WARNING: {summary['landmarks_outside_mesh']} landmark(s) lie outside the mesh and were "
-            f"not moved (landmarks.csv keeps them where they were; see summary.json landmarks_outside_mesh)")
+        log(Alert(f"taoreg: WARNING: {summary['landmarks_outside_mesh']} landmark(s) lie outside the mesh and "
+                  f"were not moved (landmarks.csv keeps them where they were; see summary.json "
+                  f"landmarks_outside_mesh)"))

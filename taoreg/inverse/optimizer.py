@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from ..errors import InputError, SolverError
+from ..errors import Alert, InputError, SolverError
 from ..fem.solver import LAG_MAX_ITS, reason_name
 from ..labels import label_name
 
@@ -89,7 +89,7 @@ class Optimizer:
     def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None,
                  contour_uncertainty=0.0):
         """settings: OptimizerSettings; log(text): progress lines (parameter names marked, see
-        taoreg.errors); names: {label: name} for them; on_phase_end(x, cycle, phase,
+        taoreg.errors; why the run stopped early or made no progress as an Alert); names: {label: name} for them; on_phase_end(x, cycle, phase,
         cycle_start_objective): called after every phase (the checkpoint); resume: (cycle,
         phase, cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm):
         with many load parameters, the optimization also stops once the RMS surface distance
@@ -136,7 +136,7 @@ class Optimizer:
             self.solver_failure = True
             self.stop_reason = (f"stopped early, keeping the best parameters so far (objective {best[0]:.6g}): "
                                 f"{exc}")
-            self.log(f"taoreg: {self.stop_reason}")
+            self.log(Alert(f"taoreg: {self.stop_reason}"))
             return self.stop_reason
 
     def _run(self, x):
@@ -198,7 +198,7 @@ class Optimizer:
         self.stop_reason = (f"cycle {cycle} made the objective worse ({start:.6g} -> {end:.6g}); keeping the best "
                             f"parameters so far (objective {min(end, best[0] if best else end):.6g}); last TAO "
                             f"phase: {reason}")
-        self.log(f"taoreg: {self.stop_reason}")
+        self.log(Alert(f"taoreg: {self.stop_reason}"))
         return self.stop_reason
 
     def _converged_rms(self):

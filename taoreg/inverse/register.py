@@ -9,12 +9,13 @@ the checkpoints of the command line go through on_phase_end.  Collective: the me
 reference surfaces are given on rank 0 (None on the other ranks).
 """
 import resource
+import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError, plain
+from ..errors import Alert, InputError, plain
 from ..fem import boundary
 from ..fem.element import deformation_jacobians
 from ..fem.forward import make_model
@@ -197,8 +198,9 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
 
     Collective.  mesh: TetMesh (rank 0, None elsewhere); reference_surfaces: {label: Surface}
     of the organs (rank 0); settings: RegistrationSettings, with `changes` applied by name
-    (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines (default:
-    printed by rank 0); on_phase_end(state): called on every rank after each phase with a
+    (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines, and as
+    taoreg.errors.Alert the warnings and why the run stopped early or failed (default:
+    console_log, rank 0 prints them); on_phase_end(state): called on every rank after each phase with a
     RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
     RegistrationState (rank 0) to go on from.  images: taoreg.inverse.dataterms.ImageData
     (rank 0), for an image term in Phi; landmark_pairs: (moving, reference) points (k, 3) (rank
@@ -207,7 +209,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     started = time.perf_counter()
     settings = (settings or RegistrationSettings()).replace(**changes)
     comm = world() if comm is None else comm
-    log = (lambda text: print0(comm, plain(text))) if log is None else log
+    log = console_log(comm) if log is None else log
     reference_surfaces = on_root(comm, chosen_surfaces, reference_surfaces, settings.organs)
     s = build(comm, settings, mesh, reference_surfaces, images, landmark_pairs, log)
     log_start(log, comm, s, settings.label_names)
@@ -239,6 +241,15 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+
+
+def console_log(comm):
+    """The default log of the library calls: rank 0 prints progress lines on stdout and
+    Alerts (warnings, why a run stopped early or failed) on stderr, parameter marks removed."""
+    def log(text):
+        print0(comm, plain(text), file=sys.stderr if isinstance(text, Alert) else sys.stdout)
+
+    return log
 
 
 def chosen_surfaces(reference_surfaces, organs):
@@ -300,15 +311,17 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     if folding["inverted_elements"]:
         stop = (f"{stop}; but the map inverts {folding['inverted_elements']} elements (det(I + grad u) down to "
                 f"{folding['min_jacobian']:.3g}): the result is not physically valid")
-    log(f"taoreg: stopped: {stop}")
+    # a run that did not converge, failed or folded elements: an Alert, said even in a quiet run
+    done = opt.converged and not opt.solver_failure and not folding["inverted_elements"]
+    log(f"taoreg: stopped: {stop}" if done else Alert(f"taoreg: stopped: {stop}"))
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
         (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +
         ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)) +
         "".join(f"; nu {name(labels[r])} {nu[r]:.3f} ± {nu_sd[k]:.2g}" for k, r in enumerate(params.est_nu)))
     if folding["inverted_elements"]:
-        log(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
-            f"not physically valid (try smoother loads, `loads` pressure)")
+        log(Alert(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
+            f"not physically valid (try smoother loads, `loads` pressure)"))
     Fv = model.vec()
     params.force_vector(x, Fv)
     F = model.gather_nodal(Fv)

@@ -51,3 +51,43 @@ def test_a_reference_surface_elsewhere_than_its_organ_is_refused(tmp_path, shift
     message = one_error_line(r)
     assert message.startswith(f"reference surface 2:{tmp_path / 'ball.stl'} ") and says in message, message
     assert not (tmp_path / "out").exists()
+
+
+def run_with_fault(fault, args):
+    """The command line with a failure injected into the elasticity solver (tests.helpers.faults)."""
+    return subprocess.run([sys.executable, "-m", "tests.helpers.faults", fault, *args], env=env(),
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("quiet", [True, False], ids=["quiet", "not quiet"])
+def test_why_a_run_failed_is_on_stderr_also_when_quiet(tmp_path, quiet):
+    """-taoreg_quiet hides the progress lines only: why a run stopped early on a solver
+    failure, and what to try, go to stderr always (with -taoreg_quiet they were not printed
+    at all: exit status 3 without a word)."""
+    r = run_with_fault("diverge:8", write_case(str(tmp_path)) + (["-taoreg_quiet"] if quiet else []))
+    assert r.returncode == 3, r.stderr[-2000:]
+    err = r.stderr.splitlines()
+    assert [l.split(":")[1].strip() for l in err] == ["stopped early, keeping the best parameters so far (objective "
+                                                      "2.2973)", "stopped", "the elasticity solver failed"], err
+    assert "DIVERGED_INJECTED" in err[0] and "options/direct.opts" in err[2]
+    if quiet:
+        assert r.stdout == ""
+    else:  # the progress lines, and none of what went to stderr
+        assert " it " in r.stdout and "taoreg: wrote" in r.stdout and "stopped" not in r.stdout
+
+
+def test_warnings_and_a_run_that_did_not_converge_are_on_stderr_also_when_quiet(tmp_path):
+    """A ball that the cube's organ can only reach by folding the tissue (fixed outer
+    boundary): the WARNING line and the stop reason that says why the result is not valid
+    are printed with -taoreg_quiet, on stderr."""
+    args = write_case(str(tmp_path))
+    s = ball_surface((6.0, 6.0, 6.0), 5.5)
+    meshio.write(tmp_path / "ball.stl", meshio.Mesh(s.vertices, [("triangle", s.triangles)]))
+    r = run_taoreg(args + ["-taoreg_quiet"])
+    assert r.returncode == 4 and r.stdout == "", (r.stdout, r.stderr)
+    err = r.stderr.splitlines()
+    assert len(err) == 2 and err[0].startswith("taoreg: stopped: ") and "not physically valid" in err[0], err
+    assert err[1].startswith("taoreg: WARNING: ") and "elements of the map are inverted" in err[1]
+    # a run that converged says nothing with -taoreg_quiet
+    r = run_taoreg(write_case(str(tmp_path)) + ["-taoreg_quiet"])
+    assert r.returncode == 0 and r.stdout == "" and r.stderr == "", (r.stdout, r.stderr)

@@ -82,7 +82,7 @@ def test_diverged_solve_keeps_the_best_result(case, tmp_path):
                         "-taoreg_alternate_cycles", "6", "-taoreg_output", str(out)], env=env(), capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 3, r.stderr
-    assert "stopped early, keeping the best parameters" in r.stdout and "DIVERGED" in r.stdout
+    assert "stopped early, keeping the best parameters" in r.stderr and "DIVERGED" in r.stderr
     s = summary(out)
     assert s["converged"] is False and s["solver_failure"] is True
     assert "DIVERGED" in s["stop_reason"] and "options/direct.opts" in s["stop_reason"]  # what to try

@@ -260,7 +260,7 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     args[args.index("-taoreg_reference_labels") + 1] = str(phantom / "moving_labels.nii.gz")
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "WARNING: 1 landmark(s) lie outside the mesh and were not moved" in r.stdout
+    assert "WARNING: 1 landmark(s) lie outside the mesh and were not moved" in r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert "nothing to register" in s["stop_reason"] and s["converged"] and s["iterations"] == 0
     assert s["E"]["2"] == 10.0 and s["inverted_elements"] == 0 and s["landmarks_outside_mesh"] == 1

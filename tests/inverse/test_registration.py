@@ -117,7 +117,7 @@ def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
     # 40 kPa on walls of E = 5 kPa folds elements even in the truth: said, not reported as valid
     assert s["physically_valid"] == (s["inverted_elements"] == 0)
     if s["inverted_elements"]:
-        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stdout
+        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stderr and "WARNING" not in r.stdout
 
 
 @pytest.fixture
