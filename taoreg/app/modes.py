@@ -21,6 +21,7 @@ from ..mesh.labels import MeshingSettings
 from ..parallel import on_root, print0
 from . import checkpoint
 from .console import recorded
+from .options import printable
 
 # The exit status of a registration whose map inverts elements (written, flagged invalid).
 NOT_PHYSICAL = 4
@@ -45,14 +46,16 @@ def dispatch(comm, opts):
 
 def progress(comm, opts):
     """The log of the library calls: rank 0 prints its lines with their parameters as
-    options, progress lines on stdout (none with -taoreg_quiet), warnings and why a run
-    stopped early or failed (taoreg.errors.Alert) on stderr, also with -taoreg_quiet."""
+    options and control characters escaped (a newline or an ESC in a label name or a path:
+    no line of the library is meant to span several), progress lines on stdout (none with
+    -taoreg_quiet), warnings and why a run stopped early or failed (taoreg.errors.Alert) on
+    stderr, also with -taoreg_quiet."""
     quiet = opts["quiet"]
 
     def log(text):
         alert = isinstance(text, Alert)
         if alert or not quiet:
-            print0(comm, opts.render(text), file=sys.stderr if alert else sys.stdout)
+            print0(comm, printable(opts.render(text), None), file=sys.stderr if alert else sys.stdout)
 
     return log
 

@@ -245,9 +245,11 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
 
 def console_log(comm):
     """The default log of the library calls: rank 0 prints progress lines on stdout and
-    Alerts (warnings, why a run stopped early or failed) on stderr, parameter marks removed."""
+    Alerts (warnings, why a run stopped early or failed) on stderr, parameter marks removed
+    and control characters (a newline or an ESC in a label name) escaped: one line each."""
     def log(text):
-        print0(comm, plain(text), file=sys.stderr if isinstance(text, Alert) else sys.stdout)
+        line = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in plain(text))
+        print0(comm, line, file=sys.stderr if isinstance(text, Alert) else sys.stdout)
 
     return log
 

@@ -91,3 +91,28 @@ def test_warnings_and_a_run_that_did_not_converge_are_on_stderr_also_when_quiet(
     # a run that converged says nothing with -taoreg_quiet
     r = run_taoreg(write_case(str(tmp_path)) + ["-taoreg_quiet"])
     assert r.returncode == 0 and r.stdout == "" and r.stderr == "", (r.stdout, r.stderr)
+
+
+def test_control_characters_are_shown_escaped_on_the_console_and_in_the_log(tmp_path):
+    """An ESC (which a terminal obeys) or a newline (which makes a line of its own) in a label
+    name or a path is printed escaped: in the library's lines (progress, and warnings on
+    stderr), in the lines printed directly (the mesh's notes) and in taoreg.log; the log
+    keeps one line per line."""
+    args = write_case(str(tmp_path))
+    # a mesh file whose name holds an ESC, with reversed tetrahedra: reading it says so (a note)
+    m = cube_with_organ()
+    tets = m.tets.copy()
+    tets[:3] = tets[:3, [1, 0, 2, 3]]
+    odd = str(tmp_path / "cu\x1bbe.vtu")
+    meshio.write(odd, meshio.Mesh(m.points, [("tetra", tets)], cell_data={"region": [m.regions]}))
+    args[args.index("-taoreg_moving_mesh") + 1] = odd
+    r = run_taoreg(args + ["-taoreg_label_names", "2:pro\x1bst\na\rte"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    log = (tmp_path / "out" / "taoreg.log").read_text()
+    for text in (r.stdout, r.stderr, log):
+        assert "\x1b" not in text and "\r" not in text
+    assert "cu\\x1bbe.vtu: reoriented 3" in r.stdout, r.stdout
+    lines = [l for l in r.stdout.splitlines() if l.startswith("taoreg:")]
+    assert len(lines) == len(r.stdout.splitlines())  # no line cut in two by a name
+    assert sum("pro\\x1bst\\na\\rte" in l for l in lines) > 5
+    assert log.splitlines() == r.stdout.splitlines()[:-1]  # all but the last, which says it was written

@@ -261,3 +261,27 @@ def test_a_mesh_elsewhere_than_its_surfaces_is_refused_by_the_library(edit, mess
     with pytest.raises(InputError, match=message):
         taoreg.register(mesh, {2: ball_surface((6.3, 5.8, 6.1), 2.9)}, loads="nodal", fix_outer_boundary=True,
                         label_names={2: "prostate"}, log=lambda text: None)
+
+
+def test_the_library_prints_warnings_on_stderr_and_escapes_control_characters(capsys):
+    """register_mesh's default log: progress lines on stdout, warnings and why the result is
+    not valid (taoreg.errors.Alert) on stderr, one line each with a newline or an ESC in a
+    label name escaped."""
+    import taoreg
+    from taoreg.errors import Alert
+    from tests.helpers.meshes import ball_surface, cube_with_organ
+
+    ball = ball_surface((6.0, 6.0, 6.0), 5.5)  # reached only by folding the tissue
+    lines = []
+    for log in (None, lines.append):
+        taoreg.register(cube_with_organ(), {2: ball}, loads="nodal", fix_outer_boundary=True, distance_spacing=0.5,
+                        alternate_cycles=3, label_names={2: "pro\x1bst\nate"}, log=log)
+    out, err = capsys.readouterr()
+    assert "\x1b" not in out + err and all(l.startswith("taoreg: ") for l in (out + err).splitlines())
+    assert " it " in out and "pro\\x1bst\\nate" in out and "WARNING" not in out and "stopped" not in out
+    assert [l.split(":")[1] for l in err.splitlines()] == [" stopped", " WARNING"]
+    assert "elements of the map are inverted" in err
+    # a log of one's own gets the lines as they are, the Alerts marked
+    alerts = [l for l in lines if isinstance(l, Alert)]
+    assert len(alerts) == 2 and alerts[1].startswith("taoreg: WARNING: ") and "pro\x1bst\nate" in "".join(lines)
+
