@@ -236,7 +236,8 @@ class RegistrationProblem:
                 return phi, sums, E
         phi = self.objective(x)
         if self.last is None:  # no equilibrium there (a finite-strain model): the run stops early
-            raise NoEquilibrium("the optimizer's point has no equilibrium the model reached", collective=True)
+            raise NoEquilibrium("the model reached no equilibrium under these loads and moduli (the optimizer's "
+                                "point): more load than the material carries", collective=True)
         return phi, self.misfit.last.copy(), self.last[3]
 
     def destroy(self):

@@ -285,3 +285,19 @@ def test_the_library_prints_warnings_on_stderr_and_escapes_control_characters(ca
     alerts = [l for l in lines if isinstance(l, Alert)]
     assert len(alerts) == 2 and alerts[1].startswith("taoreg: WARNING: ") and "pro\x1bst\nate" in "".join(lines)
 
+
+def test_a_point_without_equilibrium_is_said_in_plain_words(comm, monkeypatch):
+    """The stop reason when the optimizer's point has no equilibrium (a finite-strain model)."""
+    from taoreg.errors import NoEquilibrium
+    from tests.inverse.test_gradient import perturbed_point, tiny_setup
+
+    s = tiny_setup(comm, loads="pressure", material="neohookean")
+
+    def no_equilibrium(*args, **kwargs):
+        raise NoEquilibrium("not reached", collective=True)
+
+    monkeypatch.setattr(s.problem.forward, "solve", no_equilibrium)
+    x, _ = perturbed_point(s)
+    with pytest.raises(NoEquilibrium, match=r"^the model reached no equilibrium under these loads and moduli \(the "
+                                            r"optimizer's point\): more load than the material carries$"):
+        s.problem.state_at(x)
