@@ -134,7 +134,8 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
                          f"do not overlap in physical space (check their origin and direction)")
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
-    images = image_pair(image, reference_image, settings.image_smoothing)
+    images = image_pair(image, reference_image, settings.image_smoothing,
+                        (_image_name(moving_image, "moving"), _image_name(reference_image, "reference")))
     pairs = landmark_pairs_input(landmark_pairs)
     points, rows, fmt = landmarks_input(landmark_points)
     truth = reference_landmarks_input(reference_landmarks, points)
@@ -192,6 +193,12 @@ def _name(image, which):
     return f"the {which} label image" if isinstance(image, sitk.Image) else image
 
 
+def _image_name(image, which):
+    """How messages name an intensity image: "moving image FILE", or "the moving image"."""
+    return f"the {which} image" if image is None or isinstance(image, sitk.Image) else \
+        f"{which} image {os.fsdecode(image)}"
+
+
 def landmarks_input(points):
     """(points (k, 3), rows of their other columns, format) from a landmark file (any of
     landmarks.FORMATS) or an array (format "csv"); (None, None, None)."""
@@ -204,24 +211,27 @@ def landmarks_input(points):
     return p, [{} for _ in p], "csv"
 
 
-def image_pair(moving, reference, smoothing_mm):
+def image_pair(moving, reference, smoothing_mm, names=("the moving image", "the reference image")):
     """The ImageData of an image term: both intensity images smoothed alike (Gaussian sigma
-    smoothing_mm), as Volumes; None without a reference image."""
+    smoothing_mm), as Volumes; None without a reference image.  names: how messages call
+    them (their files)."""
     if reference is None:
         return None
     if moving is None:
         raise InputError("`reference_image` (the image term) needs `moving_image`, the moving intensities")
     reference = io.image_input(reference, "reference image")
-    for img, what in ((moving, "moving image"), (reference, "reference image")):
+    for img, what in zip((moving, reference), names):
         grid.check_image(img, what, scalar=True)
-    return ImageData(volume(moving, smoothing_mm), volume(reference, smoothing_mm))
+    return ImageData(volume(moving, smoothing_mm, names[0]), volume(reference, smoothing_mm, names[1]))
 
 
-def volume(image, smoothing_mm=0.0):
+def volume(image, smoothing_mm=0.0, what="the image"):
     """A SimpleITK image as a taoreg.inverse.image.Volume (float64, indexed [x, y, z]),
-    smoothed by a Gaussian of sigma smoothing_mm (physical units; 0: as it is)."""
+    smoothed by a Gaussian of sigma smoothing_mm (physical units; 0: as it is); what: how
+    messages call it."""
     if min(image.GetSize()) < 2:
-        raise InputError(f"the image term needs images of at least 2 voxels along each axis, not {image.GetSize()}")
+        raise InputError(f"the image term needs images of at least 2 voxels along each axis: {what} has "
+                         f"{image.GetSize()}")
     img = sitk.Cast(image, sitk.sitkFloat64)
     if smoothing_mm > 0:
         img = sitk.SmoothingRecursiveGaussian(img, float(smoothing_mm))

@@ -116,3 +116,36 @@ def test_control_characters_are_shown_escaped_on_the_console_and_in_the_log(tmp_
     assert len(lines) == len(r.stdout.splitlines())  # no line cut in two by a name
     assert sum("pro\\x1bst\\na\\rte" in l for l in lines) > 5
     assert log.splitlines() == r.stdout.splitlines()[:-1]  # all but the last, which says it was written
+
+
+def image_case(folder):
+    """Tiny label images (tests.app.test_fuzz.label_arrays) as files, and the arguments of an
+    image-mode run on them."""
+    from tests.app.test_fuzz import label_arrays, write_image
+
+    mov, ref = label_arrays()
+    return ["-taoreg_moving_labels", write_image(os.path.join(folder, "moving.nii.gz"), mov),
+            "-taoreg_reference_labels", write_image(os.path.join(folder, "reference.nii.gz"), ref),
+            "-taoreg_fixed_labels", "5", "-taoreg_output", os.path.join(folder, "out")]
+
+
+def test_the_intensity_images_are_named_by_their_files(tmp_path):
+    """The image term's checks of the intensity images said "moving image must be a scalar
+    image" without saying which file."""
+    import SimpleITK as sitk
+
+    from tests.app.test_fuzz import label_arrays, write_image
+
+    mov, ref = label_arrays()
+    scalar = write_image(tmp_path / "scalar.nii.gz", ref.astype(np.float32))
+    img = sitk.ReadImage(scalar)
+    sitk.WriteImage(sitk.Compose(img, img, img), str(tmp_path / "rgb.mha"))
+    thin = write_image(tmp_path / "thin.nii.gz", ref[:1].astype(np.float32))
+    for moving, reference, says in (
+            (tmp_path / "rgb.mha", scalar, f"moving image {tmp_path / 'rgb.mha'} must be a scalar image, got 3 "
+                                           f"components per pixel"),
+            (scalar, thin, f"the image term needs images of at least 2 voxels along each axis: reference image "
+                           f"{thin} has (30, 30, 1)")):
+        r = run_taoreg(image_case(str(tmp_path)) + ["-taoreg_moving_image", str(moving),
+                                                    "-taoreg_reference_image", str(reference)])
+        assert one_error_line(r) == says
