@@ -149,3 +149,41 @@ def test_the_intensity_images_are_named_by_their_files(tmp_path):
         r = run_taoreg(image_case(str(tmp_path)) + ["-taoreg_moving_image", str(moving),
                                                     "-taoreg_reference_image", str(reference)])
         assert one_error_line(r) == says
+
+
+def test_non_finite_voxels_and_spacings_end_the_run_with_one_line(tmp_path):
+    """What ITK's NIfTI reader silently changes (inf and NaN voxels into 0, a pixdim of 0 into
+    1 mm) ends the run before any work, with one line naming the file."""
+    import gzip
+    import struct
+
+    import SimpleITK as sitk
+
+    from tests.app.test_fuzz import label_arrays, write_image
+
+    mov, ref = label_arrays()
+    f = ref.astype(np.float32)
+    f[7, 12, 10] = np.inf
+    inf = write_image(tmp_path / "inf.nii.gz", f)
+    zero = tmp_path / "zero.nii.gz"
+    raw = bytearray(gzip.decompress(open(write_image(zero, ref), "rb").read()))
+    raw[84:88] = struct.pack("<f", 0.0)  # pixdim[2]
+    zero.write_bytes(gzip.compress(bytes(raw)))
+    intensities = sitk.GetArrayFromImage(sitk.ReadImage(write_image(tmp_path / "i.nii.gz", mov.astype(np.float32))))
+    intensities[3, 4, 5] = np.nan
+    nan = write_image(tmp_path / "nan.nii.gz", intensities)
+    base = image_case(str(tmp_path))
+    for option, path, says in (
+            ("-taoreg_reference_labels", inf, f"reference labels image {inf} holds non-integer values (e.g. inf at "
+                                              f"voxel x=10, y=12, z=7); labels must be integers"),
+            ("-taoreg_moving_labels", str(zero), f"cannot read moving labels image {zero}: the voxel spacing in its "
+                                                 f"header (pixdim[1..3] 1 0 2) must be finite and positive"),
+            ("-taoreg_moving_image", nan, f"moving image {nan} holds a value that is not finite (nan at voxel x=5, "
+                                          f"y=4, z=3); intensities must be finite numbers")):
+        args = list(base)
+        if option in args:
+            args[args.index(option) + 1] = path
+        else:
+            args += [option, path]
+        assert one_error_line(run_taoreg(args)) == says
+    assert not (tmp_path / "out").exists()
