@@ -313,9 +313,11 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     if folding["inverted_elements"]:
         stop = (f"{stop}; but the map inverts {folding['inverted_elements']} elements (det(I + grad u) down to "
                 f"{folding['min_jacobian']:.3g}): the result is not physically valid")
-    # a run that did not converge, failed or folded elements: an Alert, said even in a quiet run
-    done = opt.converged and not opt.solver_failure and not folding["inverted_elements"]
-    log(f"taoreg: stopped: {stop}" if done else Alert(f"taoreg: stopped: {stop}"))
+    # a run whose solver failed or whose map folds elements (exit status 3 or 4 on the
+    # command line): an Alert, said even in a quiet run; the end of the cycles a run was given
+    # is not a failure
+    failed = opt.solver_failure or folding["inverted_elements"]
+    log(Alert(f"taoreg: stopped: {stop}") if failed else f"taoreg: stopped: {stop}")
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
         (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +

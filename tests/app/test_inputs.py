@@ -37,19 +37,14 @@ def one_error_line(r):
     return lines[0][len("taoreg: error: "):]
 
 
-@pytest.mark.parametrize("shift,scale,says", [
-    (1000.0, 1.0, "lies 995.4 mm from the mesh's region 2 (prostate) (boxes do not overlap): are both in mm, in "
-                  "the same frame?"),
-    (0.0, 1e-3, "is 690.5 times smaller than the mesh's region 2 (prostate) (bounding-box diagonals 0.01003 mm "
-                "and 6.928 mm; one organ's differ by at most a factor 5): are both in mm?"),
-], ids=["1000 mm away", "metres"])
-def test_a_reference_surface_elsewhere_than_its_organ_is_refused(tmp_path, shift, scale, says):
+def test_a_reference_surface_elsewhere_than_its_organ_is_refused(tmp_path):
     """Mesh mode had no check of where the surfaces are (image mode checks that the images
-    overlap): a surface 1000 mm away, or in metres, ran to its end on garbage with exit 4."""
-    args = write_case(str(tmp_path), shift, scale)
+    overlap): a surface 1000 mm away ran to its end on garbage with exit 4.  (In metres, or
+    scaled by 1e30: tests/inverse/test_registration.py, through the library.)"""
+    args = write_case(str(tmp_path), shift=1000.0)
     r = run_taoreg(args + ["-taoreg_label_names", "2:prostate"])
-    message = one_error_line(r)
-    assert message.startswith(f"reference surface 2:{tmp_path / 'ball.stl'} ") and says in message, message
+    assert one_error_line(r) == (f"reference surface 2:{tmp_path / 'ball.stl'} lies 995.4 mm from the mesh's region "
+                                 f"2 (prostate) (boxes do not overlap): are both in mm, in the same frame?")
     assert not (tmp_path / "out").exists()
 
 
@@ -76,10 +71,11 @@ def test_why_a_run_failed_is_on_stderr_also_when_quiet(tmp_path, quiet):
         assert " it " in r.stdout and "taoreg: wrote" in r.stdout and "stopped" not in r.stdout
 
 
-def test_warnings_and_a_run_that_did_not_converge_are_on_stderr_also_when_quiet(tmp_path):
+def test_warnings_and_why_a_result_is_not_valid_are_on_stderr_also_when_quiet(tmp_path):
     """A ball that the cube's organ can only reach by folding the tissue (fixed outer
     boundary): the WARNING line and the stop reason that says why the result is not valid
-    are printed with -taoreg_quiet, on stderr."""
+    are printed with -taoreg_quiet, on stderr.  A run that ends as it was told to (at its
+    last cycle) prints nothing with -taoreg_quiet."""
     args = write_case(str(tmp_path))
     s = ball_surface((6.0, 6.0, 6.0), 5.5)
     meshio.write(tmp_path / "ball.stl", meshio.Mesh(s.vertices, [("triangle", s.triangles)]))
@@ -88,8 +84,7 @@ def test_warnings_and_a_run_that_did_not_converge_are_on_stderr_also_when_quiet(
     err = r.stderr.splitlines()
     assert len(err) == 2 and err[0].startswith("taoreg: stopped: ") and "not physically valid" in err[0], err
     assert err[1].startswith("taoreg: WARNING: ") and "elements of the map are inverted" in err[1]
-    # a run that converged says nothing with -taoreg_quiet
-    r = run_taoreg(write_case(str(tmp_path)) + ["-taoreg_quiet"])
+    r = run_taoreg(write_case(str(tmp_path)) + ["-taoreg_alternate_cycles", "1", "-taoreg_quiet"])
     assert r.returncode == 0 and r.stdout == "" and r.stderr == "", (r.stdout, r.stderr)
 
 
