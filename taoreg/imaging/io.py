@@ -128,7 +128,8 @@ def _header_spacing(path):
     or None; read from the header itself, before ITK reads the image.  ITK's NIfTI reader
     reads a pixdim of 0 or NaN as 1 mm, and NIfTI's, MetaImage's and NRRD's readers a
     negative spacing as positive with the axis flipped; NRRD's reads `spacings` NaN as 1 mm:
-    an image on a made-up grid."""
+    an image on a made-up grid.  Only the spatial axes count (NRRD's vector axis of a
+    vector image has spacing NaN)."""
     values, field = None, None
     h = _nifti_header(path)
     if h is not None:
@@ -136,37 +137,47 @@ def _header_spacing(path):
             n = min(h["dims"][0], 3)
             values, field = list(h["pixdim"][1:n + 1]), f"pixdim[1..{n}]"
     elif _image_ext(path) in (".mha", ".mhd"):
-        values, field = _text_header_values(path, r"ElementSpacing\s*=", "ElementDataFile"), "ElementSpacing"
+        fields = _text_header(path, "=", "elementdatafile")
+        values, field = _numbers(fields.get("elementspacing", "").split()[:3]), "ElementSpacing"
     elif _image_ext(path) in (".nrrd", ".nhdr"):
-        values, field = _text_header_values(path, r"spacings\s*:", None), "spacings"
+        fields = _text_header(path, ":", None)
+        spacings = fields.get("spacings", "").split()
+        kinds = fields.get("kinds", "").split()
+        if len(kinds) == len(spacings):  # the axes of a vector's components have no spacing
+            spacings = [v for v, k in zip(spacings, kinds) if k.lower() in ("domain", "space", "time", "???", "none")]
+        values, field = _numbers(spacings[:3]), "spacings"
     if not values or all(np.isfinite(v) and v > 0 for v in values):
         return None
     shown = " ".join(f"{v:g}" for v in values)
     return f"the voxel spacing in its header ({field} {shown}) must be finite and positive"
 
 
-def _text_header_values(path, key, last):
-    """The numbers of the first line of a text header (MetaImage, NRRD) that starts with
-    the regular expression `key` (case-insensitive), at most 3; None when there is none or
-    a value is not a number (ITK's verdict then stands).  The header ends at a line that
-    starts with `last` (MetaImage's ElementDataFile), else at the first empty line (NRRD)."""
-    import re
-
+def _text_header(path, separator, last):
+    """{field (lower case): value} of a text header (MetaImage "Key = value", NRRD "key:
+    value"), which ends at the field `last` (MetaImage's ElementDataFile) or else at the
+    first empty line (NRRD); {} when it cannot be read (ITK's verdict then stands)."""
     try:
         with open(path, "rb") as fh:
             text = fh.read(1 << 16).decode("latin-1")
     except OSError:
-        return None
+        return {}
+    fields = {}
     for line in text.splitlines():
-        if (last is not None and line.strip().startswith(last)) or (last is None and not line.strip()):
-            return None
-        m = re.match(key, line.strip(), re.IGNORECASE)
-        if m:
-            try:
-                return [float(t) for t in line.strip()[m.end():].split()[:3]]
-            except ValueError:
-                return None
-    return None
+        key, sep, value = line.partition(separator)
+        key = key.strip().lower()
+        if (last is None and not line.strip()) or key == last:
+            break
+        if sep and key not in fields:
+            fields[key] = value.strip()
+    return fields
+
+
+def _numbers(tokens):
+    """The tokens as floats, or None when one is not a number (ITK's verdict then stands)."""
+    try:
+        return [float(t) for t in tokens]
+    except ValueError:
+        return None
 
 
 def _nifti_nonfinite_voxel(path):

@@ -274,3 +274,9 @@ def test_negative_metaimage_and_nan_or_negative_nrrd_spacings_are_refused(tmp_pa
     assert b"(0,-2,0)" in (tmp_path / "flipped.nrrd").read_bytes()
     back = read_image(str(tmp_path / "flipped.nrrd"), "reference labels")
     assert back.GetSpacing() == (1.0, 2.0, 3.0) and back.GetDirection()[4] == -1.0
+    # and the vector axis of a vector image has no spacing: NaN there is no spacing of the grid
+    (tmp_path / "vector.nrrd").write_bytes(b"NRRD0004\ntype: unsigned char\ndimension: 4\nsizes: 3 2 2 2\n"
+                                           b"spacings: nan 1 1 2\nkinds: vector domain domain domain\n"
+                                           b"encoding: raw\n\n" + bytes(24))
+    back = read_image(str(tmp_path / "vector.nrrd"), "moving image")
+    assert back.GetSpacing() == (1.0, 1.0, 2.0) and back.GetNumberOfComponentsPerPixel() == 3
