@@ -89,11 +89,12 @@ class Optimizer:
     def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None,
                  contour_uncertainty=0.0):
         """settings: OptimizerSettings; log(text): progress lines (parameter names marked, see
-        taoreg.errors; why the run stopped early or made no progress as an Alert); names: {label: name} for them; on_phase_end(x, cycle, phase,
-        cycle_start_objective): called after every phase (the checkpoint); resume: (cycle,
-        phase, cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm):
-        with many load parameters, the optimization also stops once the RMS surface distance
-        is below it (the discrepancy principle: a closer fit would fit the contours' errors)."""
+        taoreg.errors), and as a taoreg.errors.Alert why the run stopped early or got worse;
+        names: {label: name} for them; on_phase_end(x, cycle, phase, cycle_start_objective):
+        called after every phase (the checkpoint); resume: (cycle, phase,
+        cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm): with
+        many load parameters, the optimization also stops once the RMS surface distance is
+        below it (the discrepancy principle: a closer fit would fit the contours' errors)."""
         self.problem = problem
         self.params = problem.params
         self.settings = s = settings or OptimizerSettings()

@@ -301,3 +301,29 @@ def test_a_point_without_equilibrium_is_said_in_plain_words(comm, monkeypatch):
     with pytest.raises(NoEquilibrium, match=r"^the model reached no equilibrium under these loads and moduli \(the "
                                             r"optimizer's point\): more load than the material carries$"):
         s.problem.state_at(x)
+
+
+def test_a_cycle_that_made_phi_worse_is_an_alert(comm):
+    """Why the optimizer stopped without converging (a cycle made Phi worse) reaches the log
+    as a taoreg.errors.Alert, which the command line prints also when quiet."""
+    from taoreg.errors import Alert
+    from taoreg.inverse.optimizer import Optimizer, OptimizerSettings
+    from tests.inverse.test_gradient import tiny_setup
+
+    s = tiny_setup(comm)
+    lines = []
+    opt = Optimizer(s.problem, OptimizerSettings(alternate_its=2, alternate_cycles=3, rms_tol=0.0), log=lines.append)
+    real = opt._phase
+
+    def phase(x, iset, name, cycle, max_it, joint=False):
+        reason = real(x, iset, name, cycle, max_it, joint)
+        if cycle == 2 and name == "E":  # as a damaged state would: the loads 5x what they were
+            x.getArray()[s.params.n_E_local:] *= 5.0
+        return reason
+
+    opt._phase = phase
+    opt.run(s.x0.copy())
+    opt.destroy()
+    alerts = [l for l in lines if isinstance(l, Alert)]
+    assert len(alerts) == 1 and "cycle 2 made the objective worse" in alerts[0]
+    assert not any(isinstance(l, Alert) for l in lines if " it " in l)  # progress lines are not
