@@ -200,8 +200,8 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     of the organs (rank 0); settings: RegistrationSettings, with `changes` applied by name
     (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines, and as
     taoreg.errors.Alert the warnings and why the run stopped early or failed (default:
-    console_log, rank 0 prints them); on_phase_end(state): called on every rank after each phase with a
-    RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
+    console_log, rank 0 prints them); on_phase_end(state): called on every rank after each
+    phase with a RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
     RegistrationState (rank 0) to go on from.  images: taoreg.inverse.dataterms.ImageData
     (rank 0), for an image term in Phi; landmark_pairs: (moving, reference) points (k, 3) (rank
     0), for a landmark-pair term.  Writes nothing; returns a Registration.
@@ -324,8 +324,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
         ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)) +
         "".join(f"; nu {name(labels[r])} {nu[r]:.3f} ± {nu_sd[k]:.2g}" for k, r in enumerate(params.est_nu)))
     if folding["inverted_elements"]:
-        log(Alert(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
-            f"not physically valid (try smoother loads, `loads` pressure)"))
+        log(Alert(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result "
+                  f"is not physically valid (try smoother loads, `loads` pressure)"))
     Fv = model.vec()
     params.force_vector(x, Fv)
     F = model.gather_nodal(Fv)
