@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from ..errors import SolverError
+from ..errors import Alert, SolverError
 from ..fem.solver import LAG_MAX_ITS, reason_name
 from ..labels import check_flag, check_number, label_name
 
@@ -92,11 +92,12 @@ class Optimizer:
     def __init__(self, problem, settings=None, log=print, names=None, on_phase_end=None, resume=None,
                  contour_uncertainty=0.0):
         """settings: OptimizerSettings; log(text): progress lines (parameter names marked, see
-        taoreg.errors); names: {label: name} for them; on_phase_end(x, cycle, phase,
-        cycle_start_objective): called after every phase (the checkpoint); resume: (cycle,
-        phase, cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm):
-        with many load parameters, the optimization also stops once the RMS surface distance
-        is below it (the discrepancy principle: a closer fit would fit the contours' errors)."""
+        taoreg.errors), and as a taoreg.errors.Alert why the run stopped early or got worse;
+        names: {label: name} for them; on_phase_end(x, cycle, phase, cycle_start_objective):
+        called after every phase (the checkpoint); resume: (cycle, phase,
+        cycle_start_objective) of a checkpoint to go on from; contour_uncertainty (mm): with
+        many load parameters, the optimization also stops once the RMS surface distance is
+        below it (the discrepancy principle: a closer fit would fit the contours' errors)."""
         self.problem = problem
         self.params = problem.params
         self.settings = s = settings or OptimizerSettings()
@@ -139,7 +140,7 @@ class Optimizer:
             self.solver_failure = True
             self.stop_reason = (f"stopped early, keeping the best parameters so far (objective {best[0]:.6g}): "
                                 f"{exc}")
-            self.log(f"taoreg: {self.stop_reason}")
+            self.log(Alert(f"taoreg: {self.stop_reason}"))
             return self.stop_reason
 
     def _run(self, x):
@@ -201,7 +202,7 @@ class Optimizer:
         self.stop_reason = (f"cycle {cycle} made the objective worse ({start:.6g} -> {end:.6g}); keeping the best "
                             f"parameters so far (objective {min(end, best[0] if best else end):.6g}); last TAO "
                             f"phase: {reason}")
-        self.log(f"taoreg: {self.stop_reason}")
+        self.log(Alert(f"taoreg: {self.stop_reason}"))
         return self.stop_reason
 
     def _converged_rms(self):

@@ -9,12 +9,13 @@ the checkpoints of the command line go through on_phase_end.  Collective: the me
 reference surfaces are given on rank 0 (None on the other ranks).
 """
 import resource
+import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError, plain
+from ..errors import Alert, InputError, plain
 from ..fem import boundary
 from ..fem.element import deformation_jacobians
 from ..fem.forward import make_model
@@ -133,10 +134,12 @@ def data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log):
 
 def surface_roles(mesh, reference_surfaces, settings):
     """Rank 0: the Roles of the regions, and in file order the fixed nodes, the organs'
-    surface nodes with their weights and the force nodes."""
+    surface nodes with their weights and the force nodes; the reference surfaces checked
+    against the mesh first (surfaces.check_placement: in mm, in its frame)."""
     m = settings.model
     settings.check_regions(mesh)  # a per-label setting naming no region would be ignored
     organs = sorted(reference_surfaces)
+    surfaces.check_placement(mesh, reference_surfaces, settings.label_names)
     volume = signed_volumes(mesh.points, mesh.tets)
     sizes = {int(l): float(volume[mesh.regions == l].sum()) for l in mesh.labels}
     roles = label_roles(sizes, organs, m.fixed_labels, settings.tissue_label, settings.estimate_labels,
@@ -196,9 +199,10 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
 
     Collective.  mesh: TetMesh (rank 0, None elsewhere); reference_surfaces: {label: Surface}
     of the organs (rank 0); settings: RegistrationSettings, with `changes` applied by name
-    (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines (default:
-    printed by rank 0); on_phase_end(state): called on every rank after each phase with a
-    RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
+    (e.g. fixed_labels=(5,), alternate_cycles=10).  log(text): the progress lines, and as
+    taoreg.errors.Alert the warnings and why the run stopped early or failed (default:
+    console_log, rank 0 prints them); on_phase_end(state): called on every rank after each
+    phase with a RegistrationState on rank 0 (None elsewhere), e.g. to checkpoint; resume: a
     RegistrationState (rank 0) to go on from.  images: taoreg.inverse.dataterms.ImageData
     (rank 0), for an image term in Phi; landmark_pairs: (moving, reference) points (k, 3) (rank
     0), for a landmark-pair term.  Writes nothing; returns a Registration.
@@ -206,7 +210,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     started = time.perf_counter()
     settings = (settings or RegistrationSettings()).replace(**changes)
     comm = world() if comm is None else comm
-    log = (lambda text: print0(comm, plain(text))) if log is None else log
+    log = console_log(comm) if log is None else log
     reference_surfaces = on_root(comm, chosen_surfaces, reference_surfaces, settings.organs)
     s = build(comm, settings, mesh, reference_surfaces, images, landmark_pairs, log)
     log_start(log, comm, s, settings.label_names)
@@ -238,6 +242,17 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+
+
+def console_log(comm):
+    """The default log of the library calls: rank 0 prints progress lines on stdout and
+    Alerts (warnings, why a run stopped early or failed) on stderr, parameter marks removed
+    and control characters (a newline or an ESC in a label name) escaped: one line each."""
+    def log(text):
+        line = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in plain(text))
+        print0(comm, line, file=sys.stderr if isinstance(text, Alert) else sys.stdout)
+
+    return log
 
 
 def chosen_surfaces(reference_surfaces, organs):
@@ -299,15 +314,19 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     if folding["inverted_elements"]:
         stop = (f"{stop}; but the map inverts {folding['inverted_elements']} elements (det(I + grad u) down to "
                 f"{folding['min_jacobian']:.3g}): the result is not physically valid")
-    log(f"taoreg: stopped: {stop}")
+    # a run whose solver failed or whose map folds elements (exit status 3 or 4 on the
+    # command line): an Alert, said even in a quiet run; the end of the cycles a run was given
+    # is not a failure
+    failed = opt.solver_failure or folding["inverted_elements"]
+    log(Alert(f"taoreg: stopped: {stop}") if failed else f"taoreg: stopped: {stop}")
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
         (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +
         ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)) +
         "".join(f"; nu {name(labels[r])} {nu[r]:.3f} ± {nu_sd[k]:.2g}" for k, r in enumerate(params.est_nu)))
     if folding["inverted_elements"]:
-        log(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result is "
-            f"not physically valid (try smoother loads, `loads` pressure)")
+        log(Alert(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result "
+                  f"is not physically valid (try smoother loads, `loads` pressure)"))
     Fv = model.vec()
     params.force_vector(x, Fv)
     F = model.gather_nodal(Fv)

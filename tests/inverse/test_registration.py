@@ -117,7 +117,7 @@ def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
     # 40 kPa on walls of E = 5 kPa folds elements even in the truth: said, not reported as valid
     assert s["physically_valid"] == (s["inverted_elements"] == 0)
     if s["inverted_elements"]:
-        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stdout
+        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stderr and "WARNING" not in r.stdout
 
 
 @pytest.fixture
@@ -236,3 +236,94 @@ def test_neohookean_registration_one_and_two_ranks(case, taoreg_cli, tmp_path):
     assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
     for k in s1["E"]:
         assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda p: p + [1000.0, 0.0, 0.0], r"reference surface 2:ball lies 994.8 mm from the mesh's region 2 \(prostate\) "
+                                       r"\(boxes do not overlap\): are both in mm, in the same frame\?$"),
+    (lambda p: p * 1e-3, r"reference surface 2:ball is 1448 times larger than the mesh's region 2 \(prostate\) "
+                         r"\(bounding-box diagonals 10.03 mm and 0.006928 mm; one organ's differ by at most a "
+                         r"factor 5\): are both in mm\?$"),
+    (lambda p: p * 1e30, r"mesh cube: coordinates reach 1.2e\+31 mm, beyond 100000 mm \(100 m\) of the origin: "
+                         r"are they in mm\?$"),
+], ids=["1000 mm away", "metres", "1e30"])
+def test_a_mesh_elsewhere_than_its_surfaces_is_refused_by_the_library(edit, message):
+    """The check of the placement is in register_mesh (surface_roles, on rank 0), so that the
+    library refuses what the command line does: a reference surface whose box misses its
+    region's, of another size (metres against mm), or absurd coordinates."""
+    import taoreg
+    from taoreg.errors import InputError
+    from tests.helpers.meshes import ball_surface, cube_with_organ
+
+    mesh = cube_with_organ()
+    mesh.points = edit(mesh.points)
+    mesh.source = "cube"
+    with pytest.raises(InputError, match=message):
+        taoreg.register(mesh, {2: ball_surface((6.3, 5.8, 6.1), 2.9)}, loads="nodal", fix_outer_boundary=True,
+                        label_names={2: "prostate"}, log=lambda text: None)
+
+
+def test_the_library_prints_warnings_on_stderr_and_escapes_control_characters(capsys):
+    """register_mesh's default log: progress lines on stdout, warnings and why the result is
+    not valid (taoreg.errors.Alert) on stderr, one line each with a newline or an ESC in a
+    label name escaped."""
+    import taoreg
+    from taoreg.errors import Alert
+    from tests.helpers.meshes import ball_surface, cube_with_organ
+
+    ball = ball_surface((6.0, 6.0, 6.0), 5.5)  # reached only by folding the tissue
+    lines = []
+    for log in (None, lines.append):
+        taoreg.register(cube_with_organ(), {2: ball}, loads="nodal", fix_outer_boundary=True, distance_spacing=0.5,
+                        alternate_cycles=3, label_names={2: "pro\x1bst\nate"}, log=log)
+    out, err = capsys.readouterr()
+    assert "\x1b" not in out + err and all(l.startswith("taoreg: ") for l in (out + err).splitlines())
+    assert " it " in out and "pro\\x1bst\\nate" in out and "WARNING" not in out and "stopped" not in out
+    assert [l.split(":")[1] for l in err.splitlines()] == [" stopped", " WARNING"]
+    assert "elements of the map are inverted" in err
+    # a log of one's own gets the lines as they are, the Alerts marked
+    alerts = [l for l in lines if isinstance(l, Alert)]
+    assert len(alerts) == 2 and alerts[1].startswith("taoreg: WARNING: ") and "pro\x1bst\nate" in "".join(lines)
+
+
+def test_a_point_without_equilibrium_is_said_in_plain_words(comm, monkeypatch):
+    """The stop reason when the optimizer's point has no equilibrium (a finite-strain model)."""
+    from taoreg.errors import NoEquilibrium
+    from tests.inverse.test_gradient import perturbed_point, tiny_setup
+
+    s = tiny_setup(comm, loads="pressure", material="neohookean")
+
+    def no_equilibrium(*args, **kwargs):
+        raise NoEquilibrium("not reached", collective=True)
+
+    monkeypatch.setattr(s.problem.forward, "solve", no_equilibrium)
+    x, _ = perturbed_point(s)
+    with pytest.raises(NoEquilibrium, match=r"^the model reached no equilibrium under these loads and moduli \(the "
+                                            r"optimizer's point\): more load than the material carries$"):
+        s.problem.state_at(x)
+
+
+def test_a_cycle_that_made_phi_worse_is_an_alert(comm):
+    """Why the optimizer stopped without converging (a cycle made Phi worse) reaches the log
+    as a taoreg.errors.Alert, which the command line prints also when quiet."""
+    from taoreg.errors import Alert
+    from taoreg.inverse.optimizer import Optimizer, OptimizerSettings
+    from tests.inverse.test_gradient import tiny_setup
+
+    s = tiny_setup(comm)
+    lines = []
+    opt = Optimizer(s.problem, OptimizerSettings(alternate_its=2, alternate_cycles=3, rms_tol=0.0), log=lines.append)
+    real = opt._phase
+
+    def phase(x, iset, name, cycle, max_it, joint=False):
+        reason = real(x, iset, name, cycle, max_it, joint)
+        if cycle == 2 and name == "E":  # as a damaged state would: the loads 5x what they were
+            x.getArray()[s.params.n_E_local:] *= 5.0
+        return reason
+
+    opt._phase = phase
+    opt.run(s.x0.copy())
+    opt.destroy()
+    alerts = [l for l in lines if isinstance(l, Alert)]
+    assert len(alerts) == 1 and "cycle 2 made the objective worse" in alerts[0]
+    assert not any(isinstance(l, Alert) for l in lines if " it " in l)  # progress lines are not
