@@ -189,17 +189,17 @@ def test_per_label_settings_must_name_regions_of_the_mesh():
 
     mesh = cube_with_organ()
     s = taoreg.RegistrationSettings()
-    s.check_regions(mesh)
+    s.check_regions(mesh.labels, mesh.source)
     for changes, what in ((dict(E0={None: 10.0, 9: 30.0}), "E0"), (dict(poisson={None: 0.4, 9: 0.3}), "poisson"),
                           (dict(E_min={9: 1.0}), "E_min"), (dict(E_max={9: 100.0}), "E_max"),
                           (dict(fixed_labels=(9,)), "fixed_labels"), (dict(estimate_labels=(9,)), "estimate_labels"),
                           (dict(force_labels=(2, 9)), "force_labels"), (dict(estimate_poisson=(9,)), "estimate_poisson"),
                           (dict(image_exclude=(9,)), "image_exclude"), (dict(tissue_label=9), "tissue_label")):
         with pytest.raises(taoreg.InputError) as e:
-            s.replace(**changes).check_regions(mesh)
+            s.replace(**changes).check_regions(mesh.labels, mesh.source)
         assert e.value.marked == f"`{what}`: label 9 is not a region of the mesh {mesh.source} (regions: 1, 2)"
     with pytest.raises(taoreg.InputError, match=r"label 9 \(liver\) is not a region"):
-        s.replace(E0={None: 10.0, 9: 30.0}, label_names={9: "liver"}).check_regions(mesh)
+        s.replace(E0={None: 10.0, 9: 30.0}, label_names={9: "liver"}).check_regions(mesh.labels, mesh.source)
     # where a registration meets its mesh, before any work on it
     from tests.helpers.meshes import ball_surface
 

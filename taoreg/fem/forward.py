@@ -65,11 +65,11 @@ class ModelSettings:
         set_("factor_memory_share", check_number(self.factor_memory_share, "factor_memory_share", low=0.0, high=1.0,
                                                  low_open=True))
 
-    def check_regions(self, mesh, names=None):
-        """Refuse a label of E0, poisson or fixed_labels that is not a region of the mesh
-        (rank 0): its value would be ignored."""
-        check_regions(mesh.labels, [("E0", self.E0), ("poisson", self.poisson), ("fixed_labels", self.fixed_labels)],
-                      mesh.source, names)
+    def check_regions(self, regions, source, names=None):
+        """Refuse a label of E0, poisson or fixed_labels that is not one of the regions of the
+        mesh `source` (rank 0): its value would be ignored."""
+        check_regions(regions, [("E0", self.E0), ("poisson", self.poisson), ("fixed_labels", self.fixed_labels)],
+                      source, names)
 
 
 def make_model(comm, mesh, fixed, settings, variable_poisson=()):
@@ -287,7 +287,7 @@ def simulate(mesh, forces, settings=None, *, comm=None, **changes):
     t0 = time.perf_counter()
     settings = replace(settings or ModelSettings(), **changes)
     comm = world() if comm is None else comm
-    on_root(comm, settings.check_regions, mesh)
+    on_root(comm, lambda: settings.check_regions(mesh.labels, mesh.source))
     fixed = on_root(comm, boundary.fixed_nodes, mesh, settings.fixed_labels, settings.fix_outer_boundary)
     model = make_model(comm, mesh, fixed, settings)
     try:

@@ -141,6 +141,11 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     truth = reference_landmarks_input(reference_landmarks, points)
     if moving_mesh is None:
         source = "the moving label image" if isinstance(moving_labels, sitk.Image) else f"moving labels image {moving_labels}"
+        # the regions the mesh will have, so that a per-label setting naming none of them is
+        # refused before the meshing, not after it (register_mesh checks the mesh's own)
+        present = set(np.unique(ml).tolist())
+        regions = set(organs) | {tissue} | {l for l in settings.model.fixed_labels if l in present}
+        settings.check_regions(sorted(regions), f"of {source}")
         mesh = mesh_from_labels(ml_img, organs, tissue, meshing, extra_labels=settings.model.fixed_labels,
                                 source=source)
     elif isinstance(moving_mesh, TetMesh):

@@ -137,7 +137,7 @@ def surface_roles(mesh, reference_surfaces, settings):
     surface nodes with their weights and the force nodes; the reference surfaces checked
     against the mesh first (surfaces.check_placement: in mm, in its frame)."""
     m = settings.model
-    settings.check_regions(mesh)  # a per-label setting naming no region would be ignored
+    settings.check_regions(mesh.labels, mesh.source)  # a per-label setting naming no region would be ignored
     organs = sorted(reference_surfaces)
     surfaces.check_placement(mesh, reference_surfaces, settings.label_names)
     volume = signed_volumes(mesh.points, mesh.tets)

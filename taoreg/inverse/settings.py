@@ -9,8 +9,9 @@ nested settings object is set by name through replace():
 Checks run when an object is made, and raise InputError naming the parameter: the type and
 range of every field (taoreg.labels.check_*), and E_min <= E0 <= E_max where that can be
 told without a mesh.  They depend on the values alone, so on every rank alike (collective).
-check_regions(mesh) refuses, where a registration meets its mesh, a label of a per-label
-setting that is no region of it.
+check_regions(regions, source) refuses, where a registration meets its mesh (and, from
+label images, before the meshing, with the regions the mesh will have), a label of a
+per-label setting that is no region of it.
 """
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
@@ -160,14 +161,15 @@ class RegistrationSettings:
                 raise InputError(f"`E0` {e:g} {at} is outside its bounds [`E_min` {a:g}, `E_max` {b:g}]",
                                  collective=True)
 
-    def check_regions(self, mesh):
+    def check_regions(self, regions, source):
         """Refuse a label of a per-label setting (E0, poisson, E_min, E_max, the label lists)
-        that is not a region of the mesh (rank 0): its value would be ignored."""
-        self.model.check_regions(mesh, self.label_names)
-        check_regions(mesh.labels, [(name, getattr(self, name)) for name in
-                                    ("E_min", "E_max", "estimate_labels", "force_labels", "estimate_poisson",
-                                     "image_exclude")] + [("tissue_label", (self.tissue_label,))],
-                      mesh.source, self.label_names)
+        that is not one of the regions of the mesh `source` (rank 0): its value would be
+        ignored."""
+        self.model.check_regions(regions, source, self.label_names)
+        check_regions(regions, [(name, getattr(self, name)) for name in
+                                ("E_min", "E_max", "estimate_labels", "force_labels", "estimate_poisson",
+                                 "image_exclude")] + [("tissue_label", (self.tissue_label,))],
+                      source, self.label_names)
 
     def replace(self, **changes):
         """A copy with the given fields changed, also fields of the nested settings (model,

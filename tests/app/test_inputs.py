@@ -121,7 +121,7 @@ def image_case(folder):
     mov, ref = label_arrays()
     return ["-taoreg_moving_labels", write_image(os.path.join(folder, "moving.nii.gz"), mov),
             "-taoreg_reference_labels", write_image(os.path.join(folder, "reference.nii.gz"), ref),
-            "-taoreg_fixed_labels", "5", "-taoreg_output", os.path.join(folder, "out")]
+            "-taoreg_fixed_labels", "5", "-taoreg_report", "0", "-taoreg_output", os.path.join(folder, "out")]
 
 
 def test_the_intensity_images_are_named_by_their_files(tmp_path):
@@ -182,3 +182,16 @@ def test_non_finite_voxels_and_spacings_end_the_run_with_one_line(tmp_path):
             args += [option, path]
         assert one_error_line(run_taoreg(args)) == says
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["-taoreg_E0", "10,9:30"], "-taoreg_E0: label 9 is not a region of the mesh of moving labels image"),
+    (["-taoreg_force_labels", "7"], "-taoreg_force_labels: label 7 is not a region of the mesh of moving labels image"),
+])
+def test_a_label_no_region_will_have_is_refused_before_the_meshing(tmp_path, extra, message):
+    """From label images, the regions the mesh will have (the organs, the tissue, the fixed
+    labels present) are known before the meshing: a per-label option naming none of them
+    is refused then, not after the mesh was made."""
+    r = run_taoreg(image_case(str(tmp_path)) + extra)
+    assert one_error_line(r).startswith(message) and "(regions: 1, 2, 5)" in r.stderr, r.stderr
+    assert "meshed" not in r.stdout and not os.path.exists(tmp_path / "out")
