@@ -75,10 +75,10 @@ def print_notes(comm, mesh):
     """What reading the mesh changed (reoriented tetrahedra, dropped nodes), rank 0."""
     if comm.rank == 0:
         for note in mesh.notes:
-            print(f"taoreg: {mesh.source}: {note}", flush=True)
+            print(printable(f"taoreg: {mesh.source}: {note}", None), flush=True)
 
 
-def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
+def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True, quiet=False):
     """Claim the output folder for the run (rank 0; taoreg.output.Claim), before any work:
     refuse in one line a folder that is a file or a dangling symbolic link, cannot be made
     or written into, is held by another run, holds a lock file that is not a regular one, or
@@ -87,7 +87,7 @@ def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
     (the folder, its lock file), so that a run refused later for bad input leaves nothing.
     checkpoints (a registration): remove the temporary files a killed checkpoint write left,
     and say so when the folder's checkpoint.h5 is not the one resumed (restart) and this run
-    will replace it."""
+    will replace it (not with quiet)."""
     def check():
         held, taken = output.claim(folder, label=f"`output` {folder}")
         try:
@@ -102,7 +102,7 @@ def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
             output.check_journal(folder)  # a planted one is refused now, not after the work
             if checkpoints:
                 checkpoint.remove_stale(folder)
-                replaced_checkpoint(folder, restart)
+                replaced_checkpoint(folder, restart, quiet)
             free = shutil.disk_usage(folder).free
             if need_bytes > free:
                 raise InputError(f"`output` {folder}: the results need about {need_bytes / 2**20:.0f} MB, "
@@ -115,7 +115,7 @@ def check_output(comm, folder, need_bytes=0, restart=None, checkpoints=True):
     on_root(comm, check)
 
 
-def replaced_checkpoint(folder, restart):
+def replaced_checkpoint(folder, restart, quiet=False):
     """Rank 0: a line on the console when folder holds a checkpoint.h5 that this run will
     replace without resuming it; refuse one that is a folder (it could not be replaced)."""
     path = os.path.join(folder, checkpoint.NAME)
@@ -124,7 +124,7 @@ def replaced_checkpoint(folder, restart):
     if os.path.isdir(path) and not os.path.islink(path):
         raise InputError(f"`output` {folder} holds a folder {checkpoint.NAME}, where the checkpoint goes: "
                          f"remove it or choose another `output`")
-    if restart is not None and os.path.exists(restart) and os.path.samefile(restart, path):
+    if quiet or (restart is not None and os.path.exists(restart) and os.path.samefile(restart, path)):
         return
     print(f"taoreg: {path} exists (an earlier run's checkpoint): this run replaces it; to resume that run "
           f"instead, run with -taoreg_restart {path}", flush=True)
@@ -238,8 +238,8 @@ def run_forward(comm, opts):
     if not quiet and comm.rank == 0:
         print_notes(comm, mesh)
         regions = ", ".join(label_text(l, names) for l in sim.E)
-        print(f"taoreg: {mesh.source}: {len(mesh.points)} nodes, {len(mesh.tets)} tetrahedra, regions {regions}; "
-              f"{sim.fixed_nodes} fixed nodes; {comm.size} rank(s)", flush=True)
+        print(printable(f"taoreg: {mesh.source}: {len(mesh.points)} nodes, {len(mesh.tets)} tetrahedra, "
+                        f"regions {regions}; {sim.fixed_nodes} fixed nodes; {comm.size} rank(s)", None), flush=True)
     sim.write(folder, console=recorded)
     if not quiet and comm.rank == 0:
         umax = sim.summary()["max_displacement_mm"]
@@ -298,7 +298,7 @@ def run_mesh_registration(comm, opts):
     settings, folder, save, resume = registration_inputs(
         comm, opts, inputs, lambda state: RESULT_BYTES_SMALL + mesh_results_size(state.n_nodes, state.n_tets, vtu=vtu))
     opts.check_used()
-    check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"])
+    check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"], quiet=opts["quiet"])
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
@@ -336,7 +336,7 @@ def run_image_registration(comm, opts):
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
-    check_output(comm, folder, images, restart=opts["restart"])
+    check_output(comm, folder, images, restart=opts["restart"], quiet=opts["quiet"])
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,

@@ -165,7 +165,7 @@ def taoreg_options():
           "initial guess along the surfaces (0: none)", sets=(R, "init_smoothing"))
     t.add(r, "restart", "path", "resume from this checkpoint.h5 (written after every phase in the "
           "output folder) with the same inputs and options")
-    t.add(r, "restart_changes", "bool", "resume even when the checkpoint's run had other settings "
+    t.add(r, "restart_changes", "bool", "resume even when the checkpoint's run had other settings or other input files "
           "(they are listed; 0: refuse)", False)
     t.add(r, "E_gauss_newton", "bool", "start each E phase's BLMVM from the Gauss-Newton Hessian "
           "of Phi in E (one sensitivity solve per estimated E; 0: BLMVM's own scaling)", sets=(O, "E_gauss_newton"))

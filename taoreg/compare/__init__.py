@@ -160,7 +160,7 @@ def run_taoreg(folder, options_file, log, method="taoreg", extra=()):
     r = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if r.returncode == 3:  # stopped early on a solver failure, its best result written: score what a user gets
-        log(f"compare: taoreg stopped early on {folder}: {r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ''}")
+        log(f"compare: taoreg stopped early on {folder}: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else ''}")
     elif r.returncode == 4:  # written, but its map inverts elements: scored, and its inverted elements counted
         log(f"compare: taoreg's map on {folder} inverts elements (not physically valid)")
     elif r.returncode != 0:
