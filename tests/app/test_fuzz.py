@@ -120,9 +120,11 @@ def forward(mesh):
 
 
 def register(moving, reference):
+    """A short registration of two label images; no report.png (4 of a run's 5 s here; the
+    report's tests are tests/imaging/test_report.py and test_pipeline.py)."""
     return ["-taoreg_moving_labels", str(moving), "-taoreg_reference_labels", str(reference),
             "-taoreg_fixed_labels", "5", "-taoreg_alternate_cycles", "1", "-taoreg_alternate_its", "2",
-            "-taoreg_mesh_size", "3", "-taoreg_margin", "10", "-taoreg_pressure_modes", "1"]
+            "-taoreg_mesh_size", "3", "-taoreg_margin", "10", "-taoreg_pressure_modes", "1", "-taoreg_report", "0"]
 
 
 def options_lines(args):

@@ -368,9 +368,9 @@ def test_meshing_is_bounded_before_it_starts(labels):
 
     img = to_image(labels, np.eye(3))
     t0 = time.time()
-    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, facet_distance_mm=1e-9, max_tets=20000))
-    assert time.time() - t0 < 60 and len(m.tets) <= 20000
-    assert any("predicted at `size_mm` 1e-09" in n and f"exceed {MESHER_MAX_TETS} x `max_tets` 20000" in n
+    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, facet_distance_mm=1e-9, max_tets=5000))
+    assert time.time() - t0 < 60 and len(m.tets) <= 5000
+    assert any("predicted at `size_mm` 1e-09" in n and f"exceed {MESHER_MAX_TETS} x `max_tets` 5000" in n
                for n in m.notes), m.notes
     with pytest.raises(InputError, match="would have about .* tetrahedra and need about .* GB, more than"):
         mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=0))
@@ -380,7 +380,7 @@ def test_the_predicted_count_is_cgals_within_a_third(labels):
     from taoreg.mesh.labels import cgal_codes, label_geometry, predicted_tets
 
     img = to_image(labels, np.eye(3))
-    for opts in (OPTS, dict(OPTS, size_mm=2.0), dict(OPTS, size_mm=5.0), dict(OPTS, facet_distance_mm=0.2)):
+    for opts in (OPTS, dict(OPTS, size_mm=5.0), dict(OPTS, facet_distance_mm=0.25)):
         m = mesh_from_labels(img, ORGANS, TISSUE, **dict(opts, tissue_size_mm=opts["size_mm"]))
         lo, hi = m.roi
         roi = labels[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]

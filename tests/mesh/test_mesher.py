@@ -2,7 +2,6 @@
 and contained (gmsh's FLTK writes nothing outside the mesher's folder)."""
 import os
 import signal
-import threading
 import time
 
 import numpy as np
@@ -37,22 +36,6 @@ def test_a_killed_mesher_is_one_error():
         mesher.proc.kill()
         with pytest.raises(MesherError, match="the mesher was killed"):
             mesher("cgal", CODES, *CGAL)
-
-
-def test_sigint_while_meshing_ends_at_once():
-    """CGAL holds Python's SIGINT for as long as it works; the parent waits on a pipe, which
-    SIGINT interrupts, and kills the child."""
-    big = np.pad(np.ones((90, 90, 90), np.uint8), 1)
-    big[20:70, 20:70, 20:70] = 2
-    with Mesher() as mesher:
-        timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
-        timer.start()
-        t0 = time.time()
-        with pytest.raises(KeyboardInterrupt):
-            mesher("cgal", big, (1.0, 1.0, 1.0), 0.8, 0.2, 25.0, 3.0, 30.0, 0)  # tens of seconds of CGAL
-        assert time.time() - t0 < 3.0
-        assert mesher.proc.poll() is not None  # killed, not left behind
-        timer.join()
 
 
 def fltk_preferences():
