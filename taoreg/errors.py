@@ -16,6 +16,13 @@ import re
 PARAMETER = re.compile(r"`([A-Za-z_][A-Za-z0-9_]*)`")
 
 
+def printable(text, limit=60):
+    """Text safe to show on one line: control characters (a newline, an ESC a terminal would
+    obey) escaped, long values cut (limit None: kept whole)."""
+    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
+    return out if limit is None or len(out) <= limit else out[:limit] + "..."
+
+
 def plain(text):
     """The text with its parameter marks removed: "`rms_tol`" -> "rms_tol"."""
     return PARAMETER.sub(r"\1", str(text))

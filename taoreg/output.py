@@ -51,7 +51,7 @@ LAST = "summary.json"  # renamed last: its presence and its `files` say the set 
 STAGING_PREFIX = ".taoreg-"
 # the names of Staging's folders: tempfile.mkdtemp(prefix=STAGING_PREFIX)'s (its random
 # letters are lower-case letters, digits and "_")
-STAGING_NAME = re.compile(r"\.taoreg-[a-z0-9_]+\Z")
+STAGING_NAME = re.compile(r"\.taoreg-[a-z0-9_]{8}\Z")
 _claims = {}  # folder (absolute) -> the Claim this process holds on it
 
 
@@ -162,6 +162,10 @@ class Claim:
             if not stat.S_ISREG(st.st_mode):
                 os.close(fd)
                 raise InputError(f"{subject} holds {LOCK}, which is not a regular file; remove it")
+            if st.st_nlink != 1:  # a hard link: the file it is may be anywhere on the disk
+                os.close(fd)
+                raise InputError(f"{subject} holds {LOCK}, which is a hard link ({st.st_nlink} names): taoreg "
+                                 f"writes into its lock; remove it")
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -334,8 +338,8 @@ def roll_forward(folder):
     tmp, moves = plan
     journal = os.path.join(folder, JOURNAL)
     try:
-        for name in moves:
-            os.replace(os.path.join(tmp, name), os.path.join(folder, name))
+        if moves:
+            _move_all(tmp, folder, moves)
         if os.path.lexists(tmp):
             shutil.rmtree(tmp)  # a real folder (check_journal); rmtree follows no symlink in it
         fsync(folder)
@@ -343,6 +347,22 @@ def roll_forward(folder):
     except OSError as exc:
         raise InputError(f"cannot complete the commit that {journal} records: {exc.strerror or exc}"
                          f"{f' ({exc.filename})' if exc.filename else ''}") from None
+
+
+def _move_all(source, folder, names):
+    """Move the regular files `names` of the folder source into folder, through descriptors
+    of both folders opened without following a link, so that neither can be swapped for one
+    between check_journal's look and the moves."""
+    flags = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC
+    src, dst = os.open(source, flags), os.open(folder, flags)
+    try:
+        for name in names:
+            if not stat.S_ISREG(os.lstat(name, dir_fd=src).st_mode):
+                raise OSError(errno.EINVAL, "not a regular file", os.path.join(source, name))
+            os.replace(name, name, src_dir_fd=src, dst_dir_fd=dst)
+    finally:
+        os.close(src)
+        os.close(dst)
 
 
 def remove_stale_staging(folder):
@@ -363,6 +383,7 @@ class Staging:
         # a command-line run holds the folder from its start to its end; a library caller's
         # Staging claims it while it writes
         self.claim, self._release = claim(folder)
+        self.journaled = False
         try:
             roll_forward(self.folder)
             remove_stale_staging(self.folder)  # left by a run killed while writing (we hold the lock)
@@ -387,10 +408,15 @@ class Staging:
 
     def commit(self):
         names = sorted(os.listdir(self.tmp), key=lambda n: (n == LAST, n))
+        for name in names:  # before the journal: once it is written, the set goes in whole
+            dest = os.path.join(self.folder, name)
+            if os.path.lexists(dest) and stat.S_ISDIR(os.lstat(dest).st_mode):
+                raise InputError(f"{self.folder} holds a folder {name} where a result goes; remove it")
         for name in names:
             fsync(self.path(name))
         write_atomically(os.path.join(self.folder, JOURNAL), ".json",
                          lambda tmp: write_json(tmp, {"staging": os.path.basename(self.tmp), "files": names}))
+        self.journaled = True
         for name in names:
             os.replace(self.path(name), os.path.join(self.folder, name))
         self.claim.committed = True
@@ -400,7 +426,10 @@ class Staging:
         self._unlock()
 
     def abort(self):
-        shutil.rmtree(self.tmp, ignore_errors=True)
+        """Drop the staged files, unless the journal names them: then the next Staging of the
+        folder completes the commit (roll_forward)."""
+        if not self.journaled:
+            shutil.rmtree(self.tmp, ignore_errors=True)
         self._unlock()
 
     def _unlock(self):
@@ -468,7 +497,8 @@ def check_room(path, nbytes):
     import resource
 
     folder = os.path.dirname(os.path.abspath(path))
-    if os.path.basename(folder).startswith(".taoreg-"):  # a Staging: name the file where it will be
+    staged = STAGING_NAME.match(os.path.basename(folder))
+    if staged:  # a Staging: name the file where it will be
         path = os.path.join(os.path.dirname(folder), os.path.basename(path))
     limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     if limit != resource.RLIM_INFINITY and nbytes > limit:
@@ -476,7 +506,7 @@ def check_room(path, nbytes):
                          f"limit (ulimit -f) is {megabytes(limit)}")
     free = shutil.disk_usage(folder).free
     if nbytes > free:
-        shown = os.path.dirname(path) if os.path.basename(folder).startswith(".taoreg-") else folder
+        shown = os.path.dirname(path) if staged else folder
         raise InputError(f"cannot write {path}: it needs about {megabytes(nbytes)} and {shown} has "
                          f"{megabytes(free)} free")
 

@@ -1,7 +1,7 @@
 """MPI helpers: rank-0 work whose errors reach every rank, and printing from rank 0."""
 from petsc4py import PETSc
 
-from .errors import TaoregError, everywhere
+from .errors import InputError, TaoregError, everywhere
 
 
 def world():
@@ -11,6 +11,8 @@ def world():
 
 def on_root(comm, fn, *args, **kwargs):
     """Run fn on rank 0 only; an error there is raised on every rank (so none waits forever).
+    An OSError (a full disk, a file size limit, a permission) is the machine's answer to an
+    input or an output, not a bug: it becomes an InputError of one line naming the file.
 
     Returns fn's result on rank 0 and None elsewhere.
     """
@@ -20,6 +22,8 @@ def on_root(comm, fn, *args, **kwargs):
             result = fn(*args, **kwargs)
         except TaoregError as exc:
             error = exc
+        except OSError as exc:
+            error = InputError(f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}")
     error = comm.bcast(error, root=0)
     if error is not None:
         raise everywhere(error)

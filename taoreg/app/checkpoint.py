@@ -71,14 +71,14 @@ def changed_settings(recorded, settings):
 
 def input_record(files):
     """Rank 0: {role: {"path": path, "sha256": its SHA-256}} of a run's input files, given as
-    (role, path) pairs (None paths left out); a file that cannot be read gets None (reading
-    it later says why)."""
+    (role, path) pairs (None paths left out); a file that cannot be read, or is not a regular
+    file (a FIFO, a device: reading it would not end), gets None (reading it later says why)."""
     record = {}
     for role, path in files:
         if path is None:
             continue
         try:
-            digest = output.sha256(path)
+            digest = output.sha256(path) if stat.S_ISREG(os.stat(path).st_mode) else None
         except (OSError, ValueError):
             digest = None
         record[role] = {"path": str(path), "sha256": digest}
@@ -216,7 +216,8 @@ def read(path, what=None):
 
     what = what or f"checkpoint {path}"
     if not os.path.isfile(path):
-        raise InputError(f"checkpoint {path} does not exist (`restart`)")
+        raise InputError(f"checkpoint {path} {'is not a file' if os.path.lexists(path) else 'does not exist'} "
+                         f"(`restart`)")
 
     def damaged(why):
         return InputError(f"{what} is damaged or not a taoreg checkpoint ({why})")
@@ -236,6 +237,11 @@ def read(path, what=None):
             missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
             if missing:
                 raise damaged(f"it has no {missing[0]}")
+            for k in (*ARRAYS, *RECORDS):  # data in this file alone: HDF5 would read other files' too
+                if not isinstance(h5.get(k, getlink=True), h5py.HardLink) or not isinstance(h5[k], h5py.Dataset) \
+                        or h5[k].external or h5[k].is_virtual:
+                    raise damaged(f"its {k} is not a dataset stored in it (an external link, external or "
+                                  f"virtual storage)")
             values = {k: h5.attrs[k] for k in ATTRS}
             values.update({k: h5[k][()] for k in ARRAYS})
             history, reasons, settings, inputs = (_json(h5[k][()], k) for k in RECORDS)

@@ -250,16 +250,22 @@ def run_forward(comm, opts):
 
 
 def registration_inputs(comm, opts, files, results_bytes=None):
-    """The settings, the checkpoint hook and the state to resume from of a registration.
+    """The settings and the output folder of a registration, and start(): once the folder
+    is claimed (check_output), the checkpoint hook and the state to resume from.
 
     files: the run's input files as (role, path) pairs (path None: not given), whose SHA-256
-    the checkpoint records and a restart compares; results_bytes(state): the bytes of the
-    results for the mesh of a state (checked at the first checkpoint)."""
+    the checkpoint records and a restart compares (they are read in start, after the claim:
+    a run refused at the claim reads none); results_bytes(state): the bytes of the results
+    for the mesh of a state (checked at the first checkpoint)."""
     settings = opts.settings(RegistrationSettings)
     folder, restart, changes = opts["output"], opts["restart"], opts["restart_changes"]
-    inputs = on_root(comm, checkpoint.input_record, files)
-    resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
-    return settings, folder, checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume
+
+    def start():
+        inputs = on_root(comm, checkpoint.input_record, files)
+        resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
+        return checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume
+
+    return settings, folder, start
 
 
 def resumable(path, settings, accept_changes, inputs=None):
@@ -295,10 +301,11 @@ def run_mesh_registration(comm, opts):
                          collective=True)
     log, vtu = progress(comm, opts), opts["vtu"]
     inputs = [("moving mesh", path), *((f"reference surface {l}", p) for l, p in sorted(files.items()))]
-    settings, folder, save, resume = registration_inputs(
+    settings, folder, start = registration_inputs(
         comm, opts, inputs, lambda state: RESULT_BYTES_SMALL + mesh_results_size(state.n_nodes, state.n_tets, vtu=vtu))
     opts.check_used()
     check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"], quiet=opts["quiet"])
+    save, resume = start()
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
@@ -330,13 +337,14 @@ def run_image_registration(comm, opts):
               ("reference landmarks", truth), *zip(("landmark pairs (moving)", "landmark pairs (reference)"),
                                                    pairs or (None, None))]
     images = on_root(comm, results_size, reference, moving, moving_image, surfaces, landmarks)
-    settings, folder, save, resume = registration_inputs(
+    settings, folder, start = registration_inputs(
         comm, opts, inputs, lambda state: images + mesh_results_size(state.n_nodes, state.n_tets, images=True,
                                                                       vtu=vtu))
     opts.check_used()
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
     check_output(comm, folder, images, restart=opts["restart"], quiet=opts["quiet"])
+    save, resume = start()
     res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
                           landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
                           comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,

@@ -17,7 +17,7 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass
 
 from petsc4py import PETSc
 
-from ..errors import PARAMETER
+from ..errors import PARAMETER, printable  # noqa: F401 - printable: the app's name for it
 from ..errors import InputError as _InputError
 
 
@@ -88,13 +88,6 @@ def _bool(name, text):
     if t in ("0", "false", "no", "off"):
         return False
     raise InputError(f"option -{name}: '{printable(text)}' is not true or false")
-
-
-def printable(text, limit=60):
-    """Text safe to show on one line: control characters escaped, long values cut (limit
-    None: kept whole)."""
-    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
-    return out if limit is None or len(out) <= limit else out[:limit] + "..."
 
 
 def _items(text):

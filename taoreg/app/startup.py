@@ -34,6 +34,8 @@ import re
 import socket
 import sys
 
+from ..errors import printable as shown  # (taoreg.app.options would import PETSc)
+
 HELP_FLAGS = ("-help", "--help", "-h")
 VERSION_FLAGS = ("-version", "--version")
 MAX_DEPTH = 10
@@ -63,13 +65,6 @@ NUMBER_WORD = re.compile(r"(infinity|inf|nan(\([0-9A-Za-z_]*\))?)", re.I)
 
 class StartupError(Exception):
     pass
-
-
-def shown(text, limit=60):
-    """Text safe to show on one line, control characters escaped, cut at limit (None: kept
-    whole); taoreg.app.options.printable would import PETSc."""
-    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
-    return out if limit is None or len(out) <= limit else out[:limit] + "..."
 
 
 def valid_key(word):
@@ -272,6 +267,9 @@ class OptionsReader:
                 raise StartupError(at(where, f"'{shown(name)}' names ${{{shown(var)}}}, which is not set in the "
                                              f"environment"))
             out = out[:start] + self.environ[var] + out[end + 1:]
+            if len(out) >= MAX_PATH:  # PETSc truncates it there, and a value naming itself never ends
+                raise StartupError(at(where, f"'{shown(name)}' expands to more than PETSc's {MAX_PATH - 1} "
+                                             f"characters (does ${{{shown(var)}}} name itself?)"))
         return out.replace("\\", "/")
 
     def text_of(self, path, label):
@@ -301,8 +299,10 @@ class OptionsReader:
                 raise StartupError(f"{label} ({where}) does not exist in the current folder: PETSc reads a "
                                    f"relative name from the current folder, not from beside "
                                    f"{shown(self.files[-1], None)}; give {shown(beside, None)}")
-        if len(self.files) > MAX_DEPTH or os.path.abspath(path) in map(os.path.abspath, self.files):
+        if os.path.abspath(path) in map(os.path.abspath, self.files):
             raise StartupError(f"{label} includes itself (through -options_file)")
+        if len(self.files) > MAX_DEPTH:
+            raise StartupError(f"{label} ({where}) is nested more than {MAX_DEPTH} options files deep")
         return path, label
 
     def options_file(self, name, where, required=True):

@@ -204,12 +204,14 @@ def _nifti_nonfinite_voxel(path):
             return None
         start = max(h["offset"], 0)
     dims = [max(int(d), 1) for d in h["dims"][1:4]]
+    # the voxels' values, and no byte beyond them (a file may have trailing bytes, an extension)
+    count = int(np.prod([max(int(d), 1) for d in h["dims"][1:h["dims"][0] + 1]], dtype=np.float64)) * per_voxel
     try:
         with (gzip.open(data, "rb") if data.lower().endswith(".gz") else open(data, "rb")) as fh:
             fh.seek(start)
             seen = 0
-            while True:
-                block = fh.read(dtype.itemsize * CHUNK)
+            while seen < count:
+                block = fh.read(dtype.itemsize * min(CHUNK, count - seen))
                 if not block:
                     return None
                 values = np.frombuffer(block[:len(block) - len(block) % dtype.itemsize], dtype=dtype)
@@ -220,6 +222,7 @@ def _nifti_nonfinite_voxel(path):
                     return i % dims[0], (i // dims[0]) % dims[1], (i // (dims[0] * dims[1])) % dims[2], \
                         float(values[k])
                 seen += len(values)
+            return None
     except (OSError, EOFError, ValueError):
         return None  # a corrupt file: ITK's reader, or the size check, says why
 
@@ -339,7 +342,7 @@ def read_image(path, what, labels=False):
     says that labels must be integers."""
     where = f"{_called(what)} {path}"
     if not os.path.isfile(path):
-        raise InputError(f"{where} does not exist")
+        raise InputError(f"{where} {'is not a file' if os.path.lexists(path) else 'does not exist'}")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
     # the 1 GB first and fail after; ITK makes a spacing of 0 or NaN 1 mm without a word
     short = _nifti_shortfall(path) or _header_spacing(path)

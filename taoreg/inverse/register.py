@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import Alert, InputError, plain
+from ..errors import Alert, InputError, plain, printable
 from ..fem import boundary
 from ..fem.element import deformation_jacobians
 from ..fem.forward import make_model
@@ -249,8 +249,7 @@ def console_log(comm):
     Alerts (warnings, why a run stopped early or failed) on stderr, parameter marks removed
     and control characters (a newline or an ESC in a label name) escaped: one line each."""
     def log(text):
-        line = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in plain(text))
-        print0(comm, line, file=sys.stderr if isinstance(text, Alert) else sys.stdout)
+        print0(comm, printable(plain(text), None), file=sys.stderr if isinstance(text, Alert) else sys.stdout)
 
     return log
 

@@ -97,6 +97,10 @@ class MeshingSettings:
         if max_tets != int(max_tets):
             raise InputError(f"`max_tets` must be a whole number (got {self.max_tets!r})", collective=True)
         set_("max_tets", int(max_tets))
+        seed = _number(self.seed, "seed", positive=False)
+        if seed != int(seed):
+            raise InputError(f"`seed` must be a whole number (got {self.seed!r})", collective=True)
+        set_("seed", int(seed))
         if self.facet_distance_mm is not None:  # 0 (or None): from the voxel spacing
             set_("facet_distance_mm", _number(self.facet_distance_mm, "facet_distance_mm", positive=False) or None)
         set_("min_facet_angle", _number(self.min_facet_angle, "min_facet_angle"))
@@ -272,9 +276,14 @@ def within_reach(geometry, spacing, settings, source):
     if n <= bound:
         return settings, None
     grown, factor = settings, 1.0
-    while predicted_tets(geometry, spacing, grown) > bound:
+    for _ in range(100):  # each step grows the sizes by 1.1 at least: 1e4 times in all
+        if predicted_tets(geometry, spacing, grown) <= bound:
+            break
         factor *= max(MAX_TETS_MARGIN, (predicted_tets(geometry, spacing, grown) / bound) ** (1 / 3))
         grown = settings.grown(factor, spacing)
+    else:
+        raise InputError(f"{source}: no mesh size gives at most {bound} tetrahedra (`max_tets` "
+                         f"{settings.max_tets}); raise it", collective=True)
     return grown, (f"about {n:.2g} tetrahedra predicted at `size_mm` {settings.size_mm:g} (facet distance "
                    f"{settings.facet_distance(spacing):.3g}) exceed {MESHER_MAX_TETS} x `max_tets` {settings.max_tets}: "
                    f"meshing at {grown.size_mm:.3g} (tissue {grown.tissue_size():.3g}, facet distance "

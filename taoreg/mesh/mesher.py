@@ -15,8 +15,10 @@ Why a child process:
   available on the machine (MemAvailable), so a mesh too large for the machine ends as one
   error instead of swapping the machine to a halt.
 
-Requests and replies are pickles over a socket, the child's stdin and stdout: (task, args, kwargs) ->
-("ok", result) or ("error", kind, message), kind "input" for an InputError raised by the task.
+Requests and replies are pickles over a socket of their own: (task, args, kwargs) -> ("ok",
+result) or ("error", kind, message), kind "input" for an InputError raised by the task; the
+parent unpickles nothing but tuples, strings, numbers and NumPy arrays.  A child that died
+(killed, crashed) is replaced at the next request.
 The tasks are module-level functions named in TASKS, so that the same code runs in-process in
 the tests.  Rank 0 only: meshing happens there.
 """
@@ -55,27 +57,38 @@ class Mesher:
 
     def __init__(self):
         self.folder = tempfile.mkdtemp(prefix="taoreg-mesher-")
-        home, tmp = os.path.join(self.folder, "home"), os.path.join(self.folder, "tmp")
-        os.mkdir(home, 0o700)
-        os.mkdir(tmp, 0o700)
-        root = os.geteuid() == 0
-        if root:  # nobody may write its TMPDIR, not its HOME (FLTK's preferences then go nowhere)
-            os.chown(tmp, NOBODY, NOBODY)
-        env = dict(os.environ, HOME=home, TMPDIR=tmp, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+        self.home, self.tmp = os.path.join(self.folder, "home"), os.path.join(self.folder, "tmp")
+        os.mkdir(self.home, 0o700)
+        os.mkdir(self.tmp, 0o700)
+        self.root = os.geteuid() == 0
+        if self.root:  # nobody may reach and write its TMPDIR, not its HOME (FLTK's preferences go nowhere)
+            os.chmod(self.folder, 0o711)
+            os.chown(self.tmp, NOBODY, NOBODY)
+        self.proc = None
+        self._start()
+
+    def _start(self):
+        """A new child; its replies come on a socket of their own (not its stdout, which a
+        library's print would garble)."""
+        env = dict(os.environ, HOME=self.home, TMPDIR=self.tmp, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
         env = {k: v for k, v in env.items() if not k.startswith(("OMPI_", "PMIX_"))}  # not a rank of the job
         env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p) for p in sys.path)  # the parent's taoreg
         # a socket, not a pipe: writing to a pipe whose reader died raises SIGPIPE, which
         # PETSc's signal handler turns into a crash; a socket's send takes MSG_NOSIGNAL
         self.sock, theirs = socket.socketpair()
         try:
-            self.proc = subprocess.Popen([sys.executable, "-m", "taoreg.mesh.mesher", "1" if root else "0"],
-                                         stdin=theirs.fileno(), stdout=theirs.fileno(), stderr=subprocess.DEVNULL,
-                                         env=env, cwd=tmp, close_fds=True)
+            self.proc = subprocess.Popen([sys.executable, "-m", "taoreg.mesh.mesher", "1" if self.root else "0",
+                                          str(theirs.fileno())], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, pass_fds=(theirs.fileno(),), env=env,
+                                         cwd=self.tmp)
         finally:
             theirs.close()
         self.replies = self.sock.makefile("rb")
 
     def __call__(self, task, *args, **kwargs):
+        if self.proc.poll() is not None:  # killed or crashed on an earlier task: a fresh one
+            self._disconnect()
+            self._start()
         try:
             self.sock.sendall(pickle.dumps((task, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL),
                               socket.MSG_NOSIGNAL)
@@ -84,7 +97,7 @@ class Mesher:
             # Python's SIGINT handler runs here within WAKE seconds
             while not select.select([self.sock], [], [], WAKE)[0]:
                 pass
-            reply = pickle.load(self.replies)
+            reply = _Replies(self.replies).load()
         except KeyboardInterrupt:
             self.close()
             raise
@@ -109,12 +122,15 @@ class Mesher:
             return f"the mesher crashed ({signal.Signals(-status).name})"
         return f"the mesher ended with status {status}"
 
-    def close(self):
+    def _disconnect(self):
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()
         self.replies.close()
         self.sock.close()
+
+    def close(self):
+        self._disconnect()
         shutil.rmtree(self.folder, ignore_errors=True)
 
     def __enter__(self):
@@ -123,6 +139,21 @@ class Mesher:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+class _Replies(pickle.Unpickler):
+    """The child's replies, unpickled with nothing but what they hold (tuples, strings, numbers
+    and NumPy arrays): a child that runs as nobody must not make its root parent run code."""
+
+    ALLOWED = {("numpy.core.multiarray", "_reconstruct"), ("numpy", "ndarray"), ("numpy", "dtype"),
+               ("numpy.core.multiarray", "scalar"), ("numpy.core.numeric", "_frombuffer"),
+               ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
+               ("numpy._core.numeric", "_frombuffer"), ("builtins", "float"), ("builtins", "int")}
+
+    def find_class(self, module, name):
+        if (module, name) in self.ALLOWED:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"the mesher replied with {module}.{name}")
 
 
 def task(name):
@@ -165,6 +196,8 @@ def _confine(drop):
         os.setuid(NOBODY)
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG, after the change of user, which clears it
+    if drop:
+        libc.prctl(4, 0)  # PR_SET_DUMPABLE 0: no other process of nobody's may trace it
     if os.getppid() == 1:
         sys.exit(0)  # the parent is gone already
     free = available_memory()
@@ -175,8 +208,10 @@ def _confine(drop):
 
 def _serve():
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles it, and kills the child
-    _confine(sys.argv[1:] == ["1"])
-    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    drop, fd = sys.argv[1] == "1", int(sys.argv[2])
+    _confine(drop)
+    channel = socket.socket(fileno=fd)
+    stdin, stdout = channel.makefile("rb"), channel.makefile("wb")
     while True:
         try:
             name, args, kwargs = pickle.load(stdin)

@@ -140,6 +140,42 @@ def test_the_inputs_are_recorded_and_a_changed_one_named(tmp_path):
                                                            f"reference labels {ref} changed"]
 
 
+def test_a_checkpoint_reading_other_files_is_refused(tmp_path, monkeypatch):
+    """A planted checkpoint whose datasets live in other files (an external link, external
+    storage) would make HDF5 read outside the folder: refused before any of it is read."""
+    from tests.helpers.watch import plant_outside, untouched
+
+    outside = plant_outside(tmp_path / "outside")
+    path = str(tmp_path / "checkpoint.h5")
+    checkpoint.write(path, state())
+    with h5py.File(path, "r+") as h5:
+        del h5["forces"]
+        h5["forces"] = h5py.ExternalLink(os.path.join(outside, "other.h5"), "/forces")
+    read = []
+    real = h5py.File
+
+    def spied(name, *args, **kwargs):
+        read.append(os.path.abspath(str(name)))
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(h5py, "File", spied)
+    with untouched(outside):
+        with pytest.raises(InputError, match="its forces is not a dataset stored in it"):
+            checkpoint.read(path)
+    assert read == [os.path.abspath(path)]
+    with real(path, "r+") as h5:
+        del h5["forces"]
+        h5.create_dataset("forces", shape=(50, 3), dtype="f8", external=[(os.path.join(outside, "id_rsa"), 0, 1200)])
+    with pytest.raises(InputError, match="external or virtual storage"):
+        checkpoint.read(path)
+
+
+def test_an_input_that_is_not_a_regular_file_is_not_read_for_its_checksum(tmp_path):
+    fifo = str(tmp_path / "fifo")
+    os.mkfifo(fifo)  # reading it would wait for a writer for ever
+    assert checkpoint.input_record([("moving labels", fifo)]) == {"moving labels": {"path": fifo, "sha256": None}}
+
+
 def test_the_results_room_is_checked_once_the_mesh_is_known(tmp_path, monkeypatch):
     import shutil
 

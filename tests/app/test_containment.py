@@ -60,6 +60,34 @@ def test_a_lock_that_is_not_a_regular_file_is_refused(place):
         output.Staging(str(out))
 
 
+def test_a_lock_planted_as_a_hard_link_is_refused(place, tmp_path):
+    """O_NOFOLLOW stops symbolic links only: a hard link to a user's file had it emptied and
+    given the run's process id."""
+    out, outside = place
+    os.link(os.path.join(outside, "notes.txt"), out / output.LOCK)
+    with untouched(outside, tmp_path, ignore={"out"}):
+        with pytest.raises(InputError, match="hard link"):
+            output.Staging(str(out))
+
+
+def test_a_folder_in_the_way_of_a_result_leaves_the_previous_set_whole(place):
+    """A result whose name is a folder is refused before the journal is written: no set is
+    half committed (the others in, summary.json lost), and the message names it."""
+    out, _ = place
+    with output.Staging(str(out)) as st:
+        for name in ("a.txt", "c.txt", "summary.json"):
+            open(st.path(name), "w").write("old")
+    os.mkdir(out / "b.txt")
+    st = output.Staging(str(out))
+    for name in ("a.txt", "b.txt", "c.txt", "summary.json"):
+        open(st.path(name), "w").write("new")
+    with pytest.raises(InputError, match="holds a folder b.txt where a result goes"):
+        with st:
+            pass
+    assert all(open(out / n).read() == "old" for n in ("a.txt", "c.txt", "summary.json"))
+    assert not (out / output.JOURNAL).exists()
+
+
 def test_the_folder_is_held_from_the_up_front_check(tmp_path):
     from taoreg.app import modes
     from taoreg.parallel import world

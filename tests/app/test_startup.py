@@ -47,11 +47,14 @@ def test_petsc_option_names():
     ("-options_file", "line 2: -options_file needs a file name"),
     ("-options_file_yaml missing.yaml", "YAML options file missing.yaml does not exist"),
     ("-options_file ${TAOREG_NOT_SET}/x.opts", "names ${TAOREG_NOT_SET}, which is not set in the environment"),
+    # a variable that names itself: PETSc (and a reader like it) would expand it for ever
+    ("-options_file ${TAOREG_SELF}", "expands to more than PETSc's 4095 characters (does ${TAOREG_SELF} name itself?)"),
     ("-prefix_push elast_\n-ksp_rtol 1e-8", "line 2: -prefix_push elast_ is never popped"),
     ("-prefix_pop", "line 2: -prefix_pop without a -prefix_push before it"),
     ("-taoreg_E0 10 # a comment\n-taoreg_E0 12 3", "line 3: unexpected word '3' after -taoreg_E0 12"),
 ])
-def test_an_options_file_petsc_would_refuse_or_misread(here, line, message):
+def test_an_options_file_petsc_would_refuse_or_misread(here, line, message, monkeypatch):
+    monkeypatch.setenv("TAOREG_SELF", "${TAOREG_SELF}${TAOREG_SELF}")
     path = options_file(here, "# a run\n" + line + "\n")
     text = refused(["-options_file", path])
     assert text.startswith(f"options file {path}, line ") or text.startswith("YAML options file"), text

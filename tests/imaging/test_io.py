@@ -280,3 +280,15 @@ def test_negative_metaimage_and_nan_or_negative_nrrd_spacings_are_refused(tmp_pa
                                            b"encoding: raw\n\n" + bytes(24))
     back = read_image(str(tmp_path / "vector.nrrd"), "moving image")
     assert back.GetSpacing() == (1.0, 1.0, 2.0) and back.GetNumberOfComponentsPerPixel() == 3
+
+
+def test_bytes_after_the_voxels_are_not_voxels(tmp_path):
+    """The scan for NaN and infinite voxels stops at the header's voxel count: a NaN in bytes
+    after them (an appended block, a tool's padding) is no voxel of the image."""
+    arr = np.ones((4, 5, 6), np.float32)
+    path = str(tmp_path / "labels.nii")
+    sitk.WriteImage(sitk.GetImageFromArray(arr), path)
+    with open(path, "ab") as fh:
+        fh.write(struct.pack("<f", float("nan")) * 8)
+    image, labels = read_labels(path, "moving labels")
+    assert labels.shape == (4, 5, 6) and np.all(labels == 1)

@@ -356,6 +356,9 @@ def test_max_tets_bounds_the_mesh(labels):
         mesh_from_labels(img, ORGANS, TISSUE, max_tets=10, **OPTS)
     with pytest.raises(InputError, match="max_tets must be a whole number"):
         MeshingSettings(max_tets=2.5)
+    for seed in (-1, 2.5, "abc"):  # CGAL's random seed, checked like every other field
+        with pytest.raises(InputError, match="seed"):
+            MeshingSettings(seed=seed)
 
 
 def test_meshing_is_bounded_before_it_starts(labels):

@@ -31,11 +31,20 @@ def test_a_task_runs_and_its_errors_come_back():
     assert not os.path.exists(folder)
 
 
-def test_a_killed_mesher_is_one_error():
+def test_a_killed_mesher_is_one_error_and_the_next_task_gets_a_new_one():
+    import threading
+
+    big = np.pad(np.ones((60, 60, 60), np.uint8), 1)
+    big[15:45, 15:45, 15:45] = 2
     with Mesher() as mesher:
-        mesher.proc.kill()
+        first = mesher.proc
+        timer = threading.Timer(0.5, first.kill)
+        timer.start()
         with pytest.raises(MesherError, match="the mesher was killed"):
-            mesher("cgal", CODES, *CGAL)
+            mesher("cgal", big, (1.0, 1.0, 1.0), 0.8, 0.2, 25.0, 3.0, 30.0, 0)  # seconds of CGAL
+        timer.join()
+        points, _, _ = mesher("cgal", CODES, *CGAL)
+        assert mesher.proc is not first and len(points)
 
 
 def fltk_preferences():
