@@ -10,7 +10,9 @@ Why a child process:
 - contained: gmsh's FLTK writes its preferences when gmsh starts, to ~/.fltk and, for root,
   /etc/fltk.  The child's HOME and TMPDIR are in a private temporary folder, and a child of
   root runs as the unprivileged user nobody (uid and gid 65534) once its libraries are loaded,
-  so it can write nowhere but there; the folder is removed when the mesher closes.
+  so it can write nowhere but there; the folder is removed when the mesher closes.  (Where root
+  cannot become nobody, in a user namespace that does not map uid 65534 as some containers
+  have, the child stays root, and gmsh may write /etc/fltk.)
 - bounded: the child's address space is limited to what it has when it starts plus the memory
   available on the machine (MemAvailable), so a mesh too large for the machine ends as one
   error instead of swapping the machine to a halt.
@@ -62,8 +64,11 @@ class Mesher:
         os.mkdir(self.tmp, 0o700)
         self.root = os.geteuid() == 0
         if self.root:  # nobody may reach and write its TMPDIR, not its HOME (FLTK's preferences go nowhere)
-            os.chmod(self.folder, 0o711)
-            os.chown(self.tmp, NOBODY, NOBODY)
+            try:
+                os.chown(self.tmp, NOBODY, NOBODY)
+                os.chmod(self.folder, 0o711)
+            except OSError:  # no nobody here (a user namespace that does not map it): the child stays root
+                self.root = False
         self.proc = None
         self._start()
 
@@ -191,9 +196,12 @@ def _confine(drop):
     import pygalmesh  # noqa: F401
 
     if drop:
-        os.setgroups([])
-        os.setgid(NOBODY)
-        os.setuid(NOBODY)
+        try:
+            os.setgroups([])
+            os.setgid(NOBODY)
+            os.setuid(NOBODY)
+        except OSError:  # a user namespace without nobody (some containers): meshing still works
+            drop = False
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG, after the change of user, which clears it
     if drop:
