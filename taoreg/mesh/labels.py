@@ -249,20 +249,28 @@ def label_geometry(codes, spacing):
     return float(inside.size) * voxel, area
 
 
-def predicted_tets(geometry, spacing, settings):
-    """CGAL's tetrahedra for a box of this (volume, area), by the fit above."""
+def predicted_terms(geometry, spacing, settings):
+    """CGAL's tetrahedra for a box of this (volume, area), by the fit above: (the volume's,
+    the surfaces' where the facet distance refines them)."""
     volume, area = geometry
     s = float(np.min(spacing))
     d = settings.facet_distance(spacing)
     h = settings.size_mm
     finer = CGAL_FACET_FIT * (d / s) ** -CGAL_FACET_EXPONENT - CGAL_SURFACE_FIT * (s / h) ** 2
-    return volume / (CGAL_VOLUME_FIT * h ** 3) + area / s ** 2 * max(finer, 0.0)
+    return volume / (CGAL_VOLUME_FIT * h ** 3), area / s ** 2 * max(finer, 0.0)
+
+
+def predicted_tets(geometry, spacing, settings):
+    """CGAL's tetrahedra for a box of this (volume, area), by the fit above."""
+    return sum(predicted_terms(geometry, spacing, settings))
 
 
 def within_reach(geometry, spacing, settings, source):
-    """The settings, with every size grown until CGAL's predicted count is within
-    MESHER_MAX_TETS x max_tets, and a note saying so (None when nothing changed); with no
-    max_tets, an InputError when the mesh would not fit in the memory available."""
+    """The settings, with sizes grown until CGAL's predicted count is within MESHER_MAX_TETS
+    x max_tets, and a note saying so (None when nothing changed): the mesh size (and the
+    tissue's with it) while the volume's term is the larger, the facet distance while the
+    surfaces' is; with no max_tets, an InputError when the mesh would not fit in the memory
+    available."""
     n = predicted_tets(geometry, spacing, settings)
     if not settings.max_tets:
         free = available_memory()
@@ -275,12 +283,18 @@ def within_reach(geometry, spacing, settings, source):
     bound = MESHER_MAX_TETS * settings.max_tets
     if n <= bound:
         return settings, None
-    grown, factor = settings, 1.0
-    for _ in range(100):  # each step grows the sizes by 1.1 at least: 1e4 times in all
-        if predicted_tets(geometry, spacing, grown) <= bound:
+    grown = replace(settings, tissue_size_mm=settings.tissue_size(),
+                    facet_distance_mm=settings.facet_distance(spacing))
+    for _ in range(200):  # each step grows a size by 1.1 at least
+        volume, surface = predicted_terms(geometry, spacing, grown)
+        if volume + surface <= bound:
             break
-        factor *= max(MAX_TETS_MARGIN, (predicted_tets(geometry, spacing, grown) / bound) ** (1 / 3))
-        grown = settings.grown(factor, spacing)
+        if volume >= surface:  # each term to half the bound at most: 1 / h^3, and ~ d^-1.72
+            f = max(MAX_TETS_MARGIN, (2 * volume / bound) ** (1 / 3))
+            grown = replace(grown, size_mm=grown.size_mm * f, tissue_size_mm=grown.tissue_size_mm * f)
+        else:
+            f = max(MAX_TETS_MARGIN, (2 * surface / bound) ** (1 / CGAL_FACET_EXPONENT))
+            grown = replace(grown, facet_distance_mm=grown.facet_distance_mm * f)
     else:
         raise InputError(f"{source}: no mesh size gives at most {bound} tetrahedra (`max_tets` "
                          f"{settings.max_tets}); raise it", collective=True)

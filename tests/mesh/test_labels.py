@@ -375,6 +375,10 @@ def test_meshing_is_bounded_before_it_starts(labels):
     assert time.time() - t0 < 60 and len(m.tets) <= 5000
     assert any("predicted at `size_mm` 1e-09" in n and f"exceed {MESHER_MAX_TETS} x `max_tets` 5000" in n
                for n in m.notes), m.notes
+    # only the size that makes the count grows: here the mesh size, not the facet distance
+    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=5000))
+    note = next(n for n in m.notes if "predicted at" in n)
+    assert note.endswith(", facet distance 0.5)") and len(m.tets) <= 5000, note
     with pytest.raises(InputError, match="would have about .* tetrahedra and need about .* GB, more than"):
         mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=0))
 
