@@ -48,6 +48,9 @@ def _sitk_reason(exc):
     return lines[-1] if lines else "unknown error"
 
 
+_UNREAD = object()  # a header not read yet (None: read, not NIfTI)
+
+
 def _nifti_header(path):
     """The fields of a NIfTI-1 or NIfTI-2 header that taoreg checks itself: a dict with
     version (1 or 2), order (struct byte order), size (header bytes), dims (dim[0..7]),
@@ -82,7 +85,7 @@ def _nifti_header(path):
     return None
 
 
-def _nifti_shortfall(path):
+def _nifti_shortfall(path, h=_UNREAD):
     """Why a NIfTI file's voxel data is cut short (a one-line reason), or None.
 
     ITK's NIfTI reader fills missing voxels with zeros without a word, so a truncated
@@ -94,7 +97,7 @@ def _nifti_shortfall(path):
     gz = path.lower().endswith(".nii.gz")
     if not (gz or path.lower().endswith(".nii")):
         return None
-    h = _nifti_header(path)
+    h = _nifti_header(path) if h is _UNREAD else h
     if h is None:
         return None
     dims, bitpix, offset = h["dims"], h["bitpix"], h["offset"]
@@ -123,7 +126,7 @@ def _nifti_shortfall(path):
     return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
 
 
-def _header_spacing(path):
+def _header_spacing(path, h=_UNREAD):
     """Why the voxel spacing an image file's header gives is unusable (a one-line reason),
     or None; read from the header itself, before ITK reads the image.  ITK's NIfTI reader
     reads a pixdim of 0 or NaN as 1 mm, and NIfTI's, MetaImage's and NRRD's readers a
@@ -131,7 +134,7 @@ def _header_spacing(path):
     an image on a made-up grid.  Only the spatial axes count (NRRD's vector axis of a
     vector image has spacing NaN)."""
     values, field = None, None
-    h = _nifti_header(path)
+    h = _nifti_header(path) if h is _UNREAD else h
     if h is not None:
         if 1 <= h["dims"][0] <= 7:
             n = min(h["dims"][0], 3)
@@ -180,14 +183,14 @@ def _numbers(tokens):
         return None
 
 
-def _nifti_nonfinite_voxel(path):
+def _nifti_nonfinite_voxel(path, h=_UNREAD):
     """(x, y, z, value) of the first NaN or infinite voxel of a floating-point NIfTI file
     (NIfTI-1 or -2: .nii, .nii.gz, or a .hdr with its .img), or None.  ITK's NIfTI reader
     turns NaN and +-inf into 0 (so a NaN label would pass for background, an inf intensity
     for air): the voxels are read here from the file itself, a block at a time."""
     import gzip
 
-    h = _nifti_header(path)
+    h = _nifti_header(path) if h is _UNREAD else h
     # float32, float64, complex64, complex128: (component type, components per voxel)
     kinds = {16: ("f4", 1), 64: ("f8", 1), 32: ("f4", 2), 1792: ("f8", 2)}
     if h is None or h["datatype"] not in kinds or not 1 <= h["dims"][0] <= 7:
@@ -345,7 +348,8 @@ def read_image(path, what, labels=False):
         raise InputError(f"{where} {'is not a file' if os.path.lexists(path) else 'does not exist'}")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
     # the 1 GB first and fail after; ITK makes a spacing of 0 or NaN 1 mm without a word
-    short = _nifti_shortfall(path) or _header_spacing(path)
+    h = _nifti_header(path)  # once: the checks below, and the voxels' scan after ITK's read
+    short = _nifti_shortfall(path, h) or _header_spacing(path, h)
     if short:
         raise InputError(f"cannot read {where}: {short}")
     try:
@@ -354,12 +358,12 @@ def read_image(path, what, labels=False):
             image = sitk.ReadImage(path)
     except RuntimeError as exc:
         reason = _sitk_reason(exc)
-        h = _nifti_header(path)
         if h is not None and h["version"] == 2:
             reason += "; it is a NIfTI-2 file, which this SimpleITK may not read (save it as NIfTI-1, .mha or .nrrd)"
         raise InputError(f"cannot read {where}: {reason}") from None
     check_geometry(image, where)
-    bad = _nifti_nonfinite_voxel(path) or _nonfinite_voxel(image)
+    # a NIfTI file's voxels from the file (ITK made its NaN and inf 0), any other's as read
+    bad = _nifti_nonfinite_voxel(path, h) if h is not None else _nonfinite_voxel(image)
     if bad is not None:
         raise _refuse_nonfinite(where, bad, labels)
     return image
