@@ -223,18 +223,6 @@ def claim(folder, label=None):
     return c, True
 
 
-def lock_folder(folder):
-    """Hold the folder (claim) until unlock_folder or the process's end; True when taken now."""
-    return claim(folder)[1]
-
-
-def unlock_folder(folder, keep=True):
-    """Release the claim lock_folder took (keep: leave the lock file and the folder)."""
-    held = _claims.get(os.path.abspath(folder))
-    if held is not None:
-        held.release(keep=keep)
-
-
 @atexit.register
 def _release_claims():
     """At the process's end: a claim without a committed set removes what it made."""

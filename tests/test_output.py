@@ -10,17 +10,17 @@ from taoreg import output
 from taoreg.errors import InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TRY_LOCK = "import sys; from taoreg import output; output.lock_folder(sys.argv[1])"
+TRY_LOCK = "import sys; from taoreg import output; output.claim(sys.argv[1])"
 
 
 def test_a_second_process_cannot_write_into_a_folder_a_run_holds(tmp_path):
-    assert output.lock_folder(str(tmp_path))
+    assert output.claim(str(tmp_path))[1]
     try:
         r = subprocess.run([sys.executable, "-c", TRY_LOCK, str(tmp_path)], capture_output=True, text=True,
                            cwd=ROOT, timeout=60)
         assert r.returncode != 0 and f"is in use by another taoreg run (process {os.getpid()})" in r.stderr
     finally:
-        output.unlock_folder(str(tmp_path))
+        output.claim(str(tmp_path))[0].release(keep=True)
     r = subprocess.run([sys.executable, "-c", TRY_LOCK, str(tmp_path)], capture_output=True, text=True, cwd=ROOT,
                        timeout=60)
     assert r.returncode == 0, r.stderr  # released: free again
@@ -47,7 +47,7 @@ def test_a_commit_killed_between_its_renames_is_completed_by_the_next_staging(tm
     with pytest.raises(KeyboardInterrupt):
         st.commit()
     monkeypatch.undo()
-    output.unlock_folder(folder)  # the dead run's lock goes with its process
+    output.claim(folder)[0].release(keep=True)  # the dead run's lock goes with its process
     assert os.path.exists(os.path.join(folder, output.JOURNAL))
     assert open(os.path.join(folder, "a.txt")).read() == "new a.txt"  # a mixed set, for now
     assert open(os.path.join(folder, "summary.json")).read() == "old summary.json"
@@ -72,7 +72,7 @@ def test_the_summary_is_committed_last_and_lists_its_set(tmp_path):
     assert [n for n in order if n != output.JOURNAL][-1] == "summary.json"
     assert manifest["a.nii.gz"] == output.sha256(str(tmp_path / "a.nii.gz"))
     with pytest.raises(InputError):  # a folder that cannot hold a lock file
-        output.lock_folder("/proc")
+        output.claim("/proc")
     json.dumps(manifest)
 
 

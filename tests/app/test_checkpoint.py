@@ -189,5 +189,5 @@ def test_the_results_room_is_checked_once_the_mesh_is_known(tmp_path, monkeypatc
                                              r"then resume with restart .*checkpoint.h5"):
             save(state())
     finally:
-        output.unlock_folder(str(tmp_path))
+        output.claim(str(tmp_path))[0].release(keep=True)
     assert checkpoint.read(str(tmp_path / "checkpoint.h5")).cycle == 2  # written first: the run can resume

@@ -20,7 +20,7 @@ from tests.helpers.watch import plant_outside, untouched
 MESH = os.path.join(ROOT, "meshes", "box_inclusion.msh")
 FORWARD = ["-taoreg_mode", "forward", "-taoreg_moving_mesh", MESH, "-taoreg_fix_outer_boundary",
            "-taoreg_E0", "10,2:30", "-taoreg_pressure", "2:2.0"]
-TRY_LOCK = "import sys; from taoreg import output; output.lock_folder(sys.argv[1])"
+TRY_LOCK = "import sys; from taoreg import output; output.claim(sys.argv[1])"
 
 
 @pytest.fixture
@@ -99,7 +99,7 @@ def test_the_folder_is_held_from_the_up_front_check(tmp_path):
                            timeout=60)
         assert r.returncode != 0 and f"is in use by another taoreg run (process {os.getpid()})" in r.stderr
     finally:
-        output.unlock_folder(str(out), keep=False)
+        output.claim(str(out))[0].release(keep=False)
     assert not out.exists()  # nothing was committed: the folder it made goes with the claim
 
 
@@ -233,5 +233,5 @@ def test_stale_checkpoint_temporaries_are_removed_at_the_start_of_a_run(place, t
     (out / "my.checkpoint.h5.tmp").write_text("not taoreg's")
     with untouched(outside, tmp_path, ignore={"out"}):
         modes.check_output(world(), str(out))
-        output.unlock_folder(str(out))
+        output.claim(str(out))[0].release(keep=True)
     assert sorted(os.listdir(out)) == [".checkpoint.h5.l1nk0000.tmp", output.LOCK, "my.checkpoint.h5.tmp"]

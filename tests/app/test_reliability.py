@@ -120,12 +120,12 @@ def test_a_run_that_will_replace_a_checkpoint_says_so(tiny, capsys):
     try:
         modes.check_output(world(), str(tiny.out), restart=str(ckpt))  # resumed: nothing to say
         assert capsys.readouterr().out == ""
-        output.unlock_folder(str(tiny.out))
+        output.claim(str(tiny.out))[0].release(keep=True)
         modes.check_output(world(), str(tiny.out))
         assert capsys.readouterr().out == (f"taoreg: {ckpt} exists (an earlier run's checkpoint): this run replaces "
                                            f"it; to resume that run instead, run with -taoreg_restart {ckpt}\n")
     finally:
-        output.unlock_folder(str(tiny.out))
+        output.claim(str(tiny.out))[0].release(keep=True)
 
 
 def test_the_room_needed_is_the_results_not_a_flat_50_mb(tiny, tmp_path, monkeypatch):
@@ -141,7 +141,7 @@ def test_the_room_needed_is_the_results_not_a_flat_50_mb(tiny, tmp_path, monkeyp
     images = modes.results_size(tiny.reference, tiny.moving)
     monkeypatch.setattr(modes.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10, 10, 10 * 2 ** 20))
     modes.check_output(world(), str(tmp_path / "small"), images)
-    output.unlock_folder(str(tmp_path / "small"), keep=False)
+    output.claim(str(tmp_path / "small"))[0].release(keep=False)
     # what the run wrote, and its mesh's part counted once the mesh is known
     written = sum(os.path.getsize(tiny.out / n) for n in os.listdir(tiny.out))
     q = summary(tiny.out)["mesh_quality"]
