@@ -1,4 +1,7 @@
-"""MPI helpers: rank-0 work whose errors reach every rank, and printing from rank 0."""
+"""MPI helpers: rank-0 work whose errors reach every rank, printing from rank 0, and each
+process's peak memory."""
+import resource
+
 from petsc4py import PETSc
 
 from .errors import InputError, TaoregError, everywhere
@@ -39,3 +42,8 @@ def print0(comm, *args, **kwargs):
     """Print from rank 0 only, flushed so progress lines appear as they happen."""
     if comm.rank == 0:
         print(*args, **kwargs, flush=True)
+
+
+def peak_rss_mb():
+    """This process's peak resident memory so far (MB); local, not collective (sum it over ranks)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

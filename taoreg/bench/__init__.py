@@ -16,12 +16,6 @@ import numpy as np
 CACHE = os.path.join("out", "bench", "meshes")
 
 
-def peak_rss_mb():
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
 def machine():
     cpu = platform.processor() or platform.machine()
     try:

@@ -7,7 +7,8 @@ import time
 
 import numpy as np
 
-from . import box_mesh_cached, option, peak_rss_mb, run_case, table
+from ..parallel import peak_rss_mb
+from . import box_mesh_cached, option, run_case, table
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
 OPTIONS = (

@@ -8,7 +8,6 @@ initial forces), optimizes it (Optimizer) and returns a Registration.  It writes
 the checkpoints of the command line go through on_phase_end.  Collective: the mesh and the
 reference surfaces are given on rank 0 (None on the other ranks).
 """
-import resource
 import sys
 import time
 from dataclasses import dataclass
@@ -21,7 +20,7 @@ from ..fem.element import deformation_jacobians
 from ..fem.forward import make_model
 from ..labels import label_name, region_values
 from ..mesh.tetmesh import signed_volumes
-from ..parallel import bcast_on_root, on_root, print0, world
+from ..parallel import bcast_on_root, on_root, peak_rss_mb, print0, world
 from . import state as saved
 from . import surfaces
 from .distance import distance_map
@@ -421,8 +420,3 @@ def solver_summary(solver, choice=None):
     return dict(ksp=ksp.getType(), pc=ksp.getPC().getType(), choice=choice, setups=solver.rebuilds,
                 setup_s=solver.setup_seconds, solves=solver.solves, solve_s=solver.seconds,
                 iterations=solver.iterations)
-
-
-def peak_rss_mb():
-    """This process's peak resident memory so far (MB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
