@@ -31,7 +31,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError
-from .grid import check_image, check_same_grid
+from ..grid import check_image, check_same_grid
 
 __all__ = ["identity", "demons", "bspline", "replace_label_by_mean", "prepare_images", "DEFAULTS",
            "settings"]

@@ -18,7 +18,7 @@ from scipy import ndimage
 
 from ..errors import InputError
 from ..mesh.locate import TetLocator
-from .grid import voxel_centres
+from ..grid import voxel_centres
 from .io import check_geometry
 from .result import OUTSIDE_MESH
 

@@ -17,7 +17,7 @@ import SimpleITK as sitk
 
 from ..errors import InputError
 from .fields import warp
-from .grid import check_image, check_same_grid, direction_matrix
+from ..grid import check_image, check_same_grid, direction_matrix
 
 __all__ = ["transform_points", "landmark_errors", "dense_error", "dice", "surface_distances",
            "organ_overlaps", "warp_labels", "jacobian_determinant", "jacobian_stats"]

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import SimpleITK as sitk
 
+from .. import grid
 from ..errors import Alert, InputError
 from ..inverse.dataterms import ImageData
 from ..inverse.image import Volume
@@ -29,7 +30,7 @@ from ..mesh.quality import quality
 from ..mesh.tetmesh import TetMesh
 from ..parallel import bcast_on_root, on_root, world
 from . import fields as maps
-from . import grid, io, landmarks, metrics
+from . import io, landmarks, metrics
 from .refsurface import surfaces_from_labels
 from .result import OUTSIDE_MESH, ImageRegistration
 

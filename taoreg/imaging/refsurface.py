@@ -13,7 +13,7 @@ from scipy import sparse
 from ..errors import InputError
 from ..inverse.surfaces import Surface, make_surface, vertex_adjacency
 from ..labels import check_labels
-from .grid import bounding_box, label_array_xyz, physical_points
+from ..grid import bounding_box, label_array_xyz, physical_points
 
 # Taubin's lambda/mu: the pass-band frequency 1/lambda + 1/mu = 0.1 keeps the organ's shape
 # (wavelengths of ~10 edges and longer) and damps the voxel terraces.

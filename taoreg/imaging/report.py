@@ -31,7 +31,7 @@ import SimpleITK as sitk
 
 from ..fem.element import deformation_jacobians
 from ..labels import label_name
-from .grid import direction_matrix, physical_bounds
+from ..grid import direction_matrix, physical_bounds
 from .metrics import jacobian_determinant
 
 # plane: its normal axis, the LPS axes across (left to right) and up the panel, whether the

@@ -22,7 +22,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from ..errors import InputError
-from ..imaging.grid import (
+from ..grid import (
     bounding_box,
     direction_matrix,
     label_array_xyz,

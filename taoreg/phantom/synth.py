@@ -82,7 +82,7 @@ def render(template, mesh, U, landmarks, seed, noise, deformed, contour_noise=0.
     the true ITK displacement field (reference point y -> moving point y + D(y)).
     contour_noise: RMS (mm, per component) of the perturbation of the label map's contours.
     """
-    from ..imaging.grid import voxel_centres
+    from ..grid import voxel_centres
     from ..mesh.locate import TetLocator
 
     positions = mesh.points + U if deformed else mesh.points

@@ -2,7 +2,7 @@
 import numpy as np
 import SimpleITK as sitk
 
-from taoreg.imaging.grid import voxel_centres
+from taoreg.grid import voxel_centres
 
 SIZE = (48, 48, 24)
 SPACING = (1.0, 1.0, 2.0)

@@ -5,7 +5,7 @@ import SimpleITK as sitk
 
 from taoreg.errors import InputError
 from taoreg.imaging.fields import displacement_field, inverse_displacement_field, transport_points, warp
-from taoreg.imaging.grid import voxel_centres
+from taoreg.grid import voxel_centres
 from taoreg.imaging.io import read_image, write_image
 from taoreg.imaging.landmarks import read_landmarks, write_landmarks
 from tests.helpers.grids import reference_image, rotation

@@ -1,7 +1,7 @@
 """Voxel grids in physical space: centres and bounds as ITK computes them, box overlap."""
 import numpy as np
 
-from taoreg.imaging.grid import overlap, physical_bounds, voxel_centres
+from taoreg.grid import overlap, physical_bounds, voxel_centres
 from tests.helpers.grids import reference_image
 
 

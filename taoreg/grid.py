@@ -6,11 +6,12 @@ buffer order, x fastest; numpy arrays from SimpleITK are indexed [z, y, x].
 
 Only the methods of the image objects are used here, and SimpleITK is imported where a
 function needs it: the simulation modules (meshing among them) use these helpers and must
-not load SimpleITK's libraries (tens of MB in every process that loads them).
+not load SimpleITK's libraries (tens of MB in every process that loads them).  A top-level
+module, below the packages: mesh/ (meshing label images) and imaging/ both use it.
 """
 import numpy as np
 
-from ..errors import InputError
+from .errors import InputError
 
 
 def geometry(image):
