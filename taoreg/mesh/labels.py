@@ -10,10 +10,10 @@ interface faces and the mesh can be simulated as one body.
 
 Coordinates: CGAL meshes the image in its own frame, voxel (i, j, k) at (i vx, j vy, k vz)
 (voxel centres, tested); this module maps them to ITK's physical frame (LPS, mm),
-physical = origin + direction @ (spacing * index).
+physical = origin + direction @ (spacing * index).  CGAL runs in the mesher's child process
+(cgal.py, its task there); the mesh's size is bounded before and after it runs (bound.py).
+Rank 0 (meshing happens there).
 """
-import os
-import tempfile
 from dataclasses import dataclass, replace
 from functools import partial
 
@@ -29,8 +29,8 @@ from ..grid import (
     physical_points,
 )
 from ..labels import check_label, check_labels
-from ..quiet import captured_stderr, last_line
-from .mesher import Mesher, MesherError, available_memory
+from .bound import MAX_TETS_MARGIN, MAX_TETS_TRIES, label_geometry, within_reach
+from .mesher import Mesher, MesherError
 from .tetmesh import TET_FACES, TetMesh, make_mesh, signed_volumes
 
 # CGAL's exuder works until every tetrahedron's smallest dihedral angle is above this
@@ -217,93 +217,6 @@ def cgal_codes(roi, organs, tissue, extra_labels):
     return np.pad(codes, 1), region_of_code
 
 
-# A mesh above max_tets is made again with the sizes grown by (count / max_tets)^(1/2) times
-# this margin: a graded mesh's count is mostly its surfaces' and falls as size^-2 (a uniform
-# one's as size^-3, which this overshoots: a smaller mesh than needed, never a larger one).
-MAX_TETS_MARGIN = 1.1
-MAX_TETS_TRIES = 4
-
-# Before CGAL starts, its count is predicted from the image, and sizes that would make more
-# than MESHER_MAX_TETS x max_tets (its mesh of a graded mesh's tissue is the finer one: 668k
-# for 150k on the clinical-size case) are grown first.  The count of a box of volume V whose
-# label boundaries inside it have the area A, at size h and facet distance d on voxels of
-# smallest spacing s, fitted on the pelvic case of tests/data (h 3 to 8 mm, d 0.05 to 0.75 mm,
-# 22k to 1.3M tetrahedra: within 5%):
-#     n = V / (0.23 h^3) + (A / s^2) max(0, 0.19 (d / s)^-1.72 - 2.56 (s / h)^2),
-# the volume's tetrahedra, and the surfaces' where the facet distance makes them finer than h
-# would.  On cases it was not fitted on: the demo's 102,442 within 1%, the clinical-size case's
-# 668,383 within 1%, the tests' image within 12%.  With no max_tets, a mesh whose CGAL pass
-# would need more memory than is available (MESHER_BYTES_PER_TET; 0.6 kB measured) is refused.
-MESHER_MAX_TETS = 4
-CGAL_VOLUME_FIT, CGAL_FACET_FIT, CGAL_FACET_EXPONENT, CGAL_SURFACE_FIT = 0.23, 0.19, 1.72, 2.56
-MESHER_BYTES_PER_TET = 1024
-
-
-def label_geometry(codes, spacing):
-    """(volume, area) of the meshed box and of the label boundaries inside it (the box's flat
-    faces left out: the facet distance does not refine them), in mm^3 and mm^2, from the codes
-    (with their border of 0)."""
-    voxel = float(np.prod(spacing))
-    inside = codes[1:-1, 1:-1, 1:-1]
-    area = sum(float(np.count_nonzero(np.diff(inside, axis=a))) * voxel / spacing[a] for a in range(3))
-    return float(inside.size) * voxel, area
-
-
-def predicted_terms(geometry, spacing, settings):
-    """CGAL's tetrahedra for a box of this (volume, area), by the fit above: (the volume's,
-    the surfaces' where the facet distance refines them)."""
-    volume, area = geometry
-    s = float(np.min(spacing))
-    d = settings.facet_distance(spacing)
-    h = settings.size_mm
-    finer = CGAL_FACET_FIT * (d / s) ** -CGAL_FACET_EXPONENT - CGAL_SURFACE_FIT * (s / h) ** 2
-    return volume / (CGAL_VOLUME_FIT * h ** 3), area / s ** 2 * max(finer, 0.0)
-
-
-def predicted_tets(geometry, spacing, settings):
-    """CGAL's tetrahedra for a box of this (volume, area), by the fit above."""
-    return sum(predicted_terms(geometry, spacing, settings))
-
-
-def within_reach(geometry, spacing, settings, source):
-    """The settings, with sizes grown until CGAL's predicted count is within MESHER_MAX_TETS
-    x max_tets, and a note saying so (None when nothing changed): the mesh size (and the
-    tissue's with it) while the volume's term is the larger, the facet distance while the
-    surfaces' is; with no max_tets, an InputError when the mesh would not fit in the memory
-    available."""
-    n = predicted_tets(geometry, spacing, settings)
-    if not settings.max_tets:
-        free = available_memory()
-        if free is not None and n * MESHER_BYTES_PER_TET > free:
-            raise InputError(f"{source}: a mesh at `size_mm` {settings.size_mm:g} (facet distance "
-                             f"{settings.facet_distance(spacing):.3g} mm) would have about {n:.2g} tetrahedra and need "
-                             f"about {n * MESHER_BYTES_PER_TET / 2**30:.3g} GB, more than the {free / 2**30:.1f} GB "
-                             f"available; raise `size_mm` or set `max_tets`", collective=True)
-        return settings, None
-    bound = MESHER_MAX_TETS * settings.max_tets
-    if n <= bound:
-        return settings, None
-    grown = replace(settings, tissue_size_mm=settings.tissue_size(),
-                    facet_distance_mm=settings.facet_distance(spacing))
-    for _ in range(200):  # each step grows a size by 1.1 at least
-        volume, surface = predicted_terms(geometry, spacing, grown)
-        if volume + surface <= bound:
-            break
-        if volume >= surface:  # each term to half the bound at most: 1 / h^3, and ~ d^-1.72
-            f = max(MAX_TETS_MARGIN, (2 * volume / bound) ** (1 / 3))
-            grown = replace(grown, size_mm=grown.size_mm * f, tissue_size_mm=grown.tissue_size_mm * f)
-        else:
-            f = max(MAX_TETS_MARGIN, (2 * surface / bound) ** (1 / CGAL_FACET_EXPONENT))
-            grown = replace(grown, facet_distance_mm=grown.facet_distance_mm * f)
-    else:
-        raise InputError(f"{source}: no mesh size gives at most {bound} tetrahedra (`max_tets` "
-                         f"{settings.max_tets}); raise it", collective=True)
-    return grown, (f"about {n:.2g} tetrahedra predicted at `size_mm` {settings.size_mm:g} (facet distance "
-                   f"{settings.facet_distance(spacing):.3g}) exceed {MESHER_MAX_TETS} x `max_tets` {settings.max_tets}: "
-                   f"meshing at {grown.size_mm:.3g} (tissue {grown.tissue_size():.3g}, facet distance "
-                   f"{grown.facet_distance_mm:.3g})")
-
-
 def bounded_mesh(codes, region_of_code, organs, lo, hi, label_image, settings, mesher, source="label image"):
     """graded_mesh, its sizes grown first if CGAL's predicted count is beyond reach
     (within_reach), then made again with all sizes grown while it has more than
@@ -400,48 +313,6 @@ def _present(arr, labels):
 
 
 # --- CGAL -----------------------------------------------------------------------------------
-
-def run_cgal(codes, voxel_size, size, facet_distance, facet_angle, radius_edge_ratio, exude_bound, seed):
-    """CGAL's mesh of the codes (the mesher's task "cgal"): (points in CGAL's frame, tets,
-    subdomain ids); InputError for what CGAL cannot mesh."""
-    import pygalmesh
-
-    # No perturbation: CGAL's perturber gives a different mesh on each call in the same
-    # process even with a fixed seed (it walks sets ordered by memory address); the exuder
-    # alone is repeatable and still leaves no tetrahedron below SLIVER_DEGREES in the tests.
-    # lloyd and odt are off: they are slow and the exuded mesh is good enough for P1 elasticity.
-    # The image goes through an INR file, as in pygalmesh.generate_from_array, which does not
-    # pass the exuder's bound on.
-    fh, inr = tempfile.mkstemp(suffix=".inr")
-    os.close(fh)
-    with captured_stderr() as log:
-        try:
-            pygalmesh.save_inr(codes, voxel_size, inr)
-            raw = pygalmesh.generate_from_inr(
-                inr, max_cell_circumradius=float(size), max_radius_surface_delaunay_ball=float(size),
-                max_facet_distance=float(facet_distance),
-                min_facet_angle=float(facet_angle), max_circumradius_edge_ratio=float(radius_edge_ratio),
-                lloyd=False, odt=False, perturb=False, exude=True, exude_sliver_bound=float(exude_bound),
-                verbose=False, seed=int(seed))
-        except MemoryError:
-            raise
-        except Exception as exc:  # CGAL's errors arrive as RuntimeError or from meshio's reader
-            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else last_line(log)
-            raise InputError(f"CGAL could not mesh it ({detail or type(exc).__name__})") from None
-        finally:
-            os.remove(inr)
-    return (np.asarray(raw.points, dtype=np.float64), *_tetra(raw))
-
-
-def _tetra(raw):
-    blocks = [i for i, c in enumerate(raw.cells) if c.type == "tetra" and len(c.data)]
-    if not blocks:
-        raise InputError("CGAL returned no tetrahedra (are size_mm and facet_distance_mm too large for the "
-                         "organs?)")
-    tets = np.concatenate([raw.cells[i].data for i in blocks]).astype(np.int64)
-    refs = np.concatenate([np.asarray(raw.cell_data["medit:ref"][i]).reshape(-1) for i in blocks]).astype(np.int64)
-    return tets, refs
-
 
 def _codes_of_refs(codes, cgal, tets, refs):
     """The label code of each subdomain id CGAL wrote.

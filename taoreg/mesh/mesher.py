@@ -38,7 +38,7 @@ from ..errors import InputError
 
 # task name -> (module, function) that the child runs
 TASKS = {
-    "cgal": ("taoreg.mesh.labels", "run_cgal"),
+    "cgal": ("taoreg.mesh.cgal", "run_cgal"),
     "fill": ("taoreg.mesh.grading", "fill"),
 }
 # seconds between two looks at the child's reply (and at a pending SIGINT)

@@ -1,6 +1,5 @@
 """Meshing of label images with CGAL, in physical space (the image of tests.helpers.labelimage)."""
 import os
-import tempfile
 
 import numpy as np
 import pytest
@@ -193,32 +192,11 @@ def test_cgal_output_is_kept_off_stderr(labels, capfd):
     assert capfd.readouterr().err == ""
 
 
-def test_cgal_failures(labels, monkeypatch, capfd):
-    """CGAL's task (what the mesher's child process runs) turns CGAL's failures into one
-    line, with what CGAL printed, and keeps it off the console; mesh_from_labels names the image."""
-    import meshio
-    import pygalmesh
-
+def test_a_cgal_failure_names_the_image(labels, monkeypatch):
+    """mesh_from_labels names the image in the one line of a failure of CGAL's task."""
     from taoreg.mesh import labels as L
 
     img = to_image(labels, np.eye(3))
-    before = set(os.listdir(tempfile.gettempdir()))
-    codes = np.pad(np.ones((4, 4, 4), np.uint8), 1)
-
-    def fails(*args, **kwargs):
-        os.write(2, b"CGAL error: precondition violated\n")
-        raise RuntimeError("")
-
-    monkeypatch.setattr(pygalmesh, "generate_from_inr", fails)
-    with pytest.raises(InputError, match="CGAL could not mesh it .CGAL error: precondition violated"):
-        L.run_cgal(codes, (1.0, 1.0, 1.0), 1.0, 0.5, 25.0, 3.0, 30.0, 0)
-    os.write(2, b"fd 2 is back\n")  # restored after the error
-    assert capfd.readouterr().err == "fd 2 is back\n"
-    monkeypatch.setattr(pygalmesh, "generate_from_inr",
-                        lambda *a, **k: meshio.Mesh(np.zeros((3, 3)), [("triangle", np.array([[0, 1, 2]]))]))
-    with pytest.raises(InputError, match="CGAL returned no tetrahedra"):
-        L.run_cgal(codes, (1.0, 1.0, 1.0), 1.0, 0.5, 25.0, 3.0, 30.0, 0)
-    assert not [f for f in os.listdir(tempfile.gettempdir()) if f.endswith(".inr") and f not in before]
 
     class Failing(L.Mesher):
         def __call__(self, task, *args, **kwargs):
@@ -359,41 +337,6 @@ def test_max_tets_bounds_the_mesh(labels):
     for seed in (-1, 2.5, "abc"):  # CGAL's random seed, checked like every other field
         with pytest.raises(InputError, match="seed"):
             MeshingSettings(seed=seed)
-
-
-def test_meshing_is_bounded_before_it_starts(labels):
-    """A mesh size far too small (1e-9 mm: CGAL would mesh without end) is grown before CGAL
-    starts, to about MESHER_MAX_TETS x max_tets predicted; with no bound, one that would not
-    fit in memory is refused at once."""
-    import time
-
-    from taoreg.mesh.labels import MESHER_MAX_TETS
-
-    img = to_image(labels, np.eye(3))
-    t0 = time.time()
-    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, facet_distance_mm=1e-9, max_tets=5000))
-    assert time.time() - t0 < 60 and len(m.tets) <= 5000
-    assert any("predicted at `size_mm` 1e-09" in n and f"exceed {MESHER_MAX_TETS} x `max_tets` 5000" in n
-               for n in m.notes), m.notes
-    # only the size that makes the count grows: here the mesh size, not the facet distance
-    m = mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=5000))
-    note = next(n for n in m.notes if "predicted at" in n)
-    assert note.endswith(", facet distance 0.5)") and len(m.tets) <= 5000, note
-    with pytest.raises(InputError, match="would have about .* tetrahedra and need about .* GB, more than"):
-        mesh_from_labels(img, ORGANS, TISSUE, **dict(OPTS, size_mm=1e-9, max_tets=0))
-
-
-def test_the_predicted_count_is_cgals_within_a_third(labels):
-    from taoreg.mesh.labels import cgal_codes, label_geometry, predicted_tets
-
-    img = to_image(labels, np.eye(3))
-    for opts in (OPTS, dict(OPTS, size_mm=5.0), dict(OPTS, facet_distance_mm=0.25)):
-        m = mesh_from_labels(img, ORGANS, TISSUE, **dict(opts, tissue_size_mm=opts["size_mm"]))
-        lo, hi = m.roi
-        roi = labels[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
-        codes, _ = cgal_codes(roi, ORGANS, TISSUE, ())
-        n = predicted_tets(label_geometry(codes, SPACING), SPACING, MeshingSettings(**opts))
-        assert 0.75 < n / len(m.tets) < 1.33, (opts, n, len(m.tets))
 
 
 def test_grading_with_tissue_label_0(labels):

@@ -56,7 +56,7 @@ def test_gmsh_writes_nothing_outside_the_mesher_folder(tmp_path, monkeypatch):
     """gmsh (its FLTK) writes its preferences when it starts, to ~/.fltk and, as root, to
     /etc/fltk: the child's HOME is in its own folder, and a child of root runs as nobody."""
     from taoreg.mesh import grading
-    from taoreg.mesh.labels import run_cgal
+    from taoreg.mesh.cgal import run_cgal
     from taoreg.mesh.tetmesh import make_mesh
 
     home = tmp_path / "home"
