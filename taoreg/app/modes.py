@@ -16,7 +16,8 @@ import numpy as np
 from .. import output
 from ..errors import Alert, InputError, SolverError
 from ..fem import boundary
-from ..fem.forward import ModelSettings, simulate
+from ..fem.forward import ModelSettings
+from ..fem.simulation import simulate
 from ..inverse.settings import RegistrationSettings
 from ..labels import label_text
 from ..mesh.io import read_mesh

@@ -1,12 +1,5 @@
-"""Finite strain: a compressible neo-Hookean material, total Lagrangian P1 tetrahedra.
-
-    W(F) = mu/2 (tr F^T F - 3) - mu ln J + lambda/2 (ln J)^2,      J = det F,  F = I + grad u
-    P = dW/dF = mu (F - F^-T) + lambda ln J F^-T                   (first Piola-Kirchhoff)
-    A_iJkL = dP_iJ/dF_kL = mu d_ik d_JL + (mu - lambda ln J) Finv_Li Finv_Jk + lambda Finv_Ji Finv_Lk
-
-lambda and mu are the Lamé parameters of E and nu (element.lame), so that at F = I, A is
-the linear elasticity tensor and the tangent is K(E): for small displacements the model is
-the linear one.  W grows without bound as J -> 0: no load folds an element.
+"""Finite strain: the forward model of a compressible neo-Hookean material, total Lagrangian
+P1 tetrahedra (the material's stress and tangent per element: neohookean.py).
 
 Equilibrium with dead loads (the load model's nodal forces f, given in the moving anatomy):
     R(u) = f_int(u) - f = 0,    f_int,a = sum_e V_e P_e G_e,a      (G: shape gradients)
@@ -36,7 +29,8 @@ from ..errors import InputError, NoEquilibrium
 from . import element
 from .element import deformation_gradients
 from .forward import ForwardModel
-from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, reason_name
+from .neohookean import det_inv, internal_forces, tangent_blocks
+from .solver import FACTOR_MEMORY_SHARE, TangentSolver, reason_name
 
 KERNEL_CHUNK = 2000
 NEWTON_RTOL = 1e-10  # relative to |R(0)| = |f|: the gradient's Taylor test needs accurate states
@@ -49,76 +43,15 @@ MIN_LOAD_STEP = 1.0 / 16  # continuation gives up below this step (of the path's
 # on the factor of a tangent far from the iterate's (measured: 50-173 of them, 0.2 s each
 # at 235k tetrahedra)
 NEWTON_KSP_MAX_IT = 60
-TANGENT_MAX_IT = 300  # the adjoint and sensitivity solves' (with GAMG they may need more)
 REFACTOR_ITS = 20  # GMRES iterations of a Newton step past which P is refactored at the iterate
 KEEP_J = 0.2  # a Newton step may shrink an element's volume ratio J to this fraction, no more
-
-
-def det_inv(F):
-    """(det F (n,), F^-1 (n, 3, 3)) of 3x3 matrices by cofactors (numpy's batched inv is
-    several times slower on small matrices); the inverse is NaN where det F = 0."""
-    a = F
-    c = np.empty_like(F)
-    c[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
-    c[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
-    c[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
-    c[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
-    c[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
-    c[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
-    c[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
-    c[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
-    c[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
-    det = a[:, 0, 0] * c[:, 0, 0] + a[:, 0, 1] * c[:, 1, 0] + a[:, 0, 2] * c[:, 2, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c /= det[:, None, None]
-    return det, c
-
-
-def piola(F, lam, mu):
-    """(P (n, 3, 3), J (n,), Finv (n, 3, 3)); P is NaN where J <= 0 (no such state)."""
-    J, Finv = det_inv(F)
-    bad = J <= 0.0
-    Finv[bad] = np.eye(3)
-    FinvT = Finv.transpose(0, 2, 1)
-    logJ = np.log(np.where(bad, 1.0, J))
-    P = mu[:, None, None] * (F - FinvT) + (lam * logJ)[:, None, None] * FinvT
-    P[bad] = np.nan
-    return P, J, Finv
-
-
-def internal_forces(G, V, lam, mu, ue):
-    """Element internal forces (n, 4, 3): f_a,i = V P_iJ G_aJ; and J (n,)."""
-    P, J, _ = piola(deformation_gradients(G, ue), lam, mu)
-    return V[:, None, None] * np.matmul(G, P.transpose(0, 2, 1)), J
-
-
-def tangent_blocks(G, V, lam, mu, ue):
-    """The element tangents d f_int / d u as 3x3 blocks (n, 4, 4, 3, 3): [e, a, b, i, k] =
-    V G_aJ A_iJkL G_bL."""
-    J, Finv = det_inv(deformation_gradients(G, ue))
-    logJ = np.log(np.maximum(J, 1e-300))
-    # Finv^T G_a: the spatial gradients' pull-back, h[e, a, i] = Finv_Ji G_aJ
-    h = np.matmul(G, Finv)
-    GG = np.matmul(G, G.transpose(0, 2, 1))
-    vm = (V * mu)[:, None, None, None, None]
-    c1 = (V * (mu - lam * logJ))[:, None, None, None, None]
-    vl = (V * lam)[:, None, None, None, None]
-    # mu d_ik G_a.G_b
-    K = np.zeros((len(V), 4, 4, 3, 3))
-    for i in range(3):
-        K[:, :, :, i, i] += vm[:, :, :, 0, 0] * GG
-    # (mu - lambda ln J) Finv_Li Finv_Jk G_aJ G_bL = c1 h_b,i h_a,k
-    K += c1 * h[:, None, :, :, None] * h[:, :, None, None, :]
-    # lambda Finv_Ji Finv_Lk G_aJ G_bL = lambda h_a,i h_b,k
-    K += vl * h[:, :, None, :, None] * h[:, None, :, None, :]
-    return K
 
 
 class HyperelasticModel(ForwardModel):
     """The forward model with a neo-Hookean material: solve() of the state is Newton's
     method on R(u) = f_int(u) - f; the adjoint and sensitivity solves use the tangent at the
     last converged state.  K (the linear stiffness, the tangent at u = 0) stays, for the
-    linear solves of the initial guess (solve_prescribed)."""
+    linear solves of the initial guess (solve_prescribed).  A model.NonlinearElasticModel."""
 
     nonlinear = True
 
@@ -155,7 +88,7 @@ class HyperelasticModel(ForwardModel):
         # factored once per state; the next state's Newton steps are near it
         self.P = self.K.duplicate(copy=True)
         self.P.setOption(PETSc.Mat.Option.SPD, False)
-        self.solver = _TangentSolver(T, self.P, lm.owned_coords, direct=self.direct)
+        self.solver = TangentSolver(T, self.P, lm.owned_coords, direct=self.direct)
         self._E_el = None
         self._f = self.vec()  # the loads of the current Newton solve
         self._f_state = self.vec()  # the loads of the last converged state
@@ -438,35 +371,3 @@ class HyperelasticModel(ForwardModel):
         self._gather.destroy()
         self._local.destroy()
         super().destroy()
-
-
-class _TangentSolver(ElasticSolver):
-    """The solver of the tangent T: GMRES on T preconditioned by a factorization (or GAMG)
-    of P, the tangent at the last converged state (K(E) at first).  A Newton step costs an
-    assembly and a few Krylov iterations, not a factorization; the adjoint and sensitivity
-    solves at the converged state, one factorization and an iteration each.  The factor is
-    MUMPS's LDL^T, and GMRES (right-preconditioned: the residual is T's), as the tangent
-    need not be positive definite (dead loads past a limit point)."""
-
-    def __init__(self, T, K, owned_coords, prefix="elast_", direct=False):
-        super().__init__(K, owned_coords, prefix, direct, indefinite=True)
-        self.ksp.setOperators(T, K)
-        self.krylov()
-
-    def krylov(self):
-        """GMRES on T whatever -elast_ksp_type says (again after any setFromOptions: a
-        factor of P alone is no solve of T)."""
-        ksp = self.ksp
-        if ksp.getType() in (PETSc.KSP.Type.PREONLY, PETSc.KSP.Type.CG):
-            ksp.setType(PETSc.KSP.Type.GMRES)  # T is not K: a factor of K alone is no solve of T
-            ksp.setGMRESRestart(100)
-        ksp.setPCSide(PETSc.PC.Side.RIGHT)
-        # the adjoint's and sensitivities' bound; a Newton step's is lower (NEWTON_KSP_MAX_IT,
-        # set around each Newton solve): there more iterations mean a state far from the
-        # factor's, better met by a new factor than by iterating on
-        ksp.setTolerances(max_it=TANGENT_MAX_IT)
-        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
-        ksp.setInitialGuessNonzero(False)
-
-    def lag(self, on, max_its=None):
-        return None  # the optimizer's lagging is for K's factor; this one follows the states

@@ -6,7 +6,8 @@ GAMG with the six rigid-body modes as near-null space, to a tight relative toler
 are programmatic defaults: the KSP then reads the options under its prefix (default
 "elast_": -elast_ksp_type, -elast_pc_type, ...).  The preconditioner or factorization is
 rebuilt only when K changes, i.e. when E changes, and through a lagged phase (lag) only when
-the old one would need more than lag_max_its CG iterations.
+the old one would need more than lag_max_its CG iterations.  TangentSolver: the solver of a
+finite-strain model's tangent (GMRES preconditioned by a factor of an earlier tangent).
 """
 import math
 import time
@@ -21,6 +22,7 @@ DEFAULT_RTOL = 1e-10
 # solved twice (forward, adjoint), and a refactorization costs as much as a few tens of CG
 # iterations with an old factor (the measurements that chose 15 are in the README).
 LAG_MAX_ITS = 15
+TANGENT_MAX_IT = 300  # TangentSolver's, of the adjoint and sensitivity solves (with GAMG they may need more)
 # The forward model factors K when the factor's predicted memory fits this share of the
 # machine's RAM, and solves by CG + GAMG beyond (README, Performance): a factor grows as
 # about N^(4/3) and needs several times GAMG's memory, but solves in one step.
@@ -270,6 +272,38 @@ class ElasticSolver:
     def destroy(self):
         self.ksp.destroy()
         self.nullspace.destroy()
+
+
+class TangentSolver(ElasticSolver):
+    """The solver of the tangent T: GMRES on T preconditioned by a factorization (or GAMG)
+    of P, the tangent at the last converged state (K(E) at first).  A Newton step costs an
+    assembly and a few Krylov iterations, not a factorization; the adjoint and sensitivity
+    solves at the converged state, one factorization and an iteration each.  The factor is
+    MUMPS's LDL^T, and GMRES (right-preconditioned: the residual is T's), as the tangent
+    need not be positive definite (dead loads past a limit point)."""
+
+    def __init__(self, T, K, owned_coords, prefix="elast_", direct=False):
+        super().__init__(K, owned_coords, prefix, direct, indefinite=True)
+        self.ksp.setOperators(T, K)
+        self.krylov()
+
+    def krylov(self):
+        """GMRES on T whatever -elast_ksp_type says (again after any setFromOptions: a
+        factor of P alone is no solve of T)."""
+        ksp = self.ksp
+        if ksp.getType() in (PETSc.KSP.Type.PREONLY, PETSc.KSP.Type.CG):
+            ksp.setType(PETSc.KSP.Type.GMRES)  # T is not K: a factor of K alone is no solve of T
+            ksp.setGMRESRestart(100)
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        # the adjoint's and sensitivities' bound; a Newton step's is lower (hyperelastic's NEWTON_KSP_MAX_IT,
+        # set around each Newton solve): there more iterations mean a state far from the
+        # factor's, better met by a new factor than by iterating on
+        ksp.setTolerances(max_it=TANGENT_MAX_IT)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setInitialGuessNonzero(False)
+
+    def lag(self, on, max_its=None):
+        return None  # the optimizer's lagging is for K's factor; this one follows the states
 
 
 def _mumps_workspace(pc, prefix):

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import Alert, InputError, plain, printable
 from ..fem import boundary
 from ..fem.element import deformation_jacobians
-from ..fem.forward import make_model
+from ..fem.model import make_model
 from ..labels import label_name, region_values
 from ..mesh.tetmesh import signed_volumes
 from ..parallel import bcast_on_root, on_root, peak_rss_mb, print0, world

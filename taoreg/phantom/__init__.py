@@ -143,7 +143,7 @@ def simulate(comm, mesh, E, pressures, fixed_labels=(BONE,), fix_outer_boundary=
     """
     from ..fem import boundary
     from ..fem.forward import ModelSettings
-    from ..fem.forward import simulate as solve
+    from ..fem.simulation import simulate as solve
     from ..inverse.surfaces import organ_surface_nodes
     from ..parallel import on_root
 
