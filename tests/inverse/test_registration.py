@@ -72,8 +72,8 @@ def test_history_alternates_and_E_stays_in_bounds(case, tmp_path, taoreg_cli):
 
 
 def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_cli):
-    # the alternating phases stop once their projected gradient fell 1000-fold (optimize.PHASE_GTTOL)
-    from taoreg.inverse.optimizer import PHASE_GTTOL
+    # the alternating phases stop once their projected gradient fell 1000-fold (phase.PHASE_GTTOL)
+    from taoreg.inverse.phase import PHASE_GTTOL
 
     args = case + ["-taoreg_alternate_cycles", "2", "-taoreg_alternate_its", "10", "-taoreg_rms_tol", "0",
                    "-taoreg_alternate_rtol", "0"] + DIRECT1
