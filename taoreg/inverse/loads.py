@@ -2,27 +2,42 @@
 
     F = B c        (B: dofs x load parameters; c: the load parameters, in their unit)
 
-- NodalLoads (the seed's): 3 force components per surface node, B = I at those dofs.  Any
-  surface can be matched, segmentation noise included, and point loads are singular in
-  3-D elasticity (u ~ 1/r), which is where elements invert.
-- PressureLoads: a normal pressure on each loaded organ's wall (its faces against the
-  tissue and the other unmatched regions): a uniform pressure per organ and, with more
-  modes, its smooth variation over the wall, in the wall's own smoothest distributions (the
-  lowest eigenfunctions of its Laplace-Beltrami operator, wall_modes), so that a pressure on
-  part of a wall is a handful of parameters too.  The consistent nodal loads of each mode
-  are the integral of p n phi_i over the faces (fem.boundary.face_loads).
+- NodalLoads (`loads` nodal, the seed's): 3 force components (mN) per surface node, B = I at
+  those dofs.  Any surface can be matched, segmentation noise included, and point loads are
+  singular in 3-D elasticity (u ~ 1/r), which is where elements invert.
+- PressureLoads (`loads` pressure): a normal pressure (kPa) on each loaded organ's wall (its
+  faces against the tissue and the other unmatched regions): a uniform pressure per organ
+  and, with more modes, its smooth variation over the wall, in the wall's own smoothest
+  distributions (the lowest eigenfunctions of its Laplace-Beltrami operator,
+  taoreg.inverse.walls.wall_modes), so that a pressure on part of a wall is a handful of
+  parameters too.  The consistent nodal loads of each mode are the integral of p n phi_i over
+  the faces (fem.boundary.face_loads).
+- TractionLoads (`loads` traction): a traction field t (kPa, 3 components) on the loaded
+  organs' walls, P1 over their nodes, F = (M x I3) t with the walls' mass matrix M, and a
+  smoothness prior gamma/2 times the integral of |grad_s t|^2 over the walls
+  (`traction_smoothing`): loads that follow any wall shape, spread over it like a pressure.
 
-A load model's parameters are entries of x (see ParameterSpace): NodalLoads' on the rank
-that owns the node, PressureLoads' on rank 0.  Each model writes F into a dof Vec (apply),
-takes a dof Vec r back to dPhi/dc = B^T r (gradient), and gives the columns of B (column,
-for the seed's Jacobian route and the Gauss-Newton matrix).  Collective unless said.
+A load model's parameters are entries of x (see ParameterSpace): NodalLoads' and
+TractionLoads' on the rank that owns the node, PressureLoads' on rank 0.  Each model writes F
+into a dof Vec (apply), takes a dof Vec r back to dPhi/dc = B^T r (gradient), and gives the
+columns of B (column, for the seed's Jacobian route and the Gauss-Newton matrix): what each
+method must return is taoreg.inverse.interfaces.LoadModel's.  The walls' matrices are built
+on rank 0 in the mesh's numbering (taoreg.inverse.walls) and distributed here.
+
+LOAD_MODELS maps each value of the `loads` setting to its model's factory,
+factory(comm, settings, mesh, roles, nodes, lm, force_mask) -> the load model, collective:
+settings the RegistrationSettings, roles the Roles, mesh and nodes (the fixed nodes, the
+organs' surface nodes and the force mask in the mesh's numbering, register.surface_roles)
+on rank 0, lm the LocalMesh (taoreg.mesh.distribute), force_mask (bool per node,
+distributed numbering) on every rank.  A new load model is a module with its class and
+factory, and an entry there.  Collective unless said.
 """
 import numpy as np
 from scipy import sparse
 
-LOADS = ("nodal", "pressure", "traction")
-# walls of up to this many nodes get their pressure modes from a dense eigensolver
-DENSE_MODES_MAX = 4000
+from ..parallel import on_root
+from .walls import pressure_basis, traction_matrices
+
 
 
 class NodalLoads:
@@ -249,49 +264,6 @@ class TractionLoads(NodalLoads):
             o.destroy()
 
 
-def wall_matrices(points, faces):
-    """The P1 stiffness L (Laplace-Beltrami) and mass M of a triangulated wall, over its
-    nodes: (nodes, L, M), sparse, in the order of nodes (sorted mesh node numbers)."""
-    nodes, local = np.unique(faces, return_inverse=True)
-    tri = local.reshape(-1, 3)
-    p = points[nodes][tri]  # (k, 3 corners, 3)
-    e = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)  # opposite each corner
-    area = 0.5 * np.linalg.norm(np.cross(e[:, 0], e[:, 1]), axis=1)
-    rows, cols = np.repeat(tri, 3, axis=1).ravel(), np.tile(tri, (1, 3)).ravel()
-    stiff = (np.einsum("kid,kjd->kij", e, e) / (4 * area)[:, None, None]).ravel()
-    mass = (area[:, None, None] * (np.ones((3, 3)) + np.eye(3)) / 12.0).ravel()
-    n = len(nodes)
-    L = sparse.csr_matrix((stiff, (rows, cols)), shape=(n, n))
-    M = sparse.csr_matrix((mass, (rows, cols)), shape=(n, n))
-    return nodes, L, M
-
-
-def loaded_walls(mesh, loaded, organs):
-    """The faces of each loaded organ's wall: its faces against the regions that are not
-    organs (the tissue, the bone, the outside), {organ: faces}."""
-    from ..mesh.tetmesh import boundary_faces
-
-    faces, inner, outer = boundary_faces(mesh.tets, mesh.regions)
-    against = [int(l) for l in mesh.labels if l not in organs] + [-1]
-    return {organ: faces[(inner == organ) & np.isin(outer, against)] for organ in loaded}
-
-
-def traction_matrices(mesh, loaded, organs, unloaded):
-    """Rank 0: the traction's nodes (the walls' nodes that are not `unloaded`: fixed nodes, a
-    passive organ's surface; mesh node order)
-    and, over them, M x I3 (rows: every node's dofs) and L x I3 as sparse matrices in the
-    mesh's numbering (dof 3 i + d; parameter 3 k + d of the k-th traction node)."""
-    walls = np.concatenate(list(loaded_walls(mesh, loaded, organs).values()))
-    nodes, L, M = wall_matrices(mesh.points, walls)
-    keep = ~unloaded[nodes]
-    M, L = M[:, keep], L[keep][:, keep]
-    n = len(mesh.points)
-    rows = sparse.csr_matrix((np.ones(len(nodes)), (nodes, np.arange(len(nodes)))), shape=(n, len(nodes)))
-    M = (sparse.diags((~unloaded).astype(np.float64)) @ rows @ M).tocsr()  # no load at an unloaded node
-    I3 = sparse.identity(3, format="csr")
-    return nodes[keep], sparse.kron(M, I3).tocsr(), sparse.kron(L, I3).tocsr()
-
-
 def distributed_traction(comm, lm, nodes, M, L, smoothing):
     """The TractionLoads of rank 0's traction_matrices, as PETSc matrices in the distributed
     numbering (collective)."""
@@ -332,59 +304,6 @@ def distributed_traction(comm, lm, nodes, M, L, smoothing):
     return TractionLoads(lm, loads_nodes, B, P, smoothing)
 
 
-def wall_modes(points, faces, count):
-    """The `count` smoothest pressure distributions over a wall, at its nodes: the lowest
-    eigenfunctions of its Laplace-Beltrami operator, P1 on the wall's triangles,
-
-        L v = lambda M v,   L_ij = sum_T e_i.e_j / (4 A_T),   M_ij = sum_T A_T (1 + delta_ij) / 12,
-
-    (e_i: the edge of T opposite node i; natural boundary conditions on an open wall).  Mode
-    0 is the constant; the next ones vary over the wall on ever shorter lengths (on a tube:
-    along it, then around it).  Each is scaled to unit RMS over the wall (v^T M v = area)
-    with its largest entry positive.  Returns (nodes, modes (len(nodes), count))."""
-    from scipy.linalg import eigh
-    from scipy.sparse.linalg import eigsh
-
-    nodes, L, M = wall_matrices(points, faces)
-    n = len(nodes)
-    area = M.sum()
-    count = min(count, n)
-    if n <= DENSE_MODES_MAX:
-        _, v = eigh(L.toarray(), M.toarray(), subset_by_index=[0, count - 1])
-    else:  # shift-invert just below 0, L being singular; a fixed start vector for reproducibility
-        _, v = eigsh(L.tocsc(), k=count, M=M.tocsc(), sigma=-1e-6 * abs(L).max(), v0=np.ones(n))
-    v = v[:, :count]
-    v *= np.sqrt(area / np.einsum("ik,ik->k", v, M @ v))
-    v *= np.where(v.max(axis=0) >= -v.min(axis=0), 1.0, -1.0)
-    return nodes, v
-
-
-def pressure_basis(mesh, loaded, organs, unloaded, modes):
-    """Rank 0: the columns of B in the mesh's node order, a sparse (3 n, n_params) matrix (mN
-    per kPa), and the (organ, term) of each column.
-
-    loaded: the organs whose walls carry a pressure; organs: every matched organ (a wall is an
-    organ's faces against the regions that are not organs); unloaded: bool per node (no load
-    there: the fixed nodes and the surfaces of passive organs, as in the nodal model); modes: how many of each wall's smoothest pressure distributions (wall_modes; 1:
-    a uniform pressure)."""
-    from ..fem.boundary import face_loads
-    from ..mesh.tetmesh import face_area_normals
-
-    columns, terms = [], []
-    n = len(mesh.points)
-    for organ, wall in loaded_walls(mesh, loaded, organs).items():
-        an = face_area_normals(mesh.points, wall)
-        nodes, v = wall_modes(mesh.points, wall, modes)
-        at = np.zeros(n)
-        for k in range(v.shape[1]):
-            at[nodes] = v[:, k]
-            F = face_loads(n, wall, an, at[wall])
-            F[unloaded] = 0.0
-            columns.append(sparse.csc_matrix(F.reshape(-1, 1)))
-            terms.append((int(organ), f"mode{k}"))
-    return sparse.hstack(columns).tocsr(), terms
-
-
 def distributed_basis(comm, basis, lm):
     """Each rank's rows of B (3 n_owned, n_params) in the distributed numbering, from the
     file-order B on rank 0."""
@@ -396,3 +315,27 @@ def distributed_basis(comm, basis, lm):
         parts = [B[3 * lm.starts[p]:3 * lm.starts[p + 1]] for p in range(comm.size)]
         assert B.shape[0] == 3 * n
     return comm.scatter(parts, root=0)
+
+
+def nodal_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
+    """The seed's NodalLoads: a force at every force node."""
+    return NodalLoads(lm, np.flatnonzero(force_mask))
+
+
+def pressure_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
+    """PressureLoads on each loaded organ's wall, `pressure_modes` terms each."""
+    basis, terms = on_root(comm, lambda: pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"],
+                                                          settings.pressure_modes)) or (None, None)
+    return PressureLoads(lm, distributed_basis(comm, basis, lm), comm.bcast(terms, root=0))
+
+
+def traction_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
+    """TractionLoads on the loaded organs' walls, smoothed by `traction_smoothing`."""
+    # no load where the nodal model has no force: fixed nodes and passive organs' surfaces
+    nodes_M_L = on_root(comm, lambda: traction_matrices(mesh, roles.force, roles.organs, ~nodes["force_mask"]))
+    return distributed_traction(comm, lm, *(nodes_M_L or (None, None, None)), settings.traction_smoothing)
+
+
+# the `loads` setting's values (in the order the options list them) and their factories
+LOAD_MODELS = {"nodal": nodal_loads, "pressure": pressure_loads, "traction": traction_loads}
+LOADS = tuple(LOAD_MODELS)

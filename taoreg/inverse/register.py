@@ -24,7 +24,7 @@ from . import state as saved
 from . import surfaces
 from .distance import distance_map
 from .initial import best_scale, closest_point_field, initial_forces, rms_force
-from .loads import NodalLoads, PressureLoads, distributed_basis, distributed_traction, pressure_basis, traction_matrices
+from .loads import LOAD_MODELS
 from .dataterms import image_term, pair_term
 from .misfit import DataMisfit, SurfaceMisfit
 from .optimizer import Optimizer
@@ -85,7 +85,7 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     misfit = DataMisfit(SurfaceMisfit(model.lm, organ_nodes, maps),
                         data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log))
-    loads = load_model(comm, settings, mesh, roles, nodes, model.lm, force_mask)
+    loads = LOAD_MODELS[settings.loads](comm, settings, mesh, roles, nodes, model.lm, force_mask)
     params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
                             estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
     F0 = None
@@ -151,20 +151,6 @@ def surface_roles(mesh, reference_surfaces, settings):
     if not force_mask.any():
         raise InputError("no force node: every surface node of `force_labels` is fixed")
     return roles, dict(fixed=fixed, organ_nodes=organ_nodes, force_mask=force_mask)
-
-
-def load_model(comm, settings, mesh, roles, nodes, lm, force_mask):
-    """The loads of the registration (taoreg.inverse.loads): the seed's forces at the force
-    nodes, a pressure on each loaded organ's wall, or a smooth traction field on the walls."""
-    if settings.loads == "nodal":
-        return NodalLoads(lm, np.flatnonzero(force_mask))
-    if settings.loads == "traction":
-        # no load where the nodal model has no force: fixed nodes and passive organs' surfaces
-        nodes_M_L = on_root(comm, lambda: traction_matrices(mesh, roles.force, roles.organs, ~nodes["force_mask"]))
-        return distributed_traction(comm, lm, *(nodes_M_L or (None, None, None)), settings.traction_smoothing)
-    basis, terms = on_root(comm, lambda: pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"],
-                                                          settings.pressure_modes)) or (None, None)
-    return PressureLoads(lm, distributed_basis(comm, basis, lm), comm.bcast(terms, root=0))
 
 
 def distributed_nodes(nodes, lm):

@@ -1,9 +1,9 @@
-"""Load models: the walls' pressure modes and the pressure basis."""
+"""The loaded organs' walls (taoreg.inverse.walls): their pressure modes and the pressure basis."""
 import numpy as np
 import pytest
 
 from taoreg.fem import boundary
-from taoreg.inverse.loads import pressure_basis, wall_modes
+from taoreg.inverse.walls import pressure_basis, wall_modes
 from tests.helpers.meshes import ball_surface, cube_with_organ
 
 
