@@ -14,7 +14,7 @@ from .image import ImageMisfit
 from .interpolation import PointInterpolation, split_points
 from .pairs import LandmarkPairs
 
-__all__ = ["ImageData", "image_term", "pair_term", "image_voxels"]
+__all__ = ["DATA_TERMS", "ImageData", "image_term", "pair_term", "image_voxels"]
 
 # Voxels located at once (the locator's buffers grow with it).
 CHUNK = 1 << 19
@@ -52,10 +52,16 @@ def image_voxels(mesh, volume, exclude, near=None, margin=0.0):
     return np.concatenate(flats), np.concatenate(centres), np.concatenate(cells), np.concatenate(barys)
 
 
-def image_term(comm, settings, mesh, lm, images, exclude, near=None, log=print):
+def image_term(comm, settings, mesh, lm, roles, nodes, images, log=print):
     """Collective: the ImageMisfit of `images` (ImageData on rank 0) over the moving voxels in
-    the mesh, less the regions `exclude`, within settings.image_margin of the points `near`
-    (rank 0: the organs' surface nodes)."""
+    the mesh, less the regions `image_exclude` (default: the organs) and the fixed labels,
+    within settings.image_margin of the organs' surface nodes (nodes: register.surface_roles'
+    on rank 0)."""
+    exclude = set(roles.organs if settings.image_exclude is None else settings.image_exclude)
+    exclude |= set(settings.model.fixed_labels)
+    near = None if comm.rank else mesh.points[np.unique(np.concatenate([n for n, _ in
+                                                                      nodes["organ_nodes"].values()]))]
+
     def voxels():
         flat, X, cell, bary = image_voxels(mesh, images.moving, exclude, near, settings.image_margin)
         if len(flat) == 0:
@@ -82,7 +88,7 @@ def image_term(comm, settings, mesh, lm, images, exclude, near=None, log=print):
     return term
 
 
-def pair_term(comm, settings, mesh, lm, pairs):
+def pair_term(comm, settings, mesh, lm, roles, nodes, pairs, log=print):
     """Collective: the LandmarkPairs of `pairs` ((X, Y) on rank 0: moving and reference
     points (k, 3)), each moving point located in the mesh; a point outside it is an error."""
     def located():
@@ -97,5 +103,14 @@ def pair_term(comm, settings, mesh, lm, pairs):
                              f"outside the moving mesh")
         return [lm.new_of_old()[mesh.tets[cell]], bary, X, Y]
 
-    nodes, bary, X, Y = split_points(comm, on_root(comm, located))
-    return LandmarkPairs(comm, PointInterpolation(comm, lm, nodes, bary), X, Y, settings.pair_weight)
+    at, bary, X, Y = split_points(comm, on_root(comm, located))
+    term = LandmarkPairs(comm, PointInterpolation(comm, lm, at, bary), X, Y, settings.pair_weight)
+    log(f"taoreg: landmark-pair term: {term.count} pairs, weight {settings.pair_weight:g} each")
+    return term
+
+
+# The data terms beyond the surfaces, by the keyword of register_mesh that gives their input
+# (rank 0; None: no such term), in the order they enter Phi; each factory is called as
+# factory(comm, settings, mesh, lm, roles, nodes, data, log) and returns a DataTerm
+# (taoreg.inverse.interfaces).
+DATA_TERMS = {"images": image_term, "landmark_pairs": pair_term}

@@ -24,7 +24,10 @@ class OrganSurface:
 
 class SurfaceMisfit:
     """Phi(u) of the organ surfaces and its derivative in u, evaluated by each rank on its own
-    surface nodes; `last` keeps each organ's sums of the last evaluation (for the RMS)."""
+    surface nodes; `last` keeps each organ's sums of the last evaluation (for the RMS), `value`
+    its Phi (mm^2)."""
+
+    name = "surface"
 
     def __init__(self, lm, organs, maps):
         """organs: {label: (global node numbers in the distributed numbering, weights)} (all ranks);
@@ -38,6 +41,7 @@ class SurfaceMisfit:
             local = nodes[own] - lm.lo
             self.organs.append(OrganSurface(label, local, lm.owned_coords[local], w[own], maps[label]))
         self.last = None  # per-organ (sum w phi^2, sum w) of the last evaluation
+        self.value = None  # Phi of the last evaluation (mm^2)
 
     def __call__(self, u, grad=None):
         """Phi at displacement Vec u; with grad (a Vec), also dPhi/du written into it."""
@@ -58,7 +62,8 @@ class SurfaceMisfit:
             sums[k] = np.sum(o.w * phi * phi), np.sum(o.w)
         sums = self.comm.allreduce(sums)
         self.last = sums
-        return 0.5 * float(sums[:, 0].sum())
+        self.value = 0.5 * float(sums[:, 0].sum())
+        return self.value
 
     def gauss_newton(self, u, directions):
         """G[a, b] = sum_v w_v (grad phi . a_v)(grad phi . b_v) for the displacement Vecs
@@ -116,10 +121,11 @@ class DataMisfit:
 
         Phi_data(u) = Phi_S(u) + sum_t Phi_t(u)
 
-    Each term t is called as t(u, grad) and adds its derivative into grad after the surface
-    term has written its own, so that one adjoint solve serves them all.  The RMS distances,
-    the patch scores (the contours' errors, for the uncertainty of E) and `last` are the
-    surface term's; `values` holds each term's Phi of the last evaluation (mm^2)."""
+    Each term t (a DataTerm, taoreg.inverse.interfaces) is called as t(u, grad) and adds its
+    derivative into grad after the surface term has written its own, so that one adjoint
+    solve serves them all.  The RMS distances, the patch scores (the contours' errors, for
+    the uncertainty of E) and `last` are the surface term's (a SurfaceTerm); `values` holds
+    each term's Phi of the last evaluation (mm^2), the surface term's first."""
 
     def __init__(self, surface, terms=()):
         self.surface = surface
@@ -131,8 +137,7 @@ class DataMisfit:
 
     @property
     def values(self):
-        return {"surface": None if self.surface.last is None else 0.5 * float(self.surface.last[:, 0].sum()),
-                **{t.name: t.value for t in self.terms}}
+        return {t.name: t.value for t in [self.surface] + self.terms}
 
     def __call__(self, u, grad=None):
         phi = self.surface(u, grad=grad)

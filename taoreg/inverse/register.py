@@ -25,7 +25,7 @@ from . import surfaces
 from .distance import distance_map
 from .initial import best_scale, closest_point_field, initial_forces, rms_force
 from .loads import LOAD_MODELS
-from .dataterms import image_term, pair_term
+from .dataterms import DATA_TERMS
 from .misfit import DataMisfit, SurfaceMisfit
 from .optimizer import Optimizer
 from .parameters import ParameterSpace
@@ -84,7 +84,8 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     misfit = DataMisfit(SurfaceMisfit(model.lm, organ_nodes, maps),
-                        data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log))
+                        data_terms(comm, settings, mesh, model, roles, dict(images=images, landmark_pairs=pairs),
+                                   nodes, log))
     loads = LOAD_MODELS[settings.loads](comm, settings, mesh, roles, nodes, model.lm, force_mask)
     params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
                             estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
@@ -108,21 +109,11 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
                  init_scale, rms_before_total)
 
 
-def data_terms(comm, settings, mesh, model, roles, images, pairs, nodes, log):
-    """Collective: the image and landmark-pair terms whose inputs are given (rank 0; nodes:
-    surface_roles' on rank 0, whose organ surface nodes bound the image term's voxels)."""
-    has_images, has_pairs = comm.bcast((images is not None, pairs is not None) if comm.rank == 0 else None, root=0)
-    terms = []
-    if has_images:
-        exclude = set(roles.organs if settings.image_exclude is None else settings.image_exclude)
-        near = None if comm.rank else mesh.points[np.unique(np.concatenate([n for n, _ in
-                                                                          nodes["organ_nodes"].values()]))]
-        terms.append(image_term(comm, settings, mesh, model.lm, images, exclude | set(settings.model.fixed_labels),
-                                near, log))
-    if has_pairs:
-        terms.append(pair_term(comm, settings, mesh, model.lm, pairs))
-        log(f"taoreg: landmark-pair term: {terms[-1].count} pairs, weight {settings.pair_weight:g} each")
-    return terms
+def data_terms(comm, settings, mesh, model, roles, data, nodes, log):
+    """Collective: the data terms (dataterms.DATA_TERMS) whose inputs are given, data: {its
+    keyword: its input} (rank 0; nodes: surface_roles' on rank 0)."""
+    given = comm.bcast([k for k in DATA_TERMS if data[k] is not None] if comm.rank == 0 else None, root=0)
+    return [DATA_TERMS[k](comm, settings, mesh, model.lm, roles, nodes, data[k], log) for k in given]
 
 
 def surface_roles(mesh, reference_surfaces, settings):
