@@ -8,14 +8,19 @@
     (ssd, lncc);
   - pairs: landmark pairs, |x + u(x) - y|^2;
   - interpolation: u at fixed material points as a PETSc Mat (P1), shared by both;
-  - dataterms: which voxels and points they see, located once in the mesh;
+  - dataterms: which voxels and points they see, located once in the mesh, and DATA_TERMS;
+- interfaces: the DataTerm and LoadModel Protocols, what each method returns;
+- loads: the load models (nodal, pressure, traction) and LOAD_MODELS; walls: the loaded
+  walls' matrices and modes on rank 0;
 - parameters: the scaled optimization variables x = [E; F], bounds, index sets;
 - problem: Phi(x) and its adjoint gradient (and the seed's Jacobian route), the
   Gauss-Newton Hessian in E;
 - initial: the seed's initial forces (section 2.2);
-- optimizer: TAO BLMVM in the seed's alternating phases (OptimizerSettings);
+- optimizer: TAO BLMVM in the seed's alternating phases (OptimizerSettings); phase: one
+  phase's TAO solve and its Gauss-Newton start;
 - gradcheck: Taylor tests and finite differences;
 - roles, settings, state, result: which region plays which part, RegistrationSettings, the
   state a checkpoint holds, the Registration a run returns;
-- register: register_mesh(), the library call.
+- register: register_mesh(), the library call; summary: the summary of its result and the
+  uncertainty of E.
 """
