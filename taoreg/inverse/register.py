@@ -3,10 +3,12 @@
     min over E, F of  Phi = 1/2 sum_k sum_{v in S_k} w_v d_k(v + u_v)^2 (+ penalties),
     K(E) u = F,  E_min <= E <= E_max                                (the seed, Eqs. 4-5)
 
-register_mesh() builds the problem (build: roles, distance maps, forward model, parameters,
-initial forces), optimizes it (Optimizer) and returns a Registration.  It writes nothing:
-the checkpoints of the command line go through on_phase_end.  Collective: the mesh and the
-reference surfaces are given on rank 0 (None on the other ranks).
+register_mesh() builds the problem (build: roles, distance maps, forward model, the data
+terms of dataterms.DATA_TERMS and the load model of loads.LOAD_MODELS, parameters, initial
+forces), optimizes it (Optimizer) and returns a Registration with its summary
+(taoreg.inverse.summary).  It writes nothing: the checkpoints of the command line go
+through on_phase_end.  Collective: the mesh and the reference surfaces are given on rank 0
+(None on the other ranks).
 """
 import sys
 import time
@@ -34,6 +36,7 @@ from .result import Registration
 from .roles import label_roles
 from .settings import RegistrationSettings
 from .summary import E_uncertainty, map_folding, registration_summary
+
 
 @dataclass
 class Setup:
