@@ -1,0 +1,73 @@
+"""Writing one file safely: under a temporary name in its folder, flushed to disk, then
+renamed into place (write_atomically), so that a folder never holds a half-written file; and
+the small tools of the output package's other modules (SHA-256, fsync, JSON).  Rank 0 writes;
+nothing here is collective."""
+import hashlib
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from ..errors import InputError
+
+
+def sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fsync(path):
+    """Flush a file's (or a folder's: its entries) data to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def public_mode():
+    """The mode a new file gets under the process's umask (0o644 under the usual 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def write_atomically(path, ext, write):
+    """Call write(temporary path) in the folder of `path`, then rename into place; the
+    temporary name ends with the real extension `ext` (writers pick formats by it)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"cannot write {path}: folder {folder} does not exist")
+    stem = os.path.basename(path)[:len(os.path.basename(path)) - len(ext)]
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=".tmp" + ext, dir=folder)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
+        fsync(tmp)  # on disk before its name is
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_json(path, data):
+    with open(path, "w") as fh:
+        json.dump(data, fh, indent=2, sort_keys=False, default=_jsonable)
+        fh.write("\n")
+
+
+def _jsonable(x):
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serializable: {type(x)}")
