@@ -1,97 +1,19 @@
 """Running a command-line program: its options checked, -help, and every error a user should
 see turned into one line (collective: rank 0 says it; met by one rank: that rank says it
-and stops the others, so that a job never hangs).
-
-The values of PETSc's options are checked before any work (check_petsc_options): the PETSc
-objects a run makes are made once with the options given, on a scratch copy of the options
-database, and a value PETSc refuses there (-elast_ksp_rtol abc) ends the run at once, also
-when the run itself would never have read it (a direct solve reads no -elast_ksp_rtol).
+and stops the others, so that a job never hangs).  The values of PETSc's options are
+checked before any work (taoreg.app.optionsdb).
 """
-import re
 import sys
 import traceback
 
 from petsc4py import PETSc
 
-from ..errors import InputError, SolverError, TaoregError
+from ..errors import SolverError, TaoregError
 from ..parallel import print0, world
 from .options import AppOptions, help_table, printable
+from .optionsdb import PETSC_INPUT_ERRORS, check_petsc_options, refused, unused_petsc_options
 
 INTERRUPTED = 130  # the shell's status for a process ended by SIGINT (128 + 2)
-# PETSc's error codes for a bad option: no support (56), wrong argument (62), out of range
-# (63), not one of the choices (83), unknown type (86), no such factorization package (92).
-PETSC_INPUT_ERRORS = (56, 62, 63, 83, 86, 92)
-# The objects a run makes, as (prefix, KSP type, PC type) for the solvers: the elasticity
-# solver and the solver of prescribed displacements, iterative or direct (fem.solver).
-SOLVERS = [(prefix, ksp, pc) for prefix in ("elast_", "prescribed_")
-           for ksp, pc in (("cg", "gamg"), ("preonly", "cholesky"))]
-
-
-def petsc_reason(exc):
-    """PETSc's last line of explanation in a petsc4py error ('error code 86' and then its
-    call stack, one '[rank] function() at file:line' per frame, and the messages)."""
-    lines = [l.split("]", 1)[-1].strip() for l in str(exc).splitlines()[1:]]
-    said = [l for l in lines if l and "() at " not in l]
-    return said[-1] if said else str(exc).splitlines()[0]
-
-
-def blame(reason, options):
-    """' (-elast_ksp_rtol abc)': the options [(name, value)] whose value PETSc's reason quotes."""
-    named = [f"-{name} {value}" for name, value in options
-             if value and re.search(rf"(?<![\w.-]){re.escape(value)}(?![\w.-])", reason)]
-    return f" ({', '.join(named)})" if 0 < len(named) <= 3 else ""
-
-
-def refused(exc, options):
-    """The message of a PETSc error over the options given: its reason, and the option."""
-    reason = petsc_reason(exc)
-    return f"PETSc refused an option: {printable(reason, None)}{printable(blame(reason, options), None)}"
-
-
-def check_petsc_options(prefix):
-    """Refuse, before any work, a value PETSc refuses in an option of an object the run makes
-    (KSP, PC, TAO, SNES, MatPartitioning: see the module's docstring), with PETSc's reason and
-    the option on one line (collective: every rank has the same options).  Options under the
-    application's prefix are its own (AppOptions); an object's options read only at its
-    set-up (the levels of GAMG, MUMPS's) are checked when the run reads them."""
-    from .startup import options_left, scratch_options
-
-    # (-help in an options file would make the scratch objects print their help too)
-    left = [(n, v) for n, v in options_left() or () if not n.lower().startswith(prefix.lower()) and n != "help"]
-    if not left:
-        return
-    made = []
-    with scratch_options(left) as ready:
-        if not ready:
-            return
-        try:
-            for options_prefix, ksp_type, pc_type in SOLVERS:
-                ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
-                made.append(ksp)
-                ksp.setOptionsPrefix(options_prefix)
-                ksp.setType(ksp_type)
-                ksp.getPC().setType(pc_type)
-                ksp.setFromOptions()
-            tao = PETSc.TAO().create(comm=PETSc.COMM_SELF)
-            made.append(tao)
-            tao.setType(PETSc.TAO.Type.BLMVM)
-            tao.setFromOptions()
-            part = PETSc.MatPartitioning().create(comm=PETSc.COMM_SELF)
-            made.append(part)
-            part.setOptionsPrefix("part_")
-            part.setFromOptions()
-            snes = PETSc.SNES().create(comm=PETSc.COMM_SELF)
-            made.append(snes)
-            snes.setOptionsPrefix("hyper_")
-            snes.setType(PETSc.SNES.Type.NEWTONLS)
-            snes.setFromOptions()
-        except PETSc.Error as exc:
-            if exc.ierr in PETSC_INPUT_ERRORS:
-                raise InputError(refused(exc, left), collective=True) from None
-            # anything else is for the run's own objects to meet, or not
-        finally:
-            for obj in made:
-                obj.destroy()
 
 
 def run_app(fn, table, prefix, want_help=False, solver_hint=None):
@@ -161,8 +83,6 @@ def stop_job(comm, line, status):
 def warn_unused(comm, prefix):
     """A WARNING line for each PETSc option nothing read (-tao_max_itt): PETSc would ignore
     it without a word.  taoreg's own options are checked apart (AppOptions.check_known)."""
-    from .startup import unused_petsc_options
-
     for name in unused_petsc_options():
         print0(comm, f"{prefix.rstrip('_')}: WARNING: option {printable(name, None)} was not used by this run (misspelt, or for "
                      f"an object this run does not make)", file=sys.stderr)

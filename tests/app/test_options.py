@@ -129,21 +129,3 @@ def test_errors_keep_their_marks_across_ranks():
 
     e = pickle.loads(pickle.dumps(Error("`E0`: -1 for label 2", collective=True)))
     assert e.marked == "`E0`: -1 for label 2" and str(e) == "E0: -1 for label 2" and e.collective
-
-
-def test_petsc_option_values_are_checked_on_a_scratch_database(petsc_options):
-    """The objects a run makes read the options once on a copy of the database: a value PETSc
-    refuses is an InputError naming it, and what the run's database says was read is kept
-    (so that an option no object of the run reads is still reported as unused)."""
-    from taoreg.app.run import check_petsc_options
-    from taoreg.app.startup import options_left
-
-    petsc_options(elast_ksp_rtol="1e-9", tao_max_it="7", taoreg_E0="abc")
-    check_petsc_options("taoreg_")  # the application's own options are not PETSc's to judge
-    left = dict(options_left())
-    assert left["elast_ksp_rtol"] == "1e-9" and left["tao_max_it"] == "7"
-    petsc_options(elast_ksp_rtol="abc")
-    with pytest.raises(InputError, match=r"^PETSc refused an option: Input string abc has no numeric value "
-                                         r"\(-elast_ksp_rtol abc\)$") as e:
-        check_petsc_options("taoreg_")
-    assert e.value.collective

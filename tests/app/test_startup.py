@@ -2,7 +2,8 @@
 what PETSc would refuse (a page of diagnostics), crash on or silently misread is one line."""
 import pytest
 
-from taoreg.app.startup import StartupError, check_arguments, valid_key
+from taoreg.app.startup import check_arguments
+from taoreg.app.syntax import StartupError
 from tests.helpers.cli import run_taoreg
 
 
@@ -26,12 +27,6 @@ def options_file(folder, text, name="run.opts"):
     path = folder / name
     path.write_text(text)
     return str(path)
-
-
-def test_petsc_option_names():
-    assert valid_key("-taoreg_E0") and valid_key("-x") and valid_key("--x") and valid_key("-infx")
-    for value in ("-1", "-", "--", "-inf", "-nan", "-Infinity", "-nan(1)", "5", "", "-.5"):
-        assert not valid_key(value), value
 
 
 @pytest.mark.parametrize("line, message", [
