@@ -224,24 +224,7 @@ def read(path, what=None):
 
     try:
         with h5py.File(path, "r") as h5:
-            version = h5.attrs.get("version")
-            if version == 1:
-                raise InputError(f"{what} was written by an earlier taoreg (checkpoint version 1), which did not "
-                                 f"record its inputs, so a restart cannot check them: run again without `restart`")
-            if version != VERSION:
-                raise InputError(f"{what} is not a taoreg checkpoint "
-                                 f"({'no version' if version is None else f'version {version!r}'}; this taoreg "
-                                 f"reads version {VERSION})")
-            if "sha256" not in h5.attrs:
-                raise damaged("it has no checksum")
-            missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
-            if missing:
-                raise damaged(f"it has no {missing[0]}")
-            for k in (*ARRAYS, *RECORDS):  # data in this file alone: HDF5 would read other files' too
-                if not isinstance(h5.get(k, getlink=True), h5py.HardLink) or not isinstance(h5[k], h5py.Dataset) \
-                        or h5[k].external or h5[k].is_virtual:
-                    raise damaged(f"its {k} is not a dataset stored in it (an external link, external or "
-                                  f"virtual storage)")
+            _check_layout(h5, what, damaged)
             values = {k: h5.attrs[k] for k in ATTRS}
             values.update({k: h5[k][()] for k in ARRAYS})
             history, reasons, settings, inputs = (_json(h5[k][()], k) for k in RECORDS)
@@ -272,6 +255,32 @@ def read(path, what=None):
 
 
 RECORDS = ("history", "reasons", "settings", "inputs")  # JSON text datasets
+
+
+def _check_layout(h5, what, damaged):
+    """Rank 0, before reading a checkpoint's h5py.File h5: refuse an earlier or foreign
+    version, a file without its checksum or one of its fields, and a field that is not a
+    dataset stored in the file itself (damaged(why): the error to raise)."""
+    import h5py
+
+    version = h5.attrs.get("version")
+    if version == 1:
+        raise InputError(f"{what} was written by an earlier taoreg (checkpoint version 1), which did not "
+                         f"record its inputs, so a restart cannot check them: run again without `restart`")
+    if version != VERSION:
+        raise InputError(f"{what} is not a taoreg checkpoint "
+                         f"({'no version' if version is None else f'version {version!r}'}; this taoreg "
+                         f"reads version {VERSION})")
+    if "sha256" not in h5.attrs:
+        raise damaged("it has no checksum")
+    missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
+    if missing:
+        raise damaged(f"it has no {missing[0]}")
+    for k in (*ARRAYS, *RECORDS):  # data in this file alone: HDF5 would read other files' too
+        if not isinstance(h5.get(k, getlink=True), h5py.HardLink) or not isinstance(h5[k], h5py.Dataset) \
+                or h5[k].external or h5[k].is_virtual:
+            raise damaged(f"its {k} is not a dataset stored in it (an external link, external or "
+                          f"virtual storage)")
 
 
 class _Unreadable(Exception):
