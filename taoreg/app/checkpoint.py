@@ -24,7 +24,6 @@ import json
 import os
 import re
 import stat
-import tempfile
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from ..parallel import on_root
 
 VERSION = 2  # 2: the inputs' SHA-256 recorded, the checksum compulsory
 NAME = "checkpoint.h5"
-# write()'s temporary names (tempfile.mkstemp(prefix=".checkpoint.h5.", suffix=".tmp"))
+# write()'s temporary names (output.temporary_for(".../checkpoint.h5"): .checkpoint.h5.XXXXXXXX.tmp)
 TEMPORARY = re.compile(r"\.checkpoint\.h5\.[a-z0-9_]+\.tmp\Z")
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
@@ -184,9 +183,8 @@ def write(path, state, settings=None, inputs=None):
     digest = checksum(values, settings, inputs)
     output.check_room(path, output.hdf5_bytes([values[k] for k in ARRAYS]) + len(json.dumps(state.history))
                       + len(json.dumps([settings, inputs])))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp",
-                               dir=os.path.dirname(path) or ".")
-    os.close(fd)  # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)
+    # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)
+    tmp = output.temporary_for(path)
     try:
         with h5py.File(tmp, "w") as h5:
             h5.attrs.update(version=VERSION, sha256=digest, **{k: getattr(state, k) for k in ATTRS})
@@ -196,9 +194,8 @@ def write(path, state, settings=None, inputs=None):
             h5["reasons"] = json.dumps(state.reasons)
             h5["settings"] = json.dumps(settings)
             h5["inputs"] = json.dumps(inputs)
-        output.fsync(tmp)
         read(tmp, what=f"checkpoint {path} as written")  # checks the checksum
-        os.replace(tmp, path)
+        output.put_in_place(tmp, path, public=False)  # a checkpoint stays private (mkstemp's 0o600)
     except (OSError, InputError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise InputError(f"cannot write checkpoint {path}: {why} (is the disk full or a file size limit "

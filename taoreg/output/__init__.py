@@ -15,11 +15,11 @@ not what taoreg leaves there is refused in one line naming it, and left as it is
 followed, never deleted: the user removes it).  Rank 0 writes; nothing here is collective.
 """
 from .claim import LOCK, Claim, claim, make_folder
-from .files import fsync, sha256, write_atomically, write_json
+from .files import fsync, put_in_place, sha256, temporary_for, write_atomically, write_json
 from .results import ABOUT, LOG, UNITS, check_room, hdf5_bytes, megabytes, write_log, write_result, write_stl
 from .staging import JOURNAL, LAST, Staging, check_journal, roll_forward
 
 __all__ = ["LOCK", "Claim", "claim", "make_folder",
-           "fsync", "sha256", "write_atomically", "write_json",
+           "fsync", "put_in_place", "sha256", "temporary_for", "write_atomically", "write_json",
            "ABOUT", "LOG", "UNITS", "check_room", "hdf5_bytes", "megabytes", "write_log", "write_result", "write_stl",
            "JOURNAL", "LAST", "Staging", "check_journal", "roll_forward"]

@@ -36,20 +36,37 @@ def public_mode():
     return 0o666 & ~mask
 
 
+def temporary_for(path, ext=""):
+    """A new empty file in the folder of `path`, to be written and then renamed to it
+    (put_in_place): made by mkstemp (O_EXCL: nothing planted under its name, a symlink say,
+    is written through) and private; named .STEM.XXXXXXXX.tmpEXT, ending with the real
+    extension `ext` (writers pick formats by it)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    stem = os.path.basename(path)[:len(os.path.basename(path)) - len(ext)]
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=".tmp" + ext, dir=folder)
+    os.close(fd)
+    return tmp
+
+
+def put_in_place(tmp, path, public=True):
+    """The written temporary file tmp (temporary_for's) renamed to path, on disk before its
+    name is; made public (public_mode) first, unless public is False."""
+    if public:
+        os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
+    fsync(tmp)  # on disk before its name is
+    os.replace(tmp, path)
+
+
 def write_atomically(path, ext, write):
     """Call write(temporary path) in the folder of `path`, then rename into place; the
     temporary name ends with the real extension `ext` (writers pick formats by it)."""
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise InputError(f"cannot write {path}: folder {folder} does not exist")
-    stem = os.path.basename(path)[:len(os.path.basename(path)) - len(ext)]
-    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=".tmp" + ext, dir=folder)
-    os.close(fd)
+    tmp = temporary_for(path, ext)
     try:
         write(tmp)
-        os.chmod(tmp, public_mode())  # mkstemp makes it private; a result is not
-        fsync(tmp)  # on disk before its name is
-        os.replace(tmp, path)
+        put_in_place(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
     finally:
