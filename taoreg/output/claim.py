@@ -22,6 +22,7 @@ import os
 import stat
 
 from ..errors import InputError
+from .files import _kind
 
 
 LOCK = ".taoreg.lock"
@@ -73,24 +74,6 @@ def _remove_empty(folders):
             os.rmdir(folder)
         except OSError:
             return  # not empty (or gone): neither are its parents
-
-
-def _is_regular(path):
-    """True when path is a regular file (not followed: a symlink is not); False when absent."""
-    try:
-        return stat.S_ISREG(os.lstat(path).st_mode)
-    except FileNotFoundError:
-        return False
-
-
-def _kind(path):
-    """What an entry is, for messages: 'a symbolic link to X', 'a folder', ..."""
-    st = os.lstat(path)
-    if stat.S_ISLNK(st.st_mode):
-        return f"a symbolic link (to {os.readlink(path)})"
-    if stat.S_ISDIR(st.st_mode):
-        return "a folder"
-    return "not a regular file"
 
 
 class Claim:

@@ -1,10 +1,11 @@
 """Writing one file safely: under a temporary name in its folder, flushed to disk, then
 renamed into place (write_atomically), so that a folder never holds a half-written file; and
-the small tools of the output package's other modules (SHA-256, fsync, JSON).  Rank 0 writes;
-nothing here is collective."""
+the small tools of the output package's other modules (SHA-256, fsync, JSON, an entry
+examined with lstat: never followed).  Rank 0 writes; nothing here is collective."""
 import hashlib
 import json
 import os
+import stat
 import tempfile
 
 import numpy as np
@@ -27,6 +28,24 @@ def fsync(path):
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _is_regular(path):
+    """True when path is a regular file (not followed: a symlink is not); False when absent."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except FileNotFoundError:
+        return False
+
+
+def _kind(path):
+    """What an entry is, for messages: 'a symbolic link to X', 'a folder', ..."""
+    st = os.lstat(path)
+    if stat.S_ISLNK(st.st_mode):
+        return f"a symbolic link (to {os.readlink(path)})"
+    if stat.S_ISDIR(st.st_mode):
+        return "a folder"
+    return "not a regular file"
 
 
 def public_mode():

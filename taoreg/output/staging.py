@@ -27,8 +27,8 @@ import stat
 import tempfile
 
 from ..errors import InputError
-from .claim import LOCK, _is_regular, _kind, claim
-from .files import fsync, sha256, write_atomically, write_json
+from .claim import LOCK, claim
+from .files import _is_regular, _kind, fsync, sha256, write_atomically, write_json
 
 
 JOURNAL = ".taoreg-commit.json"
