@@ -24,7 +24,6 @@ import json
 import os
 import re
 import stat
-import tempfile
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from ..parallel import on_root
 
 VERSION = 2  # 2: the inputs' SHA-256 recorded, the checksum compulsory
 NAME = "checkpoint.h5"
-# write()'s temporary names (tempfile.mkstemp(prefix=".checkpoint.h5.", suffix=".tmp"))
+# write()'s temporary names (output.temporary_for(".../checkpoint.h5"): .checkpoint.h5.XXXXXXXX.tmp)
 TEMPORARY = re.compile(r"\.checkpoint\.h5\.[a-z0-9_]+\.tmp\Z")
 # state fields kept as attributes of the file, and as datasets
 ATTRS = ("cycle", "phase", "cycle_start_objective", "n_nodes", "n_tets", "force_scale", "forward_solves",
@@ -184,9 +183,8 @@ def write(path, state, settings=None, inputs=None):
     digest = checksum(values, settings, inputs)
     output.check_room(path, output.hdf5_bytes([values[k] for k in ARRAYS]) + len(json.dumps(state.history))
                       + len(json.dumps([settings, inputs])))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp",
-                               dir=os.path.dirname(path) or ".")
-    os.close(fd)  # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)
+    # h5py reopens the name mkstemp created (O_EXCL: a regular file of ours)
+    tmp = output.temporary_for(path)
     try:
         with h5py.File(tmp, "w") as h5:
             h5.attrs.update(version=VERSION, sha256=digest, **{k: getattr(state, k) for k in ATTRS})
@@ -196,9 +194,8 @@ def write(path, state, settings=None, inputs=None):
             h5["reasons"] = json.dumps(state.reasons)
             h5["settings"] = json.dumps(settings)
             h5["inputs"] = json.dumps(inputs)
-        output.fsync(tmp)
         read(tmp, what=f"checkpoint {path} as written")  # checks the checksum
-        os.replace(tmp, path)
+        output.put_in_place(tmp, path, public=False)  # a checkpoint stays private (mkstemp's 0o600)
     except (OSError, InputError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise InputError(f"cannot write checkpoint {path}: {why} (is the disk full or a file size limit "
@@ -224,24 +221,7 @@ def read(path, what=None):
 
     try:
         with h5py.File(path, "r") as h5:
-            version = h5.attrs.get("version")
-            if version == 1:
-                raise InputError(f"{what} was written by an earlier taoreg (checkpoint version 1), which did not "
-                                 f"record its inputs, so a restart cannot check them: run again without `restart`")
-            if version != VERSION:
-                raise InputError(f"{what} is not a taoreg checkpoint "
-                                 f"({'no version' if version is None else f'version {version!r}'}; this taoreg "
-                                 f"reads version {VERSION})")
-            if "sha256" not in h5.attrs:
-                raise damaged("it has no checksum")
-            missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
-            if missing:
-                raise damaged(f"it has no {missing[0]}")
-            for k in (*ARRAYS, *RECORDS):  # data in this file alone: HDF5 would read other files' too
-                if not isinstance(h5.get(k, getlink=True), h5py.HardLink) or not isinstance(h5[k], h5py.Dataset) \
-                        or h5[k].external or h5[k].is_virtual:
-                    raise damaged(f"its {k} is not a dataset stored in it (an external link, external or "
-                                  f"virtual storage)")
+            _check_layout(h5, what, damaged)
             values = {k: h5.attrs[k] for k in ATTRS}
             values.update({k: h5[k][()] for k in ARRAYS})
             history, reasons, settings, inputs = (_json(h5[k][()], k) for k in RECORDS)
@@ -272,6 +252,32 @@ def read(path, what=None):
 
 
 RECORDS = ("history", "reasons", "settings", "inputs")  # JSON text datasets
+
+
+def _check_layout(h5, what, damaged):
+    """Rank 0, before reading a checkpoint's h5py.File h5: refuse an earlier or foreign
+    version, a file without its checksum or one of its fields, and a field that is not a
+    dataset stored in the file itself (damaged(why): the error to raise)."""
+    import h5py
+
+    version = h5.attrs.get("version")
+    if version == 1:
+        raise InputError(f"{what} was written by an earlier taoreg (checkpoint version 1), which did not "
+                         f"record its inputs, so a restart cannot check them: run again without `restart`")
+    if version != VERSION:
+        raise InputError(f"{what} is not a taoreg checkpoint "
+                         f"({'no version' if version is None else f'version {version!r}'}; this taoreg "
+                         f"reads version {VERSION})")
+    if "sha256" not in h5.attrs:
+        raise damaged("it has no checksum")
+    missing = [k for k in ATTRS if k not in h5.attrs] + [k for k in (*ARRAYS, *RECORDS) if k not in h5]
+    if missing:
+        raise damaged(f"it has no {missing[0]}")
+    for k in (*ARRAYS, *RECORDS):  # data in this file alone: HDF5 would read other files' too
+        if not isinstance(h5.get(k, getlink=True), h5py.HardLink) or not isinstance(h5[k], h5py.Dataset) \
+                or h5[k].external or h5[k].is_virtual:
+            raise damaged(f"its {k} is not a dataset stored in it (an external link, external or "
+                          f"virtual storage)")
 
 
 class _Unreadable(Exception):
