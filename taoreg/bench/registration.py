@@ -121,7 +121,7 @@ def main(opts):
                       f"{sv['setup_s']:.1f}", f"{sv['solve_s']:.1f}", f"{t['output_s']:.1f}"])
     base = []
     from ..compare import evaluate, load_case
-    from ..imaging import baselines
+    from ..compare import baselines
 
     case = load_case(folder)
     for method, fn in (("SimpleITK B-spline", lambda: baselines.bspline(case["reference_image"], case["moving_image"])),
@@ -159,7 +159,7 @@ def large_case(ranks):
     import SimpleITK as sitk
 
     from ..compare import evaluate, load_case
-    from ..imaging import baselines
+    from ..compare import baselines
 
     ensure_phantom(LARGE_FOLDER, LARGE_PHANTOM)
     size = sitk.ReadImage(os.path.join(LARGE_FOLDER, "moving_labels.nii.gz")).GetSize()

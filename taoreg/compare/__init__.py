@@ -73,7 +73,7 @@ def load_case(folder):
 # ---------------------------------------------------------------- methods
 def run_method(method, case, taoreg_options, log, **settings):
     """(field, seconds) of one method on one case; settings: a baseline's, over its DEFAULTS."""
-    from ..imaging import baselines
+    from . import baselines
 
     if method == "identity":
         return baselines.identity(case["reference_image"])

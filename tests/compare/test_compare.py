@@ -30,7 +30,7 @@ def case(tmp_path_factory):
 
 
 def test_identity_error_is_the_true_displacement(case):
-    from taoreg.imaging import baselines
+    from taoreg.compare import baselines
 
     field, _ = baselines.identity(case["reference_image"])
     m = compare.evaluate(field, case)
@@ -47,7 +47,7 @@ def test_exact_field_scores_zero(case):
 
 
 def test_tables_csv_and_plot(tmp_path, case):
-    from taoreg.imaging import baselines
+    from taoreg.compare import baselines
 
     rows = []
     for seed in (1, 2):
@@ -118,7 +118,7 @@ def test_the_neohookean_run_adds_its_material_and_writes_its_own_folder(tmp_path
 def test_leave_one_out_scores_each_run_at_the_landmark_it_did_not_see(case, monkeypatch):
     import json
 
-    from taoreg.imaging import baselines
+    from taoreg.compare import baselines
     from taoreg.imaging.landmarks import read_landmarks
 
     seen = []

@@ -2,7 +2,7 @@
 
 Each method returns (field, seconds): a displacement field on the reference (fixed) grid,
 sitkVectorFloat64 pixels, in ITK's convention (the reference point y maps to the moving point
-y + D(y), physical mm), and the wall-clock time it took.  taoreg.metrics scores such fields.
+y + D(y), physical mm), and the wall-clock time it took.  taoreg.imaging.metrics scores such fields.
 
 - identity: the zero field, i.e. the "rigid" row: the bones are already aligned, nothing else
   is done.
@@ -19,7 +19,7 @@ Reproducibility: both methods are deterministic.  Nothing is random except the B
 metric's sampling of large images, whose seed is fixed (DEFAULTS["bspline"]["seed"]).  The
 Demons updates are per voxel, and SimpleITK 2.5 combined the B-spline metric's per-thread
 partial sums reproducibly: the fields came out bit-for-bit identical with 1, 2, 3 and 8 threads,
-with and without sampling (tests/test_baselines.py checks 1 against 3).  The number of
+with and without sampling (tests/compare/test_baselines.py checks 1 against 3).  The number of
 threads is therefore left to SimpleITK's global default (threads=None, all cores); threads=1
 is the fallback should another ITK build reduce in a thread-dependent order.  It is set per
 filter, never globally: other code in the process may rely on the global default.
@@ -31,7 +31,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from ..errors import InputError
-from .grid import check_image, check_same_grid
+from ..imaging.grid import check_image, check_same_grid
 
 __all__ = ["identity", "demons", "bspline", "replace_label_by_mean", "prepare_images", "DEFAULTS",
            "settings"]

@@ -1,4 +1,4 @@
-"""taoreg.baselines on a synthetic pair whose true deformation is known.
+"""taoreg.compare.baselines on a synthetic pair whose true deformation is known.
 
 The moving image is a bright ellipsoid (the "prostate", label 1) and a dark box on a grey
 background; the reference image is the same anatomy deformed by a smooth known field, each with
@@ -10,7 +10,8 @@ import SimpleITK as sitk
 from scipy.spatial.transform import Rotation
 
 from taoreg.errors import InputError
-from taoreg.imaging import baselines, metrics
+from taoreg.compare import baselines
+from taoreg.imaging import metrics
 from tests.helpers.grids import grid, image, voxel_points
 
 ROTATED = Rotation.from_euler("zyx", [25.0, 10.0, -15.0], degrees=True).as_matrix()
