@@ -12,7 +12,7 @@ def compare_options():
     """The -compare_ options; their defaults are compare_cases'."""
     from ..app.options import Table
     from ..phantom.case import VARIANTS
-    from . import ALL_METHODS, METHODS, compare_cases
+    from .run import ALL_METHODS, METHODS, compare_cases
 
     t = Table(intro=["taoreg.compare options (the taoreg runs read -compare_taoreg_options):"])
     s = "compare"
@@ -34,7 +34,7 @@ def compare_options():
 
 
 def run_compare(comm, opts):
-    from . import compare_cases
+    from .run import compare_cases
 
     folder, seeds, scale = opts["output"], opts["seeds"], opts["scale"]
     spacing, h, n_marks = opts["spacing"], opts["truth_mesh_size"], opts["landmarks"]

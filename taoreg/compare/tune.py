@@ -31,8 +31,9 @@ def tune_baselines(cases, methods=("demons", "bspline"), grids=None, log=print):
     """Run each setting of each method's grid on every case; returns the rows
     [{method, setting, case, landmarks_mm, dense_mm, seconds}] and the best setting per method.
 
-    cases: {name: case dict (taoreg.compare.load_case)}."""
-    from . import evaluate, run_method
+    cases: {name: case dict (taoreg.compare.cases.load_case)}."""
+    from .run import run_method
+    from .score import evaluate
 
     grids = grids or GRIDS
     rows = []
@@ -100,7 +101,8 @@ def tune_cases(comm, folder, seeds, scale, spacing, truth_mesh_size, landmarks, 
     """Make (or reuse) the tuning cases in folder, sweep each baseline among methods over them
     (the others have nothing to tune), write tune.md and tune.json; returns the markdown table."""
     from ..errors import InputError
-    from . import case_folder, check_request, make_case
+    from .cases import case_folder, make_case
+    from .run import check_request
 
     check_request(comm, methods, variants)
     methods = [m for m in methods if m in GRIDS]

@@ -6,6 +6,7 @@ import pytest
 import SimpleITK as sitk
 
 from taoreg import compare
+from taoreg.compare import taoreg_runs
 from taoreg.parallel import world
 from taoreg.phantom.case import make_phantom
 
@@ -83,7 +84,7 @@ def test_a_run_stopped_early_is_scored_and_a_refused_one_is_an_error(tmp_path, m
     field = sitk.Image([4, 4, 4], sitk.sitkVectorFloat64, 3)
     sitk.WriteImage(field, str(out / "displacement.nii.gz"))
     done = subprocess.CompletedProcess([], code, stdout="taoreg: stopped early\n", stderr="taoreg: bad input\n")
-    monkeypatch.setattr(compare.subprocess, "run", lambda *a, **k: done)
+    monkeypatch.setattr(taoreg_runs.subprocess, "run", lambda *a, **k: done)
     lines = []
     if code == 3:
         f, seconds = compare.run_taoreg(str(tmp_path), None, lines.append)
@@ -105,7 +106,7 @@ def test_the_neohookean_run_adds_its_material_and_writes_its_own_folder(tmp_path
         seen.append(cmd)
         return subprocess.CompletedProcess(cmd, 0, stdout="", stderr="")
 
-    monkeypatch.setattr(compare.subprocess, "run", run)
+    monkeypatch.setattr(taoreg_runs.subprocess, "run", run)
     f, _ = compare.run_method("taoreg_neohookean", {"folder": str(tmp_path)}, "run.opts", print)
     cmd = seen[0]
     assert cmd[cmd.index("-taoreg_output") + 1] == str(out)
@@ -132,7 +133,7 @@ def test_leave_one_out_scores_each_run_at_the_landmark_it_did_not_see(case, monk
         seen.append((read_landmarks(moving_file)[0], read_landmarks(reference_file)[0]))
         return baselines.identity(case["reference_image"])  # error at landmark k: its whole displacement
 
-    monkeypatch.setattr(compare, "run_taoreg", run)
+    monkeypatch.setattr(taoreg_runs, "run_taoreg", run)  # as leave_one_out finds it
     m = compare.leave_one_out(case, "run.opts", print)
     mov, ref = case["landmarks_moving"], case["landmarks_reference"]
     assert m["runs"] == len(mov) == len(seen) and m["inverted_elements"] == len(mov) - 1
