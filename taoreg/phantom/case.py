@@ -22,18 +22,8 @@ import numpy as np
 from .. import output
 from ..mesh.tetmesh import signed_volumes
 from ..errors import InputError
-from . import (
-    BLADDER,
-    BONE,
-    CENTRAL,
-    NAMES,
-    PROSTATE,
-    RECTUM,
-    TISSUE,
-    Geometry,
-    pelvis_mesh,
-    simulate,
-)
+from .anatomy import BLADDER, BONE, CENTRAL, NAMES, PROSTATE, RECTUM, TISSUE, Geometry, pelvis_mesh
+from .simulation import simulate
 
 # The truth's Young's moduli (kPa) and wall pressures (kPa) of the nominal case (seed 0).
 TRUE_E = {None: 5.0, 2: 15.0, 3: 3.0, 4: 3.0, 5: 1e3}

@@ -16,7 +16,7 @@ from scipy import ndimage
 
 from ..errors import InputError
 
-from . import BLADDER, BONE, CENTRAL, IMAGE_LABEL, PROSTATE, RECTUM, TISSUE
+from .anatomy import BLADDER, BONE, CENTRAL, IMAGE_LABEL, PROSTATE, RECTUM, TISSUE
 
 HU = {TISSUE: 40.0, PROSTATE: 45.0, BLADDER: 10.0, RECTUM: -120.0, BONE: 700.0, CENTRAL: 45.0}
 # The tissue's texture: plane waves of these wavelengths (mm) and this RMS (HU) in all
