@@ -43,7 +43,8 @@ def main():
     petsc4py.init(argv)
     from petsc4py import PETSc
 
-    from . import dataterms, forward, gradient, machine, registration
+    from . import dataterms, forward, gradient, registration
+    from .common import machine
 
     suites = {"forward": forward.main, "gradient": gradient.main, "registration": registration.main,
               "dataterms": dataterms.main}
@@ -72,7 +73,7 @@ def main():
 def provenance(name, options):
     """The heading of a benchmark's file: what it is, and the command, version and machine that made it."""
     from .. import __version__
-    from . import machine
+    from .common import machine
 
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,

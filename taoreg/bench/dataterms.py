@@ -13,7 +13,7 @@ import os
 import sys
 import time
 
-from . import interleaved_medians, option, run_case, table
+from .common import interleaved_medians, option, run_case, table
 
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).

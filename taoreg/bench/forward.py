@@ -8,7 +8,8 @@ import time
 import numpy as np
 
 from ..parallel import peak_rss_mb
-from . import box_mesh_cached, option, run_case, table
+from .common import option, run_case, table
+from .meshes import box_mesh_cached
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
 OPTIONS = (
@@ -30,35 +31,63 @@ def case(n_tets, solvers):
     import petsc4py
 
     petsc4py.init(sys.argv[:1])
-    from petsc4py import PETSc
-
-    from ..fem.element import lame
     from ..fem.forward import ForwardModel
-    from ..fem.solver import ElasticSolver
-    from ..fem.stiffness import CHUNK, element_blocks
     from ..parallel import world
 
     comm = world()
-    mesh = box_mesh_cached(n_tets) if comm.rank == 0 else None
-    fixed = F = None
-    if comm.rank == 0:
-        fixed = mesh.points[:, 2] < 1e-9
-        F = np.zeros_like(mesh.points)
-        F[mesh.points[:, 2] > 100 - 1e-9, 0] = 0.1
+    mesh, fixed, F = box_problem(comm, n_tets)
     comm.Barrier()
     t0 = time.perf_counter()
     model = ForwardModel(comm, mesh, fixed, {None: 0.45})
     t_setup = time.perf_counter() - t0
 
     lm = model.lm
+    t_kernel = time_kernel(comm, lm)
+    t_first_assembly, t_reassembly = time_assembly(comm, model)
+    f = model.scatter_nodal(F)
+    u = model.vec()
+    model.zero_fixed(f)
+    result = dict(n_tets=lm.n_elements, n_dofs=3 * lm.n_nodes, ranks=comm.size, setup_s=t_setup,
+                  kernel_s=t_kernel, first_assembly_s=t_first_assembly, reassembly_first_s=t_reassembly[0],
+                  reassembly_s=t_reassembly[1],
+                  solvers={})
+    time_solvers(comm, model, f, u, solvers, result["solvers"])
+    result["peak_mb"] = comm.allreduce(peak_rss_mb(), op=_sum())
+    if comm.rank == 0:
+        import json
+
+        print(json.dumps(result), flush=True)
+
+
+def box_problem(comm, n_tets):
+    """The box mesh (rank 0; None elsewhere), its fixed nodes (the face z = 0) and its nodal
+    forces (0.1 mN along x on each node of the face z = 100 mm)."""
+    mesh = box_mesh_cached(n_tets) if comm.rank == 0 else None
+    fixed = F = None
+    if comm.rank == 0:
+        fixed = mesh.points[:, 2] < 1e-9
+        F = np.zeros_like(mesh.points)
+        F[mesh.points[:, 2] > 100 - 1e-9, 0] = 0.1
+    return mesh, fixed, F
+
+
+def time_kernel(comm, lm):
+    """Seconds (the slowest rank's) of the element kernel over the local elements, in chunks."""
+    from ..fem.element import lame
+    from ..fem.stiffness import CHUNK, element_blocks
+
     lam, mu = lame(1.0, np.full(min(CHUNK, len(lm.tets)), 0.45))
     comm.Barrier()
     t0 = time.perf_counter()
     for s in range(0, len(lm.tets), CHUNK):
         X = lm.coords[lm.tets[s:s + CHUNK]]
         element_blocks(X, lam[:len(X)], mu[:len(X)])
-    t_kernel = comm.allreduce(time.perf_counter() - t0, op=_max())
+    return comm.allreduce(time.perf_counter() - t0, op=_max())
 
+
+def time_assembly(comm, model):
+    """Seconds of the first assembly of K (rank 0's), and of the two re-assemblies for a new E
+    that follow (the slowest rank's)."""
     comm.Barrier()
     t0 = time.perf_counter()
     model.set_E([10.0, 30.0])
@@ -71,13 +100,16 @@ def case(n_tets, solvers):
         t0 = time.perf_counter()
         model.set_E(E)
         t_reassembly.append(comm.allreduce(time.perf_counter() - t0, op=_max()))
-    f = model.scatter_nodal(F)
-    u = model.vec()
-    model.zero_fixed(f)
-    result = dict(n_tets=lm.n_elements, n_dofs=3 * lm.n_nodes, ranks=comm.size, setup_s=t_setup,
-                  kernel_s=t_kernel, first_assembly_s=t_first_assembly, reassembly_first_s=t_reassembly[0],
-                  reassembly_s=t_reassembly[1],
-                  solvers={})
+    return t_first_assembly, t_reassembly
+
+
+def time_solvers(comm, model, f, u, solvers, out):
+    """Each solver configuration's first and repeated solve of K u = f (seconds, iterations,
+    the peak RSS of all ranks so far), into out[name]; CHOLMOD on one rank only."""
+    from petsc4py import PETSc
+
+    from ..fem.solver import ElasticSolver
+
     db = PETSc.Options()
     for name in solvers:
         if name == "cholmod" and comm.size > 1:
@@ -85,7 +117,7 @@ def case(n_tets, solvers):
         prefix = f"bench_{name}_"
         for k, v in SOLVERS[name].items():
             db.setValue(prefix + k, v)
-        solver = ElasticSolver(model.K, lm.owned_coords, prefix)
+        solver = ElasticSolver(model.K, model.lm.owned_coords, prefix)
         times, its = [], []
         for _ in range(2):  # first solve (with preconditioner set-up), then a repeated one
             u.set(0.0)
@@ -94,13 +126,8 @@ def case(n_tets, solvers):
             its.append(solver.solve(f, u))
             times.append(time.perf_counter() - t0)
         solver.destroy()
-        result["solvers"][name] = dict(first_s=times[0], repeat_s=times[1], its=its[1],
-                                       peak_mb=comm.allreduce(peak_rss_mb(), op=_sum()))
-    result["peak_mb"] = comm.allreduce(peak_rss_mb(), op=_sum())
-    if comm.rank == 0:
-        import json
-
-        print(json.dumps(result), flush=True)
+        out[name] = dict(first_s=times[0], repeat_s=times[1], its=its[1],
+                         peak_mb=comm.allreduce(peak_rss_mb(), op=_sum()))
 
 
 def _max():

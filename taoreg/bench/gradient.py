@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from . import interleaved_medians, option, run_case, table
+from .common import interleaved_medians, option, run_case, table
 
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
@@ -24,37 +24,17 @@ OPTIONS = (
 
 
 def case(h, counts, jacobian_max, solver="default"):
+    """One process: the phantom's registration problem at element size h (mm) with the solver
+    option `solver`, one forward solve timed, then a row per number of load parameters in
+    counts (params_row); prints the JSON of the measurements on rank 0."""
     import petsc4py
 
     petsc4py.init(sys.argv[:1])
-    chosen = {"gamg": dict(ksp_type="cg", pc_type="gamg"),
-              # a factorization also above the default's -taoreg_direct_max_tets
-              "direct": dict(ksp_type="preonly", pc_type="cholesky", pc_factor_mat_solver_type="cholmod")}
-    if solver in chosen:
-        from petsc4py import PETSc
-
-        for prefix in ("elast_", "prescribed_"):
-            for k, v in chosen[solver].items():
-                PETSc.Options().setValue(prefix + k, v)
-    from .. import phantom as P
-    from ..inverse import surfaces
-    from ..inverse.loads import NodalLoads
-    from ..inverse.parameters import ParameterSpace
-    from ..inverse.problem import RegistrationProblem
-    from ..inverse.register import build
-    from ..inverse.settings import RegistrationSettings
+    choose_solver(solver)
     from ..parallel import world
 
     comm = world()
-    mesh = P.pelvis_mesh(h) if comm.rank == 0 else None
-    E = {P.TISSUE: 10.0, P.PROSTATE: 30.0, P.BLADDER: 5.0, P.RECTUM: 5.0, P.BONE: 1e3}
-    U = P.simulate(comm, mesh, E, {P.BLADDER: 20.0, P.RECTUM: 15.0})
-    ref = None
-    if comm.rank == 0:
-        moved = P.deformed(mesh, U)
-        ref = {l: surfaces.boundary_surface(moved, l) for l in (P.PROSTATE, P.BLADDER, P.RECTUM)}
-    settings = RegistrationSettings().replace(fixed_labels=(P.BONE,), fix_outer_boundary=True)
-    s = build(comm, settings, mesh, ref)
+    s = phantom_problem(comm, h)
     model, p0 = s.model, s.params
     f, u = model.vec(), model.vec()
     p0.force_vector(s.x0, f)
@@ -67,50 +47,95 @@ def case(h, counts, jacobian_max, solver="default"):
 
     t_solve, = interleaved_medians([cold_solve])
     all_nodes = np.flatnonzero(s.force_mask)
-    rows = []
-    for n_params in counts:
-        k = max(1, min(len(all_nodes), (n_params - p0.n_E) // 3))
-        # a spread-out subset of the force nodes, the same on every rank
-        nodes = all_nodes[np.linspace(0, len(all_nodes) - 1, k).round().astype(int)]
-        p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles.estimate, p0.E_min, p0.E_max,
-                           NodalLoads(model.lm, np.unique(nodes)), p0.force_scale)
-        problem = RegistrationProblem(model, s.misfit, p)
-        x, g = p.initial(), p.vec()
-        xa = x.getArray()
-        xa[p.n_E_local:] = np.random.default_rng(comm.rank).normal(size=len(xa) - p.n_E_local)
-        problem.objective_gradient(x, g)
-
-        def cold_evaluation():  # forward and adjoint from zero, as cold_solve
-            problem.u.set(0.0)
-            problem.lam.set(0.0)
-            problem.objective_gradient(x, g)
-
-        def cold_forward():  # the forward solve of the same evaluation alone: the unit of its cost
-            problem.u.set(0.0)
-            problem.objective(x)
-
-        # with the bare solve of the initial forces in the same rounds, the unit of the earlier tables
-        t_adj, t_fwd, t_bare = interleaved_medians([cold_evaluation, cold_forward, cold_solve])
-        # the Jacobian route costs one solve per parameter: measured while that stays within
-        # the budget (seconds), extrapolated beyond
-        measured = p.size * t_solve <= jacobian_max
-        if measured:
-            problem.gradient_method = "jacobian"
-            problem.u.set(0.0)
-            t0 = time.perf_counter()
-            problem.objective_gradient(x, g)
-            t_jac = time.perf_counter() - t0
-        else:
-            t_jac = t_solve * (p.size + 1)  # one sensitivity solve per parameter, plus the forward
-        rows.append(dict(params=p.size, adjoint_s=t_adj, forward_s=t_fwd, bare_solve_s=t_bare, jacobian_s=t_jac,
-                         measured=measured))
-        p.destroy()
+    rows = [params_row(comm, s, all_nodes, n_params, cold_solve, t_solve, jacobian_max) for n_params in counts]
     if comm.rank == 0:
         import json
 
         print(json.dumps(dict(n_tets=model.lm.n_elements, ranks=comm.size, solve_s=t_solve, solver=solver,
                               ksp=model.solver.ksp.getType(), pc=model.solver.ksp.getPC().getType(),
                               n_force_nodes=len(all_nodes), rows=rows)), flush=True)
+
+
+def choose_solver(solver):
+    """The PETSc options of the forward and prescribed solves for the solver option `solver`
+    (gamg, direct; default: taoreg's own choice, nothing set)."""
+    chosen = {"gamg": dict(ksp_type="cg", pc_type="gamg"),
+              # a factorization also above the default's -taoreg_direct_max_tets
+              "direct": dict(ksp_type="preonly", pc_type="cholesky", pc_factor_mat_solver_type="cholmod")}
+    if solver in chosen:
+        from petsc4py import PETSc
+
+        for prefix in ("elast_", "prescribed_"):
+            for k, v in chosen[solver].items():
+                PETSc.Options().setValue(prefix + k, v)
+
+
+def phantom_problem(comm, h):
+    """The registration set-up (taoreg.inverse.register.build) of the phantom meshed at h (mm)
+    towards its own surfaces deformed by a truth simulation: bone fixed, outer boundary fixed."""
+    from .. import phantom as P
+    from ..inverse import surfaces
+    from ..inverse.register import build
+    from ..inverse.settings import RegistrationSettings
+
+    mesh = P.pelvis_mesh(h) if comm.rank == 0 else None
+    E = {P.TISSUE: 10.0, P.PROSTATE: 30.0, P.BLADDER: 5.0, P.RECTUM: 5.0, P.BONE: 1e3}
+    U = P.simulate(comm, mesh, E, {P.BLADDER: 20.0, P.RECTUM: 15.0})
+    ref = None
+    if comm.rank == 0:
+        moved = P.deformed(mesh, U)
+        ref = {l: surfaces.boundary_surface(moved, l) for l in (P.PROSTATE, P.BLADDER, P.RECTUM)}
+    settings = RegistrationSettings().replace(fixed_labels=(P.BONE,), fix_outer_boundary=True)
+    return build(comm, settings, mesh, ref)
+
+
+def params_row(comm, s, all_nodes, n_params, cold_solve, t_solve, jacobian_max):
+    """The measurements with about n_params parameters (the E's and 3 per force node, the
+    nodes a spread-out subset of all_nodes): the adjoint evaluation, its forward solve alone
+    and the bare solve cold_solve, interleaved; the Jacobian-column gradient measured within
+    jacobian_max seconds, extrapolated from t_solve beyond."""
+    from ..inverse.loads import NodalLoads
+    from ..inverse.parameters import ParameterSpace
+    from ..inverse.problem import RegistrationProblem
+
+    model, p0 = s.model, s.params
+    k = max(1, min(len(all_nodes), (n_params - p0.n_E) // 3))
+    # a spread-out subset of the force nodes, the same on every rank
+    nodes = all_nodes[np.linspace(0, len(all_nodes) - 1, k).round().astype(int)]
+    p = ParameterSpace(model.lm, model.labels, p0.E0, s.roles.estimate, p0.E_min, p0.E_max,
+                       NodalLoads(model.lm, np.unique(nodes)), p0.force_scale)
+    problem = RegistrationProblem(model, s.misfit, p)
+    x, g = p.initial(), p.vec()
+    xa = x.getArray()
+    xa[p.n_E_local:] = np.random.default_rng(comm.rank).normal(size=len(xa) - p.n_E_local)
+    problem.objective_gradient(x, g)
+
+    def cold_evaluation():  # forward and adjoint from zero, as cold_solve
+        problem.u.set(0.0)
+        problem.lam.set(0.0)
+        problem.objective_gradient(x, g)
+
+    def cold_forward():  # the forward solve of the same evaluation alone: the unit of its cost
+        problem.u.set(0.0)
+        problem.objective(x)
+
+    # with the bare solve of the initial forces in the same rounds, the unit of the earlier tables
+    t_adj, t_fwd, t_bare = interleaved_medians([cold_evaluation, cold_forward, cold_solve])
+    # the Jacobian route costs one solve per parameter: measured while that stays within
+    # the budget (seconds), extrapolated beyond
+    measured = p.size * t_solve <= jacobian_max
+    if measured:
+        problem.gradient_method = "jacobian"
+        problem.u.set(0.0)
+        t0 = time.perf_counter()
+        problem.objective_gradient(x, g)
+        t_jac = time.perf_counter() - t0
+    else:
+        t_jac = t_solve * (p.size + 1)  # one sensitivity solve per parameter, plus the forward
+    out = dict(params=p.size, adjoint_s=t_adj, forward_s=t_fwd, bare_solve_s=t_bare, jacobian_s=t_jac,
+               measured=measured)
+    p.destroy()
+    return out
 
 
 COLUMNS = """"in forward solves" divides an evaluation's time by the time of its objective alone at the

@@ -14,7 +14,7 @@ import sys
 import time
 
 from ..app.modes import NOT_PHYSICAL
-from . import option, table
+from .common import option, table
 
 # The -bench_ options of this benchmark: name, default, help (python -m taoreg.bench -help lists them).
 OPTIONS = (
