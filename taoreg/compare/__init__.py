@@ -13,7 +13,7 @@ method is judged only through its displacement field in ITK's convention.
 - table: the markdown tables, compare.csv and compare.png;
 - tune: the baselines' tuning sweep.
 
-The command line is taoreg.compare.cli (python -m taoreg.compare -options_file options/compare.opts).
+The command line is taoreg.compare.cli (python -m taoreg.compare; its options in cli.py).
 """
 from .cases import PROSTATE, case_folder, load_case, make_case
 from .run import ALL_METHODS, METHODS, check_request, compare_case, compare_cases, pairs_row, run_method

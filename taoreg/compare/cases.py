@@ -10,6 +10,9 @@ PROSTATE = 2
 
 
 def load_case(folder):
+    """The phantom case in folder (written by taoreg.phantom.case.make_phantom) as a dict:
+    folder, reference_labels, moving_labels, reference_image, moving_image, true_field,
+    prostate_mask, landmarks_moving, landmarks_reference."""
     import SimpleITK as sitk
 
     from ..imaging.io import read_image, read_labels

@@ -8,7 +8,7 @@ error inside the prostate, the comparison's own criterion.
 The best setting of each method becomes its default (taoreg.compare.baselines.DEFAULTS, by
 hand: the README records the sweep's table and the choice), so that taoreg is compared with
 baselines tuned on the same criterion it is judged by, and on other cases than the ones it is
-judged on.  Serial; python -m taoreg.compare -compare_tune 1 (see taoreg.compare.cli).
+judged on.  Serial; the command line runs it with its tune option (see taoreg.compare.cli).
 """
 import json
 import os

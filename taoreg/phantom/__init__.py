@@ -7,7 +7,7 @@
 - case: a phantom case written as files (make_phantom), and its variants;
 - synth: the CT-like images, label maps and landmarks of a case.
 
-The command line is taoreg.phantom.cli (python -m taoreg.phantom -options_file options/phantom.opts).
+The command line is taoreg.phantom.cli (python -m taoreg.phantom; its options in cli.py).
 """
 from .anatomy import BLADDER, BONE, CENTRAL, IMAGE_LABEL, NAMES, PROSTATE, RECTUM, TISSUE, Geometry, build, pelvis_mesh
 from .simulation import deformed, simulate
