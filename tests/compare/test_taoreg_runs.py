@@ -1,4 +1,5 @@
-"""The comparison harness itself, on one tiny phantom case."""
+"""taoreg.compare.taoreg_runs: taoreg's runs through its command line (the subprocess
+replaced), the options each run adds, and the leave-one-out runs of taoreg_pairs."""
 import os
 
 import numpy as np
@@ -8,70 +9,6 @@ import SimpleITK as sitk
 from taoreg import compare
 from taoreg.compare import taoreg_runs
 from taoreg.parallel import world
-from taoreg.phantom.case import make_phantom
-
-
-@pytest.fixture(scope="module")
-def case(tmp_path_factory):
-    folder = str(tmp_path_factory.mktemp("case"))
-    make_phantom(world(), folder, seed=0, scale=0.5, spacing=(1.5, 1.5, 2.0), h=3.0, n_landmarks=2,
-                 log=lambda s: None)
-    c = compare.load_case(folder)
-    # landmarks exactly at reference voxel centres inside the prostate, where the true field is
-    # known without interpolation: their moving positions are y + D_true(y)
-    labels = sitk.GetArrayFromImage(c["reference_labels"])
-    field = sitk.GetArrayFromImage(c["true_field"])
-    z, y, x = np.nonzero(labels == compare.PROSTATE)
-    pick = np.linspace(0, len(x) - 1, 5).astype(int)
-    ref = np.array([c["reference_labels"].TransformIndexToPhysicalPoint((int(x[i]), int(y[i]), int(z[i])))
-                    for i in pick])
-    c["landmarks_reference"] = ref
-    c["landmarks_moving"] = ref + field[z[pick], y[pick], x[pick]]
-    return c
-
-
-def test_identity_error_is_the_true_displacement(case):
-    from taoreg.compare import baselines
-
-    field, _ = baselines.identity(case["reference_image"])
-    m = compare.evaluate(field, case)
-    truth = np.linalg.norm(case["landmarks_moving"] - case["landmarks_reference"], axis=1)
-    assert truth.max() > 0.05  # the prostate moved
-    assert np.allclose(m["landmark_errors_mm"], truth, atol=1e-9)
-    assert m["min_jacobian"] == pytest.approx(1.0) and m["folded_fraction"] == 0.0
-
-
-def test_exact_field_scores_zero(case):
-    m = compare.evaluate(case["true_field"], case)
-    assert max(m["landmark_errors_mm"]) < 1e-9
-    assert m["dense_prostate_mean_mm"] < 1e-12 and m["dense_prostate_max_mm"] < 1e-12
-
-
-def test_tables_csv_and_plot(tmp_path, case):
-    from taoreg.compare import baselines
-
-    rows = []
-    for seed in (1, 2):
-        for method, field in (("identity", baselines.identity(case["reference_image"])[0]),
-                              ("taoreg", case["true_field"])):
-            m = compare.evaluate(field, case)
-            m.update(case=seed, method=method, seconds=1.0)
-            rows.append(m)
-    text = compare.write_outputs(str(tmp_path), rows, ["identity", "taoreg"], [1, 2])
-    assert "| all | average |" in text and "**0.00**" in text
-    assert {"compare.csv", "compare.md", "compare.png"} <= set(os.listdir(tmp_path))
-    lines = (tmp_path / "compare.csv").read_text().splitlines()
-    assert len(lines) == 1 + 2 * 2 * 5  # header + cases x methods x landmarks
-
-
-def test_command_line(tmp_path, taoreg_cli):
-    r = taoreg_cli(["-compare_output", str(tmp_path), "-compare_seeds", "4", "-compare_scale", "0.5",
-                    "-compare_truth_mesh_size", "5", "-compare_spacing", "1.5,1.5,2", "-compare_methods", "identity",
-                    "-compare_landmarks", "2"], module="taoreg.compare")
-    assert r.returncode == 0, r.stderr
-    assert "| 4 | 1 |" in r.stdout
-    r = taoreg_cli(["-compare_methods", "elastix"], module="taoreg.compare")
-    assert r.returncode == 2 and "unknown method" in r.stderr
 
 
 @pytest.mark.parametrize("code", [3, 2])
