@@ -35,7 +35,7 @@ baselines, register_images), app (the command line), phantom, compare, bench.
 import importlib
 import os
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: F401 (the public API)
 
 # name -> module of the public API; imported on first use, so that `import taoreg` does not
 # initialize PETSc before the command line has given it its options

@@ -72,7 +72,7 @@ def main():
 
 def provenance(name, options):
     """The heading of a benchmark's file: what it is, and the command, version and machine that made it."""
-    from .. import __version__
+    from ..version import __version__
     from .common import machine
 
     try:
