@@ -46,6 +46,7 @@ _API = {
     "MeshingSettings": "taoreg.mesh.labels",
     "register_mesh": "taoreg.inverse.register",
     "register_images": "taoreg.imaging.pipeline",
+    "RegistrationInputs": "taoreg.imaging.inputs",
     "Registration": "taoreg.inverse.result",
     "ImageRegistration": "taoreg.imaging.result",
     "RegistrationState": "taoreg.inverse.state",
@@ -76,10 +77,12 @@ def register(moving, reference, settings=None, **kwargs):
     mesh (TetMesh or mesh file) and {label: reference surface (Surface or file)} of its
     organs.  settings: RegistrationSettings; any of its fields (and of its model and
     optimizer, and for label images of MeshingSettings) can be given by name, e.g.
-    fixed_labels=(5,), E0={None: 10.0, 2: 30.0}, alternate_cycles=10, size_mm=3.0.  The other
-    keywords are those of register_images (moving_image, landmarks, moving_mesh,
-    reference_surfaces, reference_image and landmark_pairs for the image and pair terms,
-    ...) or register_mesh (log, on_phase_end, resume, comm).
+    fixed_labels=(5,), E0={None: 10.0, 2: 30.0}, alternate_cycles=10, size_mm=3.0.  For label
+    images, the fields of RegistrationInputs can be given by name too (moving_image,
+    landmarks, reference_landmarks, moving_mesh, region_key, reference_surfaces,
+    reference_image and landmark_pairs for the image and pair terms, outside_mesh).  The
+    other keywords are those of register_images or register_mesh (log, on_phase_end, resume,
+    comm).
     Collective: the inputs are read on rank 0.
     """
     from .errors import InputError
@@ -108,9 +111,14 @@ def register(moving, reference, settings=None, **kwargs):
         mesh = on_root(comm, lambda: moving if isinstance(moving, TetMesh) else read_mesh(os.fspath(moving), **key))
         surfaces = on_root(comm, lambda: {int(l): surface_input(s) for l, s in reference.items()})
         return register_mesh(mesh, surfaces, settings, **kwargs)
+    from dataclasses import fields
+
+    from .imaging.inputs import RegistrationInputs
     from .imaging.pipeline import register_images
 
-    return register_images(moving, reference, settings, **kwargs)
+    given = {f.name for f in fields(RegistrationInputs)}
+    inputs = RegistrationInputs(moving, reference, **{k: v for k, v in kwargs.items() if k in given})
+    return register_images(inputs, settings, **{k: v for k, v in kwargs.items() if k not in given})
 
 
 def __getattr__(name):

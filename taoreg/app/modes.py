@@ -321,6 +321,7 @@ def run_mesh_registration(comm, opts):
 def run_image_registration(comm, opts):
     """Registration with label images: mesh, reference surfaces, registration, ITK field,
     warped images, carried landmarks, metrics and report."""
+    from ..imaging.inputs import RegistrationInputs
     from ..imaging.pipeline import register_images
 
     meshing = opts.settings(MeshingSettings)
@@ -329,7 +330,10 @@ def run_image_registration(comm, opts):
     truth = opts["reference_landmarks"]
     reference_image, pairs = opts["reference_image"], landmark_pairs_option(opts["landmark_pairs"])
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
-    key = opts["region_key"] if mesh is not None else None
+    given = RegistrationInputs(moving, reference, moving_image=moving_image, reference_image=reference_image,
+                               landmarks=landmarks, reference_landmarks=truth, landmark_pairs=pairs,
+                               moving_mesh=mesh, region_key=opts["region_key"] if mesh is not None else None,
+                               reference_surfaces=surfaces, outside_mesh=outside)
     log = progress(comm, opts)
     inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),
               *((f"reference surface {l}", p) for l, p in sorted((surfaces or {}).items())),
@@ -345,10 +349,7 @@ def run_image_registration(comm, opts):
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
     check_output(comm, folder, images, restart=opts["restart"], quiet=opts["quiet"])
     save, resume = start()
-    res = register_images(moving, reference, settings, meshing=meshing, moving_image=moving_image,
-                          landmarks=landmarks, moving_mesh=mesh, reference_surfaces=surfaces, region_key=key,
-                          comm=comm, log=log, on_phase_end=save, resume=resume, outside_mesh=outside,
-                          reference_landmarks=truth, reference_image=reference_image, landmark_pairs=pairs)
+    res = register_images(given, settings, meshing, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
     written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
                                    vtu=vtu), root=0)

@@ -5,7 +5,8 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
-from ..imaging.result import OUTSIDE_MESH, ImageRegistration
+from ..imaging.inputs import OUTSIDE_MESH
+from ..imaging.result import ImageRegistration
 from ..inverse.image import IMAGE_METRICS
 from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings

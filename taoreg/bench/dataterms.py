@@ -31,6 +31,7 @@ def case(folder, mesh_size, metrics, margins):
     petsc4py.init(sys.argv[:1])
     import numpy as np
 
+    from ..imaging.inputs import RegistrationInputs
     from ..imaging.pipeline import read_inputs, split_changes
     from ..inverse.register import build
     from ..inverse.settings import RegistrationSettings
@@ -41,9 +42,10 @@ def case(folder, mesh_size, metrics, margins):
     f = lambda name: os.path.join(folder, name)  # noqa: E731
     settings, meshing = split_changes(RegistrationSettings(), MeshingSettings(),
                                       dict(fixed_labels=(5,), force_labels=(3, 4), size_mm=float(mesh_size)))
-    inp = read_inputs(f("moving_labels.nii.gz"), f("reference_labels.nii.gz"), settings, meshing,
-                      f("moving_image.nii.gz"), None, None, None, None, None, f("reference_image.nii.gz"),
-                      (f("landmarks_moving.csv"), f("landmarks_reference.csv")))
+    given = RegistrationInputs(f("moving_labels.nii.gz"), f("reference_labels.nii.gz"),
+                               moving_image=f("moving_image.nii.gz"), reference_image=f("reference_image.nii.gz"),
+                               landmark_pairs=(f("landmarks_moving.csv"), f("landmarks_reference.csv")))
+    inp = read_inputs(given, settings, meshing)
     settings = settings.replace(tissue_label=inp.tissue, organs=tuple(inp.organs), contour_uncertainty=0.5)
     quiet = lambda *a: None  # noqa: E731
     variants = [("surfaces", None, None, settings)]

@@ -20,7 +20,7 @@ from ..errors import InputError
 from ..mesh.locate import TetLocator
 from .grid import voxel_centres
 from .io import check_geometry
-from .result import OUTSIDE_MESH
+from .inputs import OUTSIDE_MESH
 
 # Voxels handled at once when building fields.
 CHUNK = 1 << 20

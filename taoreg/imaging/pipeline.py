@@ -1,9 +1,9 @@
 """From segmented images to results: the registration of label images, the library call.
 
-register_images() reads and checks the label images (and the optional intensity image and
-landmarks), meshes the moving labels (or takes a given mesh), makes the reference surfaces
-from the reference labels (or takes given ones), registers the mesh to them
-(taoreg.inverse.register_mesh), and computes what other tools read back: the ITK
+register_images() reads and checks its RegistrationInputs (taoreg.imaging.inputs: the label
+images, and the optional intensity images and landmarks), meshes the moving labels (or takes
+a given mesh), makes the reference surfaces from the reference labels (or takes given ones),
+registers the mesh to them (taoreg.inverse.register_mesh), and computes what other tools read back: the ITK
 displacement field, the warped images, the carried landmarks and the metrics.  It writes
 nothing; ImageRegistration.write does.  Collective: rank 0 reads, meshes and resamples, every
 rank takes part in the registration.
@@ -31,12 +31,14 @@ from ..parallel import bcast_on_root, on_root, world
 from . import fields as maps
 from . import grid, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
-from .result import OUTSIDE_MESH, ImageRegistration
+from .inputs import RegistrationInputs
+from .result import ImageRegistration
 
 
 @dataclass
-class Inputs:
-    """The checked inputs of a registration of label images (rank 0)."""
+class PreparedInputs:
+    """What read_inputs read, checked and made of the RegistrationInputs (rank 0): the images,
+    the points, the mesh and the reference surfaces, the organs and the tissue."""
 
     moving_labels: object
     reference_labels: object
@@ -55,44 +57,32 @@ class Inputs:
     quality: dict
 
 
-def register_images(moving_labels, reference_labels, settings=None, *, meshing=None, moving_image=None,
-                    landmarks=None, moving_mesh=None, reference_surfaces=None, region_key=None, comm=None,
-                    log=None, on_phase_end=None, resume=None, outside_mesh=OUTSIDE_MESH[0], reference_landmarks=None,
-                    reference_image=None, landmark_pairs=None, **changes):
-    """Register the moving label image to the reference one (each a file name or a SimpleITK
-    image, on rank 0).
+def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None, on_phase_end=None, resume=None,
+                    **changes):
+    """Register the moving label image to the reference one.
 
-    settings: RegistrationSettings; meshing: MeshingSettings; `changes` set fields of either
-    by name (e.g. fixed_labels=(5,), size_mm=3.0).  moving_image: intensities to warp;
-    landmarks: points of the moving image (a CSV file with columns x, y, z, or a (k, 3)
-    array, mm); moving_mesh: a tetrahedral mesh (TetMesh or file; region_key as for read_mesh)
-    to use instead of meshing the moving labels; reference_surfaces: {label: Surface or file} to
-    use instead of the surfaces of the reference labels.  log, on_phase_end, resume: as for
-    register_mesh.  outside_mesh: what the displacement fields hold beyond the mesh (see
-    imaging.fields: "extend" or "identity").  reference_landmarks: the same landmarks in the
-    reference image (a file or a (k, 3) array, in the order of `landmarks`), for evaluation
-    only (the registration does not see them): their distances to the carried landmarks go
-    to landmarks.csv and the summary.  reference_image: the reference intensities (a file or
-    an image): with moving_image, an image term in Phi (taoreg.inverse.image).
-    landmark_pairs: (moving, reference) points, each a landmark file or a (k, 3) array, paired
-    in order: a landmark-pair term in Phi (taoreg.inverse.pairs).  Returns an ImageRegistration.
+    inputs: RegistrationInputs (taoreg.imaging.inputs), on every rank: the label images, and
+    the optional intensity images, landmarks, landmark pairs, moving mesh, reference surfaces
+    and what the fields hold beyond the mesh (the images, points, mesh and surfaces are read
+    on rank 0: the other ranks may leave them None).  settings: RegistrationSettings;
+    meshing: MeshingSettings; `changes` set fields of either by name (e.g. fixed_labels=(5,),
+    size_mm=3.0).  log, on_phase_end, resume: as for register_mesh.  Returns an
+    ImageRegistration.
     """
     started = time.perf_counter()
-    if outside_mesh not in OUTSIDE_MESH:
-        raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {outside_mesh!r}",
-                         collective=True)
+    if not isinstance(inputs, RegistrationInputs):
+        raise InputError(f"`inputs` must be a RegistrationInputs (got {type(inputs).__name__}); "
+                         f"taoreg.register takes the label images themselves", collective=True)
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
     comm = world() if comm is None else comm
     log = console_log(comm) if log is None else log
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
-    inputs = on_root(comm, read_inputs, moving_labels, reference_labels, settings, meshing, moving_image,
-                     landmarks, moving_mesh, reference_surfaces, region_key, reference_landmarks, reference_image,
-                     landmark_pairs)
-    organs, tissue, q, made = comm.bcast((inputs.organs, inputs.tissue, inputs.quality, inputs.made_mesh)
+    prepared = on_root(comm, read_inputs, inputs, settings, meshing)
+    organs, tissue, q, made = comm.bcast((prepared.organs, prepared.tissue, prepared.quality, prepared.made_mesh)
                                          if comm.rank == 0 else None, root=0)
     if made and comm.rank == 0:  # what meshing changed: sizes grown for max_tets, a grading that failed
-        for note in inputs.mesh.notes[:-1]:  # the last is the summary below
+        for note in prepared.mesh.notes[:-1]:  # the last is the summary below
             log(f"taoreg: meshing: {note}")
     log(f"taoreg: {'meshed the moving labels' if made else 'read the moving mesh'}: "
         f"{q['tetrahedra']} tetrahedra, {q['nodes']} nodes, min dihedral angle {q['min_dihedral_deg']:.1f} deg, "
@@ -100,14 +90,14 @@ def register_images(moving_labels, reference_labels, settings=None, *, meshing=N
         f"({time.perf_counter() - t:.1f} s)")
     t_input = time.perf_counter() - t
     if settings.contour_uncertainty is None:  # half a voxel of the reference segmentation
-        sigma = comm.bcast(0.5 * min(inputs.reference_labels.GetSpacing()) if comm.rank == 0 else None, root=0)
+        sigma = comm.bcast(0.5 * min(prepared.reference_labels.GetSpacing()) if comm.rank == 0 else None, root=0)
         settings = settings.replace(contour_uncertainty=sigma)
     settings = settings.replace(tissue_label=tissue, organs=tuple(organs))
-    reg = register_mesh(inputs.mesh if inputs else None, inputs.reference_surfaces if inputs else None, settings,
-                        comm=comm, log=log, on_phase_end=on_phase_end, resume=resume,
-                        images=inputs.images if inputs else None,
-                        landmark_pairs=inputs.landmark_pairs if inputs else None)
-    images, where = on_root(comm, resample, inputs, reg.displacement, outside_mesh) or ({}, None)
+    reg = register_mesh(prepared.mesh if prepared else None, prepared.reference_surfaces if prepared else None,
+                        settings, comm=comm, log=log, on_phase_end=on_phase_end, resume=resume,
+                        images=prepared.images if prepared else None,
+                        landmark_pairs=prepared.landmark_pairs if prepared else None)
+    images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh) or ({}, None)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs), **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
@@ -123,10 +113,11 @@ def split_changes(settings, meshing, changes):
     return settings.replace(**{k: v for k, v in changes.items() if k not in mesh_fields}), meshing
 
 
-def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image, landmark_points, moving_mesh,
-                reference_surfaces, region_key, reference_landmarks=None, reference_image=None, landmark_pairs=None):
-    """Rank 0: read and check the images, choose the organs and the tissue, make (or read)
-    the mesh and the reference surfaces."""
+def read_inputs(inputs, settings, meshing):
+    """Rank 0: read and check the RegistrationInputs' images and points, choose the organs and
+    the tissue, make (or read) the mesh and the reference surfaces; a PreparedInputs."""
+    moving_labels, reference_labels = inputs.moving_labels, inputs.reference_labels
+    moving_image, moving_mesh, reference_surfaces = inputs.moving_image, inputs.moving_mesh, inputs.reference_surfaces
     ml_img, ml = io.labels_input(moving_labels, "moving labels")
     rl_img, rl = io.labels_input(reference_labels, "reference labels")
     if not grid.overlap(ml_img, rl_img):
@@ -134,11 +125,11 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
                          f"do not overlap in physical space (check their origin and direction)")
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
-    images = image_pair(image, reference_image, settings.image_smoothing,
-                        (_image_name(moving_image, "moving"), _image_name(reference_image, "reference")))
-    pairs = landmark_pairs_input(landmark_pairs)
-    points, rows, fmt = landmarks_input(landmark_points)
-    truth = reference_landmarks_input(reference_landmarks, points)
+    images = image_pair(image, inputs.reference_image, settings.image_smoothing,
+                        (_image_name(moving_image, "moving"), _image_name(inputs.reference_image, "reference")))
+    pairs = landmark_pairs_input(inputs.landmark_pairs)
+    points, rows, fmt = landmarks_input(inputs.landmarks)
+    truth = reference_landmarks_input(inputs.reference_landmarks, points)
     if moving_mesh is None:
         source = "the moving label image" if isinstance(moving_labels, sitk.Image) else f"moving labels image {moving_labels}"
         # the regions the mesh will have, so that a per-label setting naming none of them is
@@ -151,7 +142,8 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     elif isinstance(moving_mesh, TetMesh):
         mesh = moving_mesh
     else:
-        mesh = read_mesh(moving_mesh) if region_key is None else read_mesh(moving_mesh, region_key)
+        key = inputs.region_key
+        mesh = read_mesh(moving_mesh) if key is None else read_mesh(moving_mesh, key)
     if reference_surfaces:
         reference = {int(l): surface_input(s) for l, s in reference_surfaces.items()}
     else:
@@ -159,8 +151,8 @@ def read_inputs(moving_labels, reference_labels, settings, meshing, moving_image
     missing = sorted(set(organs) - set(reference))
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
-    return Inputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, images, pairs,
-                  {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh))
+    return PreparedInputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, images, pairs,
+                          {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh))
 
 
 def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
@@ -275,29 +267,29 @@ def reference_landmarks_input(truth, points):
     return p
 
 
-def resample(inputs, U, outside):
+def resample(prepared, U, outside):
     """Rank 0: the displacement field on the reference grid and its inverse on the moving
     grid (filled beyond the mesh as `outside` says, with the masks of the voxels the mesh
     covers), the warped labels and image, the moving labels on the reference grid, and the
     carried landmarks; and where the map reached: the fraction of reference voxels inside
     the deformed mesh, the landmarks outside the mesh."""
-    mesh, ml_img, rl_img = inputs.mesh, inputs.moving_labels, inputs.reference_labels
+    mesh, ml_img, rl_img = prepared.mesh, prepared.moving_labels, prepared.reference_labels
     field, inside, mask = maps.displacement_field(rl_img, mesh.points, mesh.tets, U, outside=outside)
     inverse, _, inverse_mask = maps.inverse_displacement_field(ml_img, mesh.points, mesh.tets, U, outside=outside)
     out = dict(field=field, field_mask=mask, inverse_field=inverse, inverse_field_mask=inverse_mask,
                warped_labels=maps.warp(ml_img, field, "nearest"),
                moving_on_reference=sitk.Resample(ml_img, rl_img, sitk.Transform(), sitk.sitkNearestNeighbor, 0),
-               moving_labels=ml_img, reference_labels=rl_img, moving_image=inputs.moving_image,
-               reference_surfaces=inputs.reference_surfaces)
+               moving_labels=ml_img, reference_labels=rl_img, moving_image=prepared.moving_image,
+               reference_surfaces=prepared.reference_surfaces)
     where = dict(inside=inside, outside=outside)
-    if inputs.moving_image is not None:
-        out["warped_image"] = maps.warp(inputs.moving_image, field, "linear", default=-1000)
-    if inputs.landmarks is not None:
-        out["landmarks"], where["landmarks_outside"] = maps.transport_points(inputs.landmarks, mesh.points,
+    if prepared.moving_image is not None:
+        out["warped_image"] = maps.warp(prepared.moving_image, field, "linear", default=-1000)
+    if prepared.landmarks is not None:
+        out["landmarks"], where["landmarks_outside"] = maps.transport_points(prepared.landmarks, mesh.points,
                                                                              mesh.tets, U)
-        out.update(landmarks_moving=inputs.landmarks, landmark_rows=inputs.landmark_rows,
-                   landmark_format=inputs.landmark_format, landmarks_inside=~where["landmarks_outside"],
-                   landmarks_reference=inputs.reference_landmarks)
+        out.update(landmarks_moving=prepared.landmarks, landmark_rows=prepared.landmark_rows,
+                   landmark_format=prepared.landmark_format, landmarks_inside=~where["landmarks_outside"],
+                   landmarks_reference=prepared.reference_landmarks)
     return out, where
 
 

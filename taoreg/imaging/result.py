@@ -21,8 +21,6 @@ from ..errors import plain
 from ..inverse.result import Registration
 from ..parallel import on_root
 
-# What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
-OUTSIDE_MESH = ("extend", "identity")
 # What each image holds, in its NIfTI header's description (80 characters at most).
 NOTES = {
     "displacement": "taoreg D(y), mm, LPS: reference point y -> moving point y + D(y)",

@@ -1,0 +1,69 @@
+"""The inputs of a registration of label images: what is registered, and the images and points
+the results carry, as one object for register_images().
+
+Conventions: ITK's physical coordinates, in mm, LPS (x to the patient's left, y posterior, z
+superior); images are file names (any format SimpleITK reads) or SimpleITK images; points
+are landmark files (any of taoreg.imaging.landmarks.FORMATS) or (k, 3) arrays.  The inputs
+live on rank 0: the other ranks may leave every input None (outside_mesh excepted, which
+every rank uses alike).  Nothing is read when the object is made: register_images reads and
+checks each input, naming it in its messages.
+
+Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH.
+"""
+from dataclasses import dataclass
+
+from ..errors import InputError
+
+# What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
+OUTSIDE_MESH = ("extend", "identity")
+
+
+@dataclass(frozen=True)
+class RegistrationInputs:
+    """The inputs of a registration of label images (register_images).
+
+    The moving anatomy is meshed (or given as a mesh) and registered to the reference organ
+    surfaces; the other inputs are carried through the map, evaluated, or add a term to the
+    objective Phi.
+    """
+
+    moving_labels: object
+    """The moving label image (file name or SimpleITK image): one integer label per region;
+    meshed, unless moving_mesh is given (its organs are still matched in it)."""
+    reference_labels: object
+    """The reference label image (file name or SimpleITK image): its organ surfaces are the
+    targets, unless reference_surfaces are given; its grid is the displacement field's."""
+    moving_image: object = None
+    """Intensities of the moving anatomy (file name or SimpleITK image; any grid): warped onto
+    the reference grid (warped_image); with reference_image, an image term in Phi."""
+    reference_image: object = None
+    """Intensities of the reference anatomy (file name or SimpleITK image): with moving_image,
+    an image term in Phi (taoreg.inverse.image); needs moving_image."""
+    landmarks: object = None
+    """Points of the moving anatomy (landmark file, or a (k, 3) array; LPS mm), carried by the
+    map x -> x + u(x) to the reference (landmarks.csv); the registration does not see them."""
+    reference_landmarks: object = None
+    """The same points in the reference anatomy (landmark file or (k, 3) array, in the order of
+    landmarks; needs landmarks), for evaluation only: their distances to the carried
+    landmarks go to landmarks.csv and the summary."""
+    landmark_pairs: tuple = None
+    """(moving, reference) points, each a landmark file or a (k, 3) array (LPS mm), paired in
+    order: a landmark-pair term in Phi (taoreg.inverse.pairs)."""
+    moving_mesh: object = None
+    """A tetrahedral mesh of the moving anatomy (TetMesh or mesh file; mm, LPS, one region id
+    per tetrahedron, the labels of moving_labels) to use instead of meshing the moving labels."""
+    region_key: str = None
+    """The cell-data array of a moving_mesh file that holds the region ids (None: found as
+    read_mesh finds it, gmsh:physical, region, ...)."""
+    reference_surfaces: dict = None
+    """{label: Surface or surface file} (closed, LPS mm) of each organ, to use instead of the
+    surfaces made from reference_labels."""
+    outside_mesh: str = OUTSIDE_MESH[0]
+    """What the displacement fields hold beyond the deformed mesh, where there is no
+    simulation (imaging.fields): "extend" (the nearest simulated voxel's displacement,
+    continuous) or "identity" (zero displacement)."""
+
+    def __post_init__(self):
+        if self.outside_mesh not in OUTSIDE_MESH:
+            raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {self.outside_mesh!r}",
+                             collective=True)
