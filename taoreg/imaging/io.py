@@ -1,7 +1,10 @@
 """Reading and writing images with SimpleITK, refusing what cannot be used with one line.
 
-Coordinates are ITK physical coordinates in mm (LPS); see taoreg.imaging.grid.  Writes are
-atomic: a file is written under a temporary name in its folder and renamed into place.
+Coordinates are ITK physical coordinates in mm (LPS); see taoreg.imaging.grid.  What a
+file's header says is checked before ITK reads it (imaging.headers: spacing, truncation,
+NaN voxels of NIfTI files); the image ITK read is checked here (geometry, finite voxels,
+integer labels).  Writes are atomic: a file is written under a temporary name in its folder
+and renamed into place, and read back before it is.
 """
 import os
 import re
@@ -14,9 +17,9 @@ import SimpleITK as sitk
 from ..errors import InputError
 from ..output import fsync, write_atomically
 from ..quiet import captured_stderr
+from . import headers
+from .headers import CHUNK
 
-# Voxels handled at once when checking labels.
-CHUNK = 1 << 20
 # Formats whose header and data are separate files (the header names the data file, so
 # they are written into a temporary folder under their final names).
 TWO_FILE = (".mhd", ".hdr", ".nhdr")
@@ -46,188 +49,6 @@ def _sitk_reason(exc):
         if m and m.group(1):
             return m.group(1)
     return lines[-1] if lines else "unknown error"
-
-
-_UNREAD = object()  # a header not read yet (None: read, not NIfTI)
-
-
-def _nifti_header(path):
-    """The fields of a NIfTI-1 or NIfTI-2 header that taoreg checks itself: a dict with
-    version (1 or 2), order (struct byte order), size (header bytes), dims (dim[0..7]),
-    pixdim (pixdim[0..7]), datatype, bitpix and offset (vox_offset); None when the file
-    is not NIfTI (.nii, .nii.gz, or the .hdr of a .hdr/.img pair) or cannot be read here
-    (ITK's verdict then stands)."""
-    import gzip
-    import struct
-    import zlib
-
-    name = path.lower()
-    if not name.endswith((".nii", ".nii.gz", ".hdr", ".hdr.gz")):
-        return None
-    try:
-        with (gzip.open(path, "rb") if name.endswith(".gz") else open(path, "rb")) as fh:
-            head = fh.read(540)
-    except (OSError, EOFError, zlib.error):
-        return None  # SimpleITK reads it or says why
-    for order in "<>":
-        if len(head) >= 348 and struct.unpack(order + "i", head[:4])[0] == 348:
-            return dict(version=1, order=order, size=348, dims=struct.unpack(order + "8h", head[40:56]),
-                        datatype=struct.unpack(order + "h", head[70:72])[0],
-                        bitpix=struct.unpack(order + "h", head[72:74])[0],
-                        pixdim=struct.unpack(order + "8f", head[76:108]),
-                        offset=int(struct.unpack(order + "f", head[108:112])[0]))
-        if len(head) >= 540 and struct.unpack(order + "i", head[:4])[0] == 540:
-            return dict(version=2, order=order, size=540, dims=struct.unpack(order + "8q", head[16:80]),
-                        datatype=struct.unpack(order + "h", head[12:14])[0],
-                        bitpix=struct.unpack(order + "h", head[14:16])[0],
-                        pixdim=struct.unpack(order + "8d", head[104:168]),
-                        offset=struct.unpack(order + "q", head[168:176])[0])
-    return None
-
-
-def _nifti_shortfall(path, h=_UNREAD):
-    """Why a NIfTI file's voxel data is cut short (a one-line reason), or None.
-
-    ITK's NIfTI reader fills missing voxels with zeros without a word, so a truncated
-    download would pass for an image."""
-    import gzip
-    import struct
-    import zlib
-
-    gz = path.lower().endswith(".nii.gz")
-    if not (gz or path.lower().endswith(".nii")):
-        return None
-    h = _nifti_header(path) if h is _UNREAD else h
-    if h is None:
-        return None
-    dims, bitpix, offset = h["dims"], h["bitpix"], h["offset"]
-    if not 1 <= dims[0] <= 7:
-        return None
-    expected = max(offset, 352) + int(np.prod([max(d, 1) for d in dims[1:dims[0] + 1]])) * bitpix // 8
-    if not gz:
-        found = os.path.getsize(path)
-        return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
-    # The gzip trailer holds the data size mod 2^32; only when it disagrees (a cut file, or
-    # several gzip members) is the whole stream decompressed to count.
-    with open(path, "rb") as fh:
-        fh.seek(-4, os.SEEK_END)
-        if struct.unpack("<I", fh.read(4))[0] == expected % 2**32:
-            return None
-    found = 0
-    try:
-        with gzip.open(path, "rb") as fh:
-            while True:
-                block = fh.read(1 << 22)
-                if not block:
-                    break
-                found += len(block)
-    except (OSError, EOFError, zlib.error):
-        return f"the compressed data is cut short or corrupt (expected {expected} bytes)"
-    return f"the file is truncated ({found} of {expected} bytes)" if found < expected else None
-
-
-def _header_spacing(path, h=_UNREAD):
-    """Why the voxel spacing an image file's header gives is unusable (a one-line reason),
-    or None; read from the header itself, before ITK reads the image.  ITK's NIfTI reader
-    reads a pixdim of 0 or NaN as 1 mm, and NIfTI's, MetaImage's and NRRD's readers a
-    negative spacing as positive with the axis flipped; NRRD's reads `spacings` NaN as 1 mm:
-    an image on a made-up grid.  Only the spatial axes count (NRRD's vector axis of a
-    vector image has spacing NaN)."""
-    values, field = None, None
-    h = _nifti_header(path) if h is _UNREAD else h
-    if h is not None:
-        if 1 <= h["dims"][0] <= 7:
-            n = min(h["dims"][0], 3)
-            values, field = list(h["pixdim"][1:n + 1]), f"pixdim[1..{n}]"
-    elif _image_ext(path) in (".mha", ".mhd"):
-        fields = _text_header(path, "=", "elementdatafile")
-        values, field = _numbers(fields.get("elementspacing", "").split()[:3]), "ElementSpacing"
-    elif _image_ext(path) in (".nrrd", ".nhdr"):
-        fields = _text_header(path, ":", None)
-        spacings = fields.get("spacings", "").split()
-        kinds = fields.get("kinds", "").split()
-        if len(kinds) == len(spacings):  # the axes of a vector's components have no spacing
-            spacings = [v for v, k in zip(spacings, kinds) if k.lower() in ("domain", "space", "time", "???", "none")]
-        values, field = _numbers(spacings[:3]), "spacings"
-    if not values or all(np.isfinite(v) and v > 0 for v in values):
-        return None
-    shown = " ".join(f"{v:g}" for v in values)
-    return f"the voxel spacing in its header ({field} {shown}) must be finite and positive"
-
-
-def _text_header(path, separator, last):
-    """{field (lower case): value} of a text header (MetaImage "Key = value", NRRD "key:
-    value"), which ends at the field `last` (MetaImage's ElementDataFile) or else at the
-    first empty line (NRRD); {} when it cannot be read (ITK's verdict then stands)."""
-    try:
-        with open(path, "rb") as fh:
-            text = fh.read(1 << 16).decode("latin-1")
-    except OSError:
-        return {}
-    fields = {}
-    for line in text.splitlines():
-        key, sep, value = line.partition(separator)
-        key = key.strip().lower()
-        if (last is None and not line.strip()) or key == last:
-            break
-        if sep and key not in fields:
-            fields[key] = value.strip()
-    return fields
-
-
-def _numbers(tokens):
-    """The tokens as floats, or None when one is not a number (ITK's verdict then stands)."""
-    try:
-        return [float(t) for t in tokens]
-    except ValueError:
-        return None
-
-
-def _nifti_nonfinite_voxel(path, h=_UNREAD):
-    """(x, y, z, value) of the first NaN or infinite voxel of a floating-point NIfTI file
-    (NIfTI-1 or -2: .nii, .nii.gz, or a .hdr with its .img), or None.  ITK's NIfTI reader
-    turns NaN and +-inf into 0 (so a NaN label would pass for background, an inf intensity
-    for air): the voxels are read here from the file itself, a block at a time."""
-    import gzip
-
-    h = _nifti_header(path) if h is _UNREAD else h
-    # float32, float64, complex64, complex128: (component type, components per voxel)
-    kinds = {16: ("f4", 1), 64: ("f8", 1), 32: ("f4", 2), 1792: ("f8", 2)}
-    if h is None or h["datatype"] not in kinds or not 1 <= h["dims"][0] <= 7:
-        return None
-    kind, per_voxel = kinds[h["datatype"]]
-    dtype = np.dtype(h["order"] + kind)
-    name = path.lower()
-    if name.endswith((".nii", ".nii.gz")):
-        data, start = path, max(h["offset"], h["size"] + 4)
-    else:  # a pair: the voxels are in the .img beside the .hdr
-        stem = path[:-7] if name.endswith(".hdr.gz") else path[:-4]
-        data = next((stem + e for e in (".img", ".img.gz", ".IMG", ".IMG.GZ") if os.path.isfile(stem + e)), None)
-        if data is None:
-            return None
-        start = max(h["offset"], 0)
-    dims = [max(int(d), 1) for d in h["dims"][1:4]]
-    # the voxels' values, and no byte beyond them (a file may have trailing bytes, an extension)
-    count = int(np.prod([max(int(d), 1) for d in h["dims"][1:h["dims"][0] + 1]], dtype=np.float64)) * per_voxel
-    try:
-        with (gzip.open(data, "rb") if data.lower().endswith(".gz") else open(data, "rb")) as fh:
-            fh.seek(start)
-            seen = 0
-            while seen < count:
-                block = fh.read(dtype.itemsize * min(CHUNK, count - seen))
-                if not block:
-                    return None
-                values = np.frombuffer(block[:len(block) - len(block) % dtype.itemsize], dtype=dtype)
-                finite = np.isfinite(values)
-                if not finite.all():
-                    k = int(np.argmin(finite))
-                    i = (seen + k) // per_voxel
-                    return i % dims[0], (i // dims[0]) % dims[1], (i // (dims[0] * dims[1])) % dims[2], \
-                        float(values[k])
-                seen += len(values)
-            return None
-    except (OSError, EOFError, ValueError):
-        return None  # a corrupt file: ITK's reader, or the size check, says why
 
 
 def _nonfinite_voxel(image):
@@ -348,8 +169,8 @@ def read_image(path, what, labels=False):
         raise InputError(f"{where} {'is not a file' if os.path.lexists(path) else 'does not exist'}")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
     # the 1 GB first and fail after; ITK makes a spacing of 0 or NaN 1 mm without a word
-    h = _nifti_header(path)  # once: the checks below, and the voxels' scan after ITK's read
-    short = _nifti_shortfall(path, h) or _header_spacing(path, h)
+    h = headers.nifti_header(path)  # once: the checks below, and the voxels' scan after ITK's read
+    short = headers.nifti_shortfall(path, h) or headers.header_spacing(path, h)
     if short:
         raise InputError(f"cannot read {where}: {short}")
     try:
@@ -363,7 +184,7 @@ def read_image(path, what, labels=False):
         raise InputError(f"cannot read {where}: {reason}") from None
     check_geometry(image, where)
     # a NIfTI file's voxels from the file (ITK made its NaN and inf 0), any other's as read
-    bad = _nifti_nonfinite_voxel(path, h) if h is not None else _nonfinite_voxel(image)
+    bad = headers.nifti_nonfinite_voxel(path, h) if h is not None else _nonfinite_voxel(image)
     if bad is not None:
         raise _refuse_nonfinite(where, bad, labels)
     return image
@@ -411,13 +232,6 @@ def as_labels(image, where):
     return out, labels
 
 
-def _image_ext(path):
-    name = os.path.basename(path).lower()
-    if name.endswith(".gz") and "." in name[:-3]:
-        return os.path.splitext(name[:-3])[1] + ".gz"
-    return os.path.splitext(name)[1]
-
-
 def verify_written(image, tmp, path):
     """Read a written image back and compare it with what was meant, before it is renamed
     into place; fsync it.  ITK's writers do not always raise when the disk fills or a file
@@ -427,7 +241,7 @@ def verify_written(image, tmp, path):
         with captured_stderr():
             back = sitk.ReadImage(tmp)
             if tmp.lower().endswith((".nii", ".nii.gz")):
-                short = _nifti_shortfall(tmp)
+                short = headers.nifti_shortfall(tmp)
                 if short:
                     raise RuntimeError(short)
     except RuntimeError as exc:
@@ -440,7 +254,7 @@ def verify_written(image, tmp, path):
                          f"is the disk full or a file size limit (ulimit -f) set?")
     folder = os.path.dirname(os.path.abspath(tmp))
     # a two-file format sits alone in its temporary folder: its header and its data
-    for name in os.listdir(folder) if _image_ext(tmp) in TWO_FILE else [os.path.basename(tmp)]:
+    for name in os.listdir(folder) if headers.image_ext(tmp) in TWO_FILE else [os.path.basename(tmp)]:
         fsync(os.path.join(folder, name))
 
 
@@ -451,7 +265,7 @@ def write_image(image, path, compress=True, notes=None):
     files keep in their `descrip` field (80 characters).  Formats with separate header and
     data files (.mhd, .hdr, .nhdr) are written into a temporary folder under their final
     names, then moved, the header last."""
-    ext = _image_ext(path)
+    ext = headers.image_ext(path)
     if notes:
         image.SetMetaData("ITK_FileNotes", notes[:80])
 
