@@ -81,6 +81,31 @@ def test_mesh_route_returns_a_registration_and_writes_nothing(tmp_path, monkeypa
     assert files == {n: sha256(str(tmp_path / "out" / n)) for n in ("result.h5", "result.xdmf")}
 
 
+def test_register_gives_register_images_one_inputs_object(monkeypatch):
+    """register(moving, reference, ...) takes the fields of RegistrationInputs by name and
+    hands register_images one RegistrationInputs, the settings, and its own keywords; nothing
+    is read here (the files do not exist)."""
+    import taoreg.imaging.pipeline as pipeline
+
+    calls = []
+    monkeypatch.setattr(pipeline, "register_images", lambda *a, **k: calls.append((a, k)) or "result")
+    log = lambda text: None  # noqa: E731
+    assert taoreg.register("m.nii.gz", "r.nii.gz", fixed_labels=(5,), moving_image="i.nii.gz", landmarks="p.csv",
+                           outside_mesh="identity", size_mm=3.0, log=log) == "result"
+    (inputs, settings), changes = calls[0]
+    assert inputs == taoreg.RegistrationInputs("m.nii.gz", "r.nii.gz", moving_image="i.nii.gz", landmarks="p.csv",
+                                               outside_mesh="identity")
+    assert settings.model.fixed_labels == (5,) and changes == dict(size_mm=3.0, log=log)
+
+
+def test_register_images_takes_a_registration_inputs():
+    with pytest.raises(taoreg.InputError) as e:
+        taoreg.register_images("moving.nii.gz", "reference.nii.gz")
+    assert e.value.marked.startswith("`inputs` must be a RegistrationInputs (got str)") and e.value.collective
+    with pytest.raises(taoreg.InputError, match="^outside_mesh must be one of extend, identity, not 'zero'$"):
+        taoreg.register("moving.nii.gz", "reference.nii.gz", outside_mesh="zero")
+
+
 def test_settings_by_name_and_their_errors():
     s = taoreg.RegistrationSettings().replace(fixed_labels=(5,), alternate_cycles=7, energy_penalty=0.1)
     assert s.model.fixed_labels == (5,) and s.optimizer.alternate_cycles == 7 and s.energy_penalty == 0.1
