@@ -54,6 +54,12 @@ demo: setup
 # either fails.
 test: test-serial test-mpi
 
+# One BLAS thread per process: each pytest worker, and each rank of the mpi run, has a core of
+# its own, and OpenBLAS's threads on the other's core only wait for it (the suite's system
+# time fell from 52 s to 14 s on its two heaviest files).
+test-serial test-mpi: export OPENBLAS_NUM_THREADS := 1
+test-serial test-mpi: export OMP_NUM_THREADS := 1
+
 test-serial: setup
 	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile tests
 

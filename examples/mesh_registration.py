@@ -47,7 +47,7 @@ def main(out="out/examples"):
     mesh = None
     if rank == 0:
         egg_stl(egg)
-        mesh = block_with_ball()
+        mesh = block_with_ball(h_mm=5.0)
     PETSc.COMM_WORLD.barrier()
     result = taoreg.register(mesh, {2: egg}, tissue_label=1, fix_outer_boundary=True, alternate_cycles=6,
                              label_names={1: "block", 2: "ball"}, log=lambda line: None)
