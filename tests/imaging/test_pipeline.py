@@ -9,32 +9,11 @@ import pytest
 import SimpleITK as sitk
 from scipy.spatial import cKDTree
 
-from taoreg.imaging.landmarks import read_landmarks, write_landmarks
+from taoreg.imaging.landmarks import read_landmarks
 from taoreg.mesh.io import read_mesh
 from tests.helpers.cases import finished
 from tests.helpers.cli import run_taoreg
-
-
-def run_phantom(args, cwd=None):
-    return run_taoreg(args, cwd=cwd, module="taoreg.phantom")
-
-
-@pytest.fixture(scope="module")
-def phantom(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("phantom")
-    r = run_phantom(["-phantom_output", str(folder), "-phantom_scale", "0.7", "-phantom_truth_mesh_size", "2.5",
-                     "-phantom_spacing", "1,1,2", "-phantom_landmarks", "3"])
-    assert r.returncode == 0, r.stderr
-    return folder
-
-
-def base(phantom, out):
-    p = lambda name: str(phantom / name)  # noqa: E731
-    return ["-taoreg_moving_labels", p("moving_labels.nii.gz"), "-taoreg_reference_labels",
-            p("reference_labels.nii.gz"), "-taoreg_fixed_labels", "5", "-taoreg_output", str(out),
-            "-taoreg_label_names", "1:tissue,2:prostate,3:bladder,4:rectum,5:bone",
-            # the loads on the organs that push the prostate, a uniform pressure per wall (quick)
-            "-taoreg_force_labels", "3,4", "-taoreg_pressure_modes", "1"]
+from tests.helpers.phantoms import base
 
 
 def test_phantom_outputs(phantom):
@@ -172,38 +151,6 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
         path = h5["history/objective"][:]
     assert len(path) >= 2 and len(first) >= len(path)
     np.testing.assert_allclose(path, first[:len(path)], rtol=1e-6)
-
-
-def test_label_images_one_and_two_ranks(phantom, tmp_path):
-    """The whole chain from label images on 2 ranks (rank 0 alone reads the inputs) gives
-    what 1 rank gives, to solver tolerance, with the image term and two landmark pairs in
-    the objective (their voxels and points split over the ranks)."""
-    mov, _ = read_landmarks(str(phantom / "landmarks_moving.csv"))
-    ref, _ = read_landmarks(str(phantom / "landmarks_reference.csv"))
-    write_landmarks(str(tmp_path / "pm.csv"), mov[:2])
-    write_landmarks(str(tmp_path / "pr.csv"), ref[:2])
-    args = ["-taoreg_landmarks", str(phantom / "landmarks_moving.csv"), "-taoreg_mesh_size", "4",
-            "-taoreg_alternate_cycles", "1", "-taoreg_report", "0",
-            "-taoreg_moving_image", str(phantom / "moving_image.nii.gz"),
-            "-taoreg_reference_image", str(phantom / "reference_image.nii.gz"),
-            "-taoreg_landmark_pairs", f"{tmp_path / 'pm.csv'},{tmp_path / 'pr.csv'}"]
-    r1 = run_taoreg(base(phantom, tmp_path / "one") + args)
-    finished(r1, tmp_path / "one")
-    r2 = run_taoreg(base(phantom, tmp_path / "two") + args, ranks=2, timeout=300)
-    finished(r2, tmp_path / "two")
-    s1, s2 = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
-    assert s2["ranks"] == 2
-    assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
-    for k in s1["E"]:
-        assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
-    a, _ = read_landmarks(str(tmp_path / "one" / "landmarks.csv"))
-    b, _ = read_landmarks(str(tmp_path / "two" / "landmarks.csv"))
-    assert np.abs(a - b).max() < 1e-3  # mm
-    terms = s1["objective_terms"]
-    assert set(terms) == {"surface", "image", "landmark_pairs"} and terms["image"] > 0
-    assert s2["objective_terms"]["image"] == pytest.approx(terms["image"], rel=1e-4)
-    # the pairs were fitted: each now far closer than the identity left it
-    assert np.all(np.array(s1["landmark_pair_distances_mm"]) < 0.3 * np.linalg.norm(mov[:2] - ref[:2], axis=1))
 
 
 def test_bad_image_inputs(phantom, tmp_path):

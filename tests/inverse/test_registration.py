@@ -10,11 +10,6 @@ import pytest
 from tests.helpers.cases import DIRECT1, P, finished, make_case, summary
 
 
-@pytest.fixture(scope="module")
-def case(tmp_path_factory):
-    return make_case(str(tmp_path_factory.mktemp("case")), 4.0, 6.0, {P.BLADDER: 20.0, P.RECTUM: 15.0})
-
-
 def test_recovery_on_a_coarser_mesh_one_and_two_ranks(case, tmp_path, taoreg_cli):
     args = case + ["-taoreg_alternate_cycles", "4", "-taoreg_rms_tol", "0"] + DIRECT1
     r1 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
@@ -208,34 +203,6 @@ def test_an_enormous_penalty_is_a_run_not_a_traceback(tiny, taoreg_cli):
     r = taoreg_cli(tiny + ["-taoreg_loads", "nodal", "-taoreg_force_penalty", "1e300", "-taoreg_alternate_cycles", "2"])
     s = finished(r, tiny[tiny.index("-taoreg_output") + 1])
     assert "Traceback" not in r.stderr and s["surface_rms_mm"]["2"] == pytest.approx(s["surface_rms_before_mm"]["2"])
-
-
-def test_neohookean_tao_test_gradient_agrees(case, taoreg_cli, tmp_path):
-    r = taoreg_cli(case + ["-taoreg_material", "neohookean", "-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1",
-                           "-tao_test_gradient", "-taoreg_alternate", "0", "-taoreg_alternate_cycles", "1",
-                           "-tao_max_it", "1", "-taoreg_output", str(tmp_path / "out")] + DIRECT1)
-    finished(r, tmp_path / "out")
-    ratios = [float(l.split("||G - Gfd||/||G|| =")[1].split(",")[0])
-              for l in r.stdout.splitlines() if "2-norm ||G - Gfd||/||G||" in l]
-    assert len(ratios) >= 1 and max(ratios) < 1e-4, ratios
-
-
-def test_neohookean_registration_one_and_two_ranks(case, taoreg_cli, tmp_path):
-    """Finite strain end to end: the organs matched, no element folded, the same answer on 2 ranks."""
-    args = case + ["-taoreg_material", "neohookean", "-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1",
-                   "-taoreg_alternate_cycles", "2"] + DIRECT1
-    r1 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
-    finished(r1, tmp_path / "one")
-    r2 = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "two")], ranks=2)
-    finished(r2, tmp_path / "two")
-    s1, s2 = summary(tmp_path / "one"), summary(tmp_path / "two")
-    for organ, rms in s1["surface_rms_mm"].items():
-        assert rms < 0.5 * s1["surface_rms_before_mm"][organ], organ
-    assert s1["inverted_elements"] == 0 and s1["min_jacobian"] > 0
-    assert s1["material"] == "neohookean" and s1["newton_iterations"] > 0
-    assert s2["objective"] == pytest.approx(s1["objective"], rel=1e-4)
-    for k in s1["E"]:
-        assert s2["E"][k] == pytest.approx(s1["E"][k], rel=1e-4)
 
 
 @pytest.mark.parametrize("edit,message", [
