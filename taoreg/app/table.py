@@ -134,6 +134,9 @@ def taoreg_options():
     t.add(r, "pressure_modes", "int", "pressure loads: how many of each wall's smoothest pressure distributions "
           "are estimated (1: a uniform pressure per organ; more: its variation over the wall)",
           sets=(R, "pressure_modes"))
+    t.add(r, "load_selection", "bool", "pressure loads: choose from the data which walls carry loads and in how "
+          "many modes (1, 4 or pressure_modes; the least BIC of the surface residuals at the initial guess); "
+          "0: every wall of force_labels in pressure_modes modes", sets=(R, "load_selection"))
     t.add(r, "traction_smoothing", "real", "traction loads: gamma of the smoothness prior gamma/2 int |grad t|^2 "
           "over the walls (mm^2/kPa^2)", sets=(R, "traction_smoothing"))
     t.add(r, "E_min", "labelmap", "lower bound of E in kPa per region (> 0)", sets=(R, "E_min"))

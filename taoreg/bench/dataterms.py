@@ -33,7 +33,7 @@ def case(folder, mesh_size, metrics, margins):
 
     from ..imaging.inputs import RegistrationInputs
     from ..imaging.pipeline import read_inputs, split_changes
-    from ..inverse.register import build
+    from ..inverse.setup import build
     from ..inverse.settings import RegistrationSettings
     from ..mesh.labels import MeshingSettings
     from ..parallel import world

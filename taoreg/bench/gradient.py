@@ -71,11 +71,11 @@ def choose_solver(solver):
 
 
 def phantom_problem(comm, h):
-    """The registration set-up (taoreg.inverse.register.build) of the phantom meshed at h (mm)
+    """The registration set-up (taoreg.inverse.setup.build) of the phantom meshed at h (mm)
     towards its own surfaces deformed by a truth simulation: bone fixed, outer boundary fixed."""
     from .. import phantom as P
     from ..inverse import surfaces
-    from ..inverse.register import build
+    from ..inverse.setup import build
     from ..inverse.settings import RegistrationSettings
 
     mesh = P.pelvis_mesh(h) if comm.rank == 0 else None

@@ -55,7 +55,7 @@ def image_voxels(mesh, volume, exclude, near=None, margin=0.0):
 def image_term(comm, settings, mesh, lm, roles, nodes, images, log=print):
     """Collective: the ImageMisfit of `images` (ImageData on rank 0) over the moving voxels in
     the mesh, less the regions `image_exclude` (default: the organs) and the fixed labels,
-    within settings.image_margin of the organs' surface nodes (nodes: register.surface_roles'
+    within settings.image_margin of the organs' surface nodes (nodes: setup.surface_roles'
     on rank 0)."""
     exclude = set(roles.organs if settings.image_exclude is None else settings.image_exclude)
     exclude |= set(settings.model.fixed_labels)

@@ -8,7 +8,7 @@ model must provide, as hIPPYlib's Misfit and PDEProblem say what theirs must.
   PressureLoads, TractionLoads), which ParameterSpace places in x and RegistrationProblem
   applies and differentiates; a PerNodeLoads has its parameters at nodes, a SmallLoads few
   enough for dense matrices over them.
-- LoadModelFactory, DataTermFactory: how register.build makes them.
+- LoadModelFactory, DataTermFactory: how setup.build makes them.
 
 Adding a load model is one new module plus one entry: the module holds its class (a
 LoadModel) and its factory (a LoadModelFactory), and the entry maps the new value of the
@@ -16,7 +16,7 @@ LoadModel) and its factory (a LoadModelFactory), and the entry maps the new valu
 Adding a data term is one new module plus one entry as well: its class (a DataTerm) and its
 factory (a DataTermFactory), and an entry in dataterms.DATA_TERMS keyed by the keyword of
 register_mesh that gives its data (a new input of register_mesh and build, passed on to
-register.data_terms).
+setup.data_terms).
 
 Conventions: a dof Vec is a PETSc Vec of the forward model's layout (ForwardModel.vec()):
 the distributed node numbering (taoreg.mesh.distribute.LocalMesh), each rank owning a
@@ -86,11 +86,11 @@ class SurfaceTerm(DataTerm, Protocol):
 
 @runtime_checkable
 class DataTermFactory(Protocol):
-    """A factory of dataterms.DATA_TERMS, as register.data_terms calls it (by position)."""
+    """A factory of dataterms.DATA_TERMS, as setup.data_terms calls it (by position)."""
 
     def __call__(self, comm, settings, mesh, lm, roles, nodes, data, log=print, /):
         """The DataTerm of `data`, collective: comm the MPI communicator; settings the
-        RegistrationSettings; mesh (TetMesh), nodes (register.surface_roles' dict: the fixed
+        RegistrationSettings; mesh (TetMesh), nodes (setup.surface_roles' dict: the fixed
         nodes, the organs' surface nodes and weights, the force mask, in the mesh's
         numbering) and data (the term's input, given) on rank 0, None elsewhere; lm the
         LocalMesh; roles the Roles (every rank); log(text) for its progress line."""
@@ -191,12 +191,12 @@ class SmallLoads(LoadModel, Protocol):
 
 @runtime_checkable
 class LoadModelFactory(Protocol):
-    """A factory of loads.LOAD_MODELS, as register.build calls it (by position)."""
+    """A factory of loads.LOAD_MODELS, as setup.build calls it (by position)."""
 
     def __call__(self, comm, settings, mesh, roles, nodes, lm, force_mask, /):
         """The LoadModel of the `loads` setting's value, collective: comm the MPI
         communicator; settings the RegistrationSettings; mesh (TetMesh) and nodes
-        (register.surface_roles' dict in the mesh's numbering) on rank 0, None elsewhere;
+        (setup.surface_roles' dict in the mesh's numbering) on rank 0, None elsewhere;
         roles the Roles; lm the LocalMesh; force_mask: bool per node in the distributed
         numbering, on every rank (the force nodes: the surface nodes of `force_labels` less
         the fixed ones and the passive organs')."""

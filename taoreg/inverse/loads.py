@@ -27,7 +27,7 @@ on rank 0 in the mesh's numbering (taoreg.inverse.walls) and distributed here.
 LOAD_MODELS maps each value of the `loads` setting to its model's factory,
 factory(comm, settings, mesh, roles, nodes, lm, force_mask) -> the load model, collective:
 settings the RegistrationSettings, roles the Roles, mesh and nodes (the fixed nodes, the
-organs' surface nodes and the force mask in the mesh's numbering, register.surface_roles)
+organs' surface nodes and the force mask in the mesh's numbering, setup.surface_roles)
 on rank 0, lm the LocalMesh (taoreg.mesh.distribute), force_mask (bool per node,
 distributed numbering) on every rank.  A new load model is a module with its class and
 factory, and an entry there.  Collective unless said.
@@ -164,6 +164,12 @@ class PressureLoads:
         c = np.linalg.lstsq(self.gram(), BtF, rcond=None)[0]
         return c if self.comm.rank == 0 else np.zeros(0)
 
+    def restricted(self, columns):
+        """The model of these columns of B only (indices into terms, in order): the walls and
+        modes a load selection keeps."""
+        columns = list(columns)
+        return PressureLoads(self.lm, self.B[:, columns], [self.terms[j] for j in columns])
+
     def gram(self):
         """B^T B (n_params, n_params) on every rank: the force penalty's Hessian in c."""
         return self.comm.allreduce((self.B.T @ self.B).toarray())
@@ -176,8 +182,10 @@ class PressureLoads:
 
     def describe(self, names):
         organs = sorted({o for o, _ in self.terms})
-        per = self.n_params // max(len(organs), 1)
-        return (f"pressure on {', '.join(str(names.get(o, o)) for o in organs)} ({per} term(s) each, "
+        per = {o: sum(1 for t, _ in self.terms if t == o) for o in organs}
+        each = (f"{per[organs[0]]} term(s) each" if len(set(per.values())) == 1 else
+                ", ".join(f"{per[o]}" for o in organs) + " terms")
+        return (f"pressure on {', '.join(str(names.get(o, o)) for o in organs)} ({each}, "
                 f"{self.n_params} load parameters")
 
 

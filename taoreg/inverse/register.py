@@ -3,7 +3,7 @@
     min over E, F of  Phi = 1/2 sum_k sum_{v in S_k} w_v d_k(v + u_v)^2 (+ penalties),
     K(E) u = F,  E_min <= E <= E_max                                (the seed, Eqs. 4-5)
 
-register_mesh() builds the problem (build: roles, distance maps, forward model, the data
+register_mesh() builds the problem (taoreg.inverse.setup.build: roles, distance maps, forward model, the data
 terms of dataterms.DATA_TERMS and the load model of loads.LOAD_MODELS, parameters, initial
 forces), optimizes it (Optimizer) and returns a Registration with its summary
 (taoreg.inverse.summary).  It writes nothing: the checkpoints of the command line go
@@ -12,158 +12,20 @@ through on_phase_end.  Collective: the mesh and the reference surfaces are given
 """
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
 from ..errors import Alert, InputError, plain, printable
-from ..fem import boundary
-from ..fem.model import make_model
-from ..labels import label_name, region_values
-from ..mesh.tetmesh import signed_volumes
-from ..parallel import bcast_on_root, on_root, print0, world
+from ..labels import label_name
+from ..parallel import on_root, print0, world
 from . import state as saved
-from . import surfaces
-from .distance import distance_map
-from .initial import best_scale, closest_point_field, initial_forces, rms_force
-from .loads import LOAD_MODELS
-from .dataterms import DATA_TERMS
-from .misfit import DataMisfit, SurfaceMisfit
 from .optimizer import Optimizer
-from .parameters import ParameterSpace
-from .problem import RegistrationProblem
 from .result import Registration
-from .roles import label_roles
 from .settings import RegistrationSettings
+from .selection import fewer_walls, fitted_bic
+from .setup import build, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
-
-
-@dataclass
-class Setup:
-    """Everything a registration needs, made by build().
-
-    roles: the Roles of the regions; organ_nodes {label: (nodes, weights)} and force_mask
-    (bool per node) in the distributed numbering, on every rank; maps: {label: DistanceMap};
-    x0: the initial parameters; rms_before: {label: RMS surface distance (mm)} at u = 0;
-    init_scale: the factor of the initial loads (taoreg.inverse.initial.best_scale).
-    """
-
-    model: object
-    misfit: object
-    params: object
-    problem: object
-    roles: object
-    organ_nodes: dict
-    force_mask: np.ndarray
-    maps: dict
-    x0: object
-    rms_before: dict
-    timing: dict
-    init_scale: float = 1.0
-    rms_before_total: float = float("inf")
-
-
-def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log=print):
-    """Collective.  mesh: TetMesh (rank 0); reference_surfaces: {label: Surface} (rank 0),
-    one per organ; images: ImageData for an image term, pairs: (moving, reference) points
-    (k, 3) for a landmark-pair term (rank 0; None: no such term)."""
-    timing = {}
-    roles, nodes = on_root(comm, surface_roles, mesh, reference_surfaces, settings) or (None, None)
-    roles = comm.bcast(roles, root=0)
-    t = time.perf_counter()
-    maps = bcast_on_root(comm, lambda: {l: distance_map(s.vertices, s.triangles, settings.distance_spacing,
-                                                        settings.distance_margin)
-                                        for l, s in reference_surfaces.items()})
-    timing["distance_maps_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    need_F0 = settings.init == "distance" or not settings.force_scale  # F0 also gives the force unit
-    prescribed = on_root(comm, lambda: closest_point_field(mesh, nodes["organ_nodes"], maps, settings.init_smoothing)
-                         if need_F0 else None)
-    m = settings.model
-    if m.material != "linear" and settings.energy_penalty:
-        raise InputError("`energy_penalty` needs the linear material (it is u^T K u / 2)", collective=True)
-    model = make_model(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m, variable_poisson=roles.poisson)
-    organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
-    E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
-    misfit = DataMisfit(SurfaceMisfit(model.lm, organ_nodes, maps),
-                        data_terms(comm, settings, mesh, model, roles, dict(images=images, landmark_pairs=pairs),
-                                   nodes, log))
-    loads = LOAD_MODELS[settings.loads](comm, settings, mesh, roles, nodes, model.lm, force_mask)
-    params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
-                            estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
-    F0 = None
-    if need_F0:
-        d = model.scatter_nodal(prescribed)
-        F0, u0 = initial_forces(model, params, E0, force_mask, d)
-        d.destroy()
-        u0.destroy()
-    params.force_scale = settings.force_scale or rms_force(comm, F0, loads.n_params) or 1.0
-    problem = RegistrationProblem(model, misfit, params, settings.force_penalty, settings.gradient,
-                                  energy_penalty=settings.energy_penalty)
-    x0 = params.initial(F0 if settings.init == "distance" else None)
-    init_scale = best_scale(problem, x0) if settings.init == "distance" else 0.0
-    zero = model.vec()
-    misfit(zero)
-    zero.destroy()
-    rms_before, rms_before_total = misfit.rms(), misfit.total_rms()
-    timing["setup_s"] = time.perf_counter() - t
-    return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing,
-                 init_scale, rms_before_total)
-
-
-def data_terms(comm, settings, mesh, model, roles, data, nodes, log):
-    """Collective: the data terms (dataterms.DATA_TERMS) whose inputs are given, data: {its
-    keyword: its input} (rank 0; nodes: surface_roles' on rank 0)."""
-    given = comm.bcast([k for k in DATA_TERMS if data[k] is not None] if comm.rank == 0 else None, root=0)
-    return [DATA_TERMS[k](comm, settings, mesh, model.lm, roles, nodes, data[k], log) for k in given]
-
-
-def surface_roles(mesh, reference_surfaces, settings):
-    """Rank 0: the Roles of the regions, and in file order the fixed nodes, the organs'
-    surface nodes with their weights and the force nodes; the reference surfaces checked
-    against the mesh first (surfaces.check_placement: in mm, in its frame)."""
-    m = settings.model
-    settings.check_regions(mesh.labels, mesh.source)  # a per-label setting naming no region would be ignored
-    organs = sorted(reference_surfaces)
-    surfaces.check_placement(mesh, reference_surfaces, settings.label_names)
-    volume = signed_volumes(mesh.points, mesh.tets)
-    sizes = {int(l): float(volume[mesh.regions == l].sum()) for l in mesh.labels}
-    roles = label_roles(sizes, organs, m.fixed_labels, settings.tissue_label, settings.estimate_labels,
-                        settings.force_labels, settings.label_names, settings.estimate_poisson)
-    fixed = boundary.fixed_nodes(mesh, m.fixed_labels, m.fix_outer_boundary)
-    organ_nodes = {l: surfaces.organ_surface_nodes(mesh, l, settings.weights) for l in organs}
-    force_mask = np.zeros(len(mesh.points), dtype=bool)
-    for l in roles.force:
-        force_mask[organ_nodes[l][0] if l in organ_nodes else surfaces.organ_surface_nodes(mesh, l)[0]] = True
-    # A passive organ (matched, but not in the force labels) takes no force anywhere on its
-    # surface, also where it touches a force-bearing organ.
-    for l in organs:
-        if l not in roles.force:
-            force_mask[organ_nodes[l][0]] = False
-    force_mask &= ~fixed
-    if not force_mask.any():
-        raise InputError("no force node: every surface node of `force_labels` is fixed")
-    return roles, dict(fixed=fixed, organ_nodes=organ_nodes, force_mask=force_mask)
-
-
-def distributed_nodes(nodes, lm):
-    """Rank 0: the organs' surface nodes and the force mask in the distributed numbering."""
-    inv = lm.new_of_old()
-    organ_nodes = {l: (inv[n], w) for l, (n, w) in nodes["organ_nodes"].items()}
-    return organ_nodes, lm.to_new(nodes["force_mask"])
-
-
-def moduli(labels, settings, estimate):
-    """E0, E_min and E_max per label, checked: positive, and E0 within the bounds where estimated."""
-    E0 = region_values(labels, settings.model.E0, "E0", 0.0)
-    E_min = region_values(labels, settings.E_min, "E_min", 0.0)
-    E_max = region_values(labels, settings.E_max, "E_max", 0.0)
-    for l, lo, e, hi in zip(labels, E_min, E0, E_max):
-        if l in estimate and not lo <= e <= hi:
-            raise InputError(f"E0 {e:g} of label {l} is outside its bounds [`E_min` {lo:g}, `E_max` {hi:g}]",
-                             collective=True)
-    return E0, E_min, E_max
 
 
 def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=None, on_phase_end=None,
@@ -190,15 +52,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     t = time.perf_counter()
     x = s.x0
     start = resumed(comm, s, x, resume, log)
-    opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
-                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective),
-                    contour_uncertainty=settings.contour_uncertainty or 0.0)
-    if on_phase_end is not None:
-        opt.on_phase_end = lambda xx, cycle, phase, cycle_start: on_phase_end(
-            saved.capture(s.params, s.model, xx, cycle, phase, cycle_start, opt, s.problem))
-    if start is not None:
-        opt.history, opt.reasons = list(start.history), list(start.reasons)
-        s.problem.forward_solves, s.problem.adjoint_solves = start.forward_solves, start.adjoint_solves
+    opt = optimizer(s, settings, log, on_phase_end, start)
     sigma, before = settings.contour_uncertainty or 0.0, s.rms_before_total
     if start is None and before <= sigma:
         # the discrepancy principle before any fit: what is left is within the contours' own
@@ -212,9 +66,57 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
         log(f"taoreg: {stop}")
     else:
         stop = opt.run(x)
+        if s.full is not None and not opt.solver_failure:
+            s, x, opt, stop = verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end)
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+
+
+def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
+    """Collective: the load selection checked by fitting.  The screen linearizes E at E0, and a
+    wall's load can stand in for a stiffness the fit has not reached; so the best candidate
+    of fewer walls (selection.fewer_walls) is fitted too, from this fit's E, and the fit of
+    the lesser BIC at its end (selection.fitted_bic) is kept.  Returns (s, x, opt, stop)."""
+    levels = fewer_walls(s.load_choice)
+    if levels is None:
+        return s, x, opt, stop
+    s2, x2 = setup_for(comm, settings, mesh, s, levels, x)
+    log(f"taoreg: fitting fewer walls to check the selection: {s2.load_choice.describe(settings.label_names)}")
+    opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
+    stop2 = opt2.run(x2)
+    bics = [fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches) for r, xx in
+            ((s, x), (s2, x2))]
+    keep = 1 if bics[1] <= bics[0] and not opt2.solver_failure else 0
+    fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
+    log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "
+        f"{'fewer' if keep else 'the screen' + chr(39) + 's'}")
+    if keep:
+        release(s, x)
+        opt.destroy()
+        s, x, opt, stop = s2, x2, opt2, stop2
+    else:
+        release(s2, x2)
+        opt2.destroy()
+    s.load_choice = replace(s.load_choice, fitted=fits)
+    return s, x, opt, stop
+
+
+def optimizer(s, settings, log, on_phase_end, start, previous=None):
+    """The Optimizer of the Setup s, going on from a saved state `start` (or None), or after
+    an earlier optimizer `previous` (its history carried over)."""
+    opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
+                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective),
+                    contour_uncertainty=settings.contour_uncertainty or 0.0)
+    if on_phase_end is not None:
+        opt.on_phase_end = lambda xx, cycle, phase, cycle_start: on_phase_end(
+            saved.capture(s.params, s.model, xx, cycle, phase, cycle_start, opt, s.problem))
+    if start is not None:
+        opt.history, opt.reasons = list(start.history), list(start.reasons)
+        s.problem.forward_solves, s.problem.adjoint_solves = start.forward_solves, start.adjoint_solves
+    if previous is not None:
+        opt.history, opt.reasons = list(previous.history), list(previous.reasons)
+    return opt
 
 
 def console_log(comm):
@@ -248,6 +150,8 @@ def log_start(log, comm, s, names):
         f"{'; Poisson ratio of ' + ', '.join(name(l) for l in roles.poisson) if roles.poisson else ''}; "
         f"{params.loads.describe(names)}, "
         f"unit {params.force_scale:.3g} {params.loads.unit}); solver {s.model.solver_choice}")
+    if s.load_choice is not None:
+        log(f"taoreg: {s.load_choice.describe(names)}")
     log("taoreg: RMS surface distance before registration: " +
         ", ".join(f"{name(l)} {v:.3f} mm" for l, v in s.rms_before.items()) +
         f"; initial loads scaled by {s.init_scale:.2f}")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from ..errors import InputError
 from ..fem.forward import ModelSettings
-from ..labels import (check_label_list, check_label_value, check_labelmap, check_names, check_number, check_regions,
+from ..labels import (check_flag, check_label_list, check_label_value, check_labelmap, check_names, check_number, check_regions,
                       lookup_or_none)
 from .image import IMAGE_METRICS
 from .initial import INITS
@@ -45,6 +45,9 @@ class RegistrationSettings:
       wall, in pressure_modes of its smoothest distributions over it, 1: uniform) or
       "traction" (a traction field on the walls, its smoothness prior's weight
       traction_smoothing, mm^2/kPa^2);
+    - load_selection: with pressure loads, which walls carry loads and in how many modes is
+      chosen from the data (taoreg.inverse.selection; walls named in force_labels keep a
+      load); False: every wall of force_labels in pressure_modes modes;
     - E_min, E_max: labelmaps of the bounds of E (kPa), E_min > 0;
     - estimate_poisson: regions whose Poisson ratio is estimated too (K is linear in lambda
       and mu, taoreg.fem.stiffness), within [poisson_min, poisson_max], 0 <= min < max < 0.5;
@@ -86,6 +89,7 @@ class RegistrationSettings:
     loads: str = "pressure"  # the README's comparison: nodal forces fold elements and miss the interior
     pressure_modes: int = 9  # 1 misses a load on part of a wall (the partial variant), 4 its E
     traction_smoothing: float = 1.0
+    load_selection: bool = True
     E_min: dict = field(default_factory=lambda: {None: 0.1})
     E_max: dict = field(default_factory=lambda: {None: 1e4})
     weights: str = WEIGHTS[0]
@@ -133,6 +137,7 @@ class RegistrationSettings:
             set_(name, check_number(getattr(self, name), name, low=0.0))
         set_("contour_uncertainty", check_number(self.contour_uncertainty, "contour_uncertainty", low=0.0, none=True))
         set_("init_smoothing", check_number(self.init_smoothing, "init_smoothing", low=0, integer=True))
+        set_("load_selection", check_flag(self.load_selection, "load_selection"))
         set_("pressure_modes", check_number(self.pressure_modes, "pressure_modes", low=1, integer=True))
         for name in ("poisson_min", "poisson_max"):
             set_(name, check_number(getattr(self, name), name, low=0.0, high=0.5, high_open=True))

@@ -44,7 +44,7 @@ def registration_summary(comm, s, opt, x, mesh, settings, started, *, phi, rms_a
         # a nonlinear model's forward solves are Newton solves: their iterations, all told
         **({"newton_iterations": int(model.newton_iterations)} if model.nonlinear else {}),
         load_model=params.loads.kind, force_parameters=params.loads.n_params, force_scale_mN=params.force_scale,
-        **load_summary(comm, params, x), stop_reason=plain(stop),
+        **load_summary(comm, params, x), **selection_summary(s.load_choice), stop_reason=plain(stop),
         converged=bool(opt.converged), solver_failure=bool(opt.solver_failure),
         physically_valid=folding["inverted_elements"] == 0, **folding,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
@@ -103,6 +103,22 @@ def load_summary(comm, params, x):
     for (organ, term), value in zip(loads.terms, c):
         out.setdefault(str(organ), {})[term] = float(value)
     return dict(pressure_kPa=out)
+
+
+def selection_summary(choice):
+    """The load selection's entry: the modes kept per wall (0: no load), the predicted RMS and
+    BIC of the choice and of every wall in every mode, the patches counted, every candidate."""
+    if choice is None:
+        return {}
+    return dict(load_selection=dict(modes={str(l): int(k) for l, k in choice.levels.items()},
+                                    predicted_rms_mm=choice.rms_mm, bic=choice.bic,
+                                    full_predicted_rms_mm=choice.full_rms_mm, full_bic=choice.full_bic,
+                                    patches=choice.patches,
+                                    fitted=[dict(modes={str(l): int(k) for l, k in levels.items()}, bic=bic)
+                                            for levels, bic in choice.fitted],
+                                    candidates=[dict(modes={str(l): int(k) for l, k in levels.items()},
+                                                     parameters=n, predicted_rms_mm=rms, bic=bic)
+                                                for levels, n, rms, bic in choice.table]))
 
 
 def solver_summary(solver, choice=None):

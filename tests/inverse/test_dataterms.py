@@ -13,7 +13,7 @@ from taoreg.errors import InputError
 from taoreg.inverse.dataterms import ImageData
 from taoreg.inverse.gradcheck import taylor_test
 from taoreg.inverse.image import Volume
-from taoreg.inverse.register import build
+from taoreg.inverse.setup import build
 from taoreg.inverse.settings import RegistrationSettings
 from tests.helpers.meshes import ball_surface, cube_with_organ, on_rank0
 

@@ -5,7 +5,7 @@ import pytest
 
 from taoreg.inverse.gradcheck import finite_difference, taylor_test
 from taoreg.inverse.optimizer import Optimizer, OptimizerSettings
-from taoreg.inverse.register import build
+from taoreg.inverse.setup import build
 from taoreg.inverse.settings import RegistrationSettings
 from tests.helpers.meshes import (
     ball_surface,

@@ -1,0 +1,156 @@
+"""Load-model selection from the data: which walls carry loads, and in how many modes.
+
+A user does not know which organs push.  The candidates are the walls that may carry a
+pressure (roles.force: every organ unless `force_labels` names them), each with its first k
+smoothest pressure distributions (walls.wall_modes), k in the levels of `pressure_modes`
+(LEVELS up to it; k = 0: the wall carries no load, allowed only for walls the user did not
+name).  A candidate A is such a k per wall; its parameters are the estimated material entries
+and the chosen modes.
+
+The screen is one Gauss-Newton linearization of the surface term at the initial guess x0
+(problem.gauss_newton with the surface patches, one factor and n_E + n_c sensitivity
+solves): with J the residuals' sensitivities, H = J^T W J and g = J^T W r (the patches'
+scores summed),
+
+    Phi_A = min over delta_A of  Phi0 + g.delta + 1/2 delta^T H delta,  delta_j = -x0_j off A
+
+(the loads A leaves out set to zero, E always free), the least surface misfit A can reach to
+first order.  The criterion is the Bayesian information criterion over the surface's
+independent patches (the cells of UNCERTAINTY_PATCH_MM that the E uncertainty also takes as
+independent), with the contour uncertainty sigma as the residuals' scale:
+
+    chi2_A = 2 Phi_A / (sigma^2 m),   m = (sum of the surface weights) / n_p,
+    BIC_A  = chi2_A + k_A ln n_p,
+
+k_A the number of parameters of A and n_p the number of patches; the least BIC wins (ties:
+fewer parameters).  A mode that lowers chi2 by less than ln n_p (about 4 for a few tens of
+patches: residuals below the contour uncertainty) is not told by the data and is left out.
+Collective: every rank holds the same H and S, and so makes the same choice.
+"""
+from dataclasses import dataclass, replace
+from itertools import product
+
+import numpy as np
+
+from .summary import UNCERTAINTY_PATCH_MM
+
+# The numbers of modes a wall may keep (up to `pressure_modes`): 1 a uniform pressure, 4 and
+# 9 its smooth variations (the partial load of the phantoms needs several; README).
+LEVELS = (1, 4, 9)
+
+
+@dataclass
+class LoadChoice:
+    """The screen's choice: levels {wall label: modes kept (0: no load)}, its predicted
+    surface RMS (mm) and BIC, the full candidate's, the number of patches and every
+    candidate as (levels, parameters, predicted RMS, BIC) in the order tried."""
+
+    levels: dict
+    rms_mm: float
+    bic: float
+    full_rms_mm: float
+    full_bic: float
+    patches: int
+    table: tuple
+    fitted: tuple = ()  # the fits that checked it: (levels, BIC at the fit's end) each
+
+    def describe(self, names=None):
+        """One line: the walls kept with their modes, the walls left out, why."""
+        from ..labels import label_name
+
+        name = lambda l: label_name(l, names or {})  # noqa: E731
+        kept = [f"{name(l)} {k} mode(s)" for l, k in self.levels.items() if k]
+        off = [name(l) for l, k in self.levels.items() if not k]
+        return (f"loads chosen from the data: {', '.join(kept)}" + (f"; no load on {', '.join(off)}" if off else "") +
+                f" (least BIC over {len(self.table)} candidates on {self.patches} surface patches: predicted RMS "
+                f"{self.rms_mm:.3g} mm, BIC {self.bic:.4g}; every wall in every mode: {self.full_rms_mm:.3g} mm, "
+                f"BIC {self.full_bic:.4g})")
+
+
+def wall_levels(modes, required):
+    """The levels a wall may take: 0 (unless the user named it: required) and LEVELS up to
+    `modes`, with `modes` itself."""
+    levels = sorted({k for k in LEVELS if k <= modes} | {modes})
+    return tuple(levels) if required else (0,) + tuple(levels)
+
+
+def predicted_misfit(H, g, phi0, x0, free):
+    """The least Phi of the quadratic model over the entries `free` (bool), the others moved
+    to zero (delta = -x0 there): Phi0 + g.delta + delta^T H delta / 2."""
+    delta = np.where(free, 0.0, -x0)
+    fixed = ~free
+    rhs = -(g[free] + H[np.ix_(free, fixed)] @ delta[fixed])
+    delta[free] = np.linalg.lstsq(H[np.ix_(free, free)], rhs, rcond=1e-12)[0]
+    return max(float(phi0 + g @ delta + 0.5 * delta @ H @ delta), 0.0)
+
+
+def screen(problem, x0, sigma, walls, modes, named=False):
+    """Collective: the LoadChoice of the walls {label: [their load entries' indices in the
+    load model, mode order]} for the initial x0, sigma the contour uncertainty (mm, > 0),
+    modes each wall's modes in the model (`pressure_modes`); named: the user named the walls
+    (`force_labels`), so each keeps at least one mode."""
+    p, comm = problem.params, problem.params.comm
+    problem.objective(x0)  # the surface term's value and weights at x0
+    surface = problem.misfit.surface
+    phi0, weight = surface.value, float(surface.last[:, 1].sum())
+    H, S = problem.gauss_newton(x0, "all", patch_mm=UNCERTAINTY_PATCH_MM)
+    g = S.sum(axis=0)
+    xa = comm.bcast(x0.getArray(readonly=True).copy() if comm.rank == 0 else None, root=0)
+    x_all = np.concatenate([np.zeros(p.n_E), xa[p.n_E:]])  # E's entries are always free
+    n_p = max(S.shape[0], 1)
+    scale = sigma * sigma * weight / n_p
+    labels = sorted(walls)
+    table = []
+    for combo in product(*(wall_levels(modes, named) for _ in labels)):
+        if not any(combo):
+            continue
+        free = np.zeros(len(x_all), dtype=bool)
+        free[:p.n_E] = True
+        for label, k in zip(labels, combo):
+            free[p.n_E + np.asarray(walls[label][:k], dtype=int)] = True
+        phi = predicted_misfit(H, g, phi0, x_all, free)
+        k_A = int(free.sum())
+        table.append((dict(zip(labels, combo)), k_A, float(np.sqrt(2 * phi / weight)),
+                      2 * phi / scale + k_A * np.log(n_p)))
+    best = min(table, key=lambda row: (row[3], row[1]))
+    full = max(table, key=lambda row: row[1])
+    return LoadChoice(best[0], best[2], best[3], full[2], full[3], n_p, tuple(table))
+
+
+def wall_columns(terms):
+    """{wall label: [the indices of its terms, in mode order]} of a pressure model's terms."""
+    walls = {}
+    for j, (organ, _) in enumerate(terms):
+        walls.setdefault(int(organ), []).append(j)
+    return walls
+
+
+def kept_columns(terms, levels):
+    """The indices of the terms the levels keep (each wall's first k), in the model's order."""
+    walls = wall_columns(terms)
+    return sorted(j for label, cols in walls.items() for j in cols[:levels.get(label, len(cols))])
+
+
+def with_levels(choice, levels):
+    """The choice of another candidate of the same screen: its levels, predicted RMS and BIC."""
+    row = next(r for r in choice.table if r[0] == levels)
+    return replace(choice, levels=dict(levels), rms_mm=row[2], bic=row[3])
+
+
+def fewer_walls(choice):
+    """The levels of the least-BIC candidate that loads a strict subset of the choice's walls
+    (None if the choice loads one wall)."""
+    walls = {l for l, k in choice.levels.items() if k}
+    rows = [row for row in choice.table if {l for l, k in row[0].items() if k} < walls]
+    return min(rows, key=lambda row: (row[3], row[1]))[0] if rows else None
+
+
+def fitted_bic(problem, x, sigma, patches):
+    """Collective: the BIC of a fit at x (the screen's criterion, of the surface misfit reached
+    there rather than predicted): 2 Phi / (sigma^2 m) + k ln n_p."""
+    problem.objective(x)
+    surface = problem.misfit.surface
+    weight = float(surface.last[:, 1].sum())
+    k = problem.params.n_E + problem.params.loads.n_params
+    n_p = max(patches, 1)
+    return 2 * surface.value / (sigma * sigma * weight / n_p) + k * np.log(n_p)
