@@ -7,6 +7,7 @@ its inputs, its outputs and its console.
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
 from ..imaging.inputs import OUTSIDE_MESH
 from ..imaging.result import ImageRegistration
+from ..inverse.determined import UNDETERMINED
 from ..inverse.image import IMAGE_METRICS
 from ..inverse.loads import LOADS
 from ..inverse.optimizer import OptimizerSettings
@@ -180,6 +181,9 @@ def taoreg_options():
           "none with the linear one", sets=(O, "step_bound"))
     t.add(r, "force_scale", "real", "unit of the load parameters in the optimization variables, mN for "
           "nodal forces, kPa for pressures (0: the RMS of the initial guess's)", sets=(R, "force_scale"))
+    t.add(r, "undetermined", "choice", "an E (or Poisson ratio) the data do not determine (at a bound, or its "
+          "sd at least its value): report it as such, or refit: hold it at its E0 (the tissue's by default) and "
+          "restart the fit over the rest (at most twice)", choices=UNDETERMINED, sets=(R, "undetermined"))
 
     f = "forward"
     t.add(f, "pressure", "labelmap", "forward: pressure in kPa on the boundary of a region, pushing it outwards "

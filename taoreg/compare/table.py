@@ -10,10 +10,14 @@ import numpy as np
 from .taoreg_runs import TAOREG_RUNS
 
 
+# after an estimated E ratio whose prostate E the data did not determine (E_determined False)
+UNDETERMINED_MARK = " n.d."
+
+
 def variant_table(rows, methods, variants):
     """One row per variant: each method's mean landmark and dense errors inside the prostate,
     and taoreg's against the better of the two intensity-based baselines, with its inverted
-    elements and estimated E ratio."""
+    elements and estimated E ratio (UNDETERMINED_MARK after one the data did not determine)."""
     baselines = [m for m in ("demons", "bspline") if m in methods]
     head = ["variant"] + [f"{m} landmarks / dense (mm)" for m in methods]
     if "taoreg" in methods and baselines:
@@ -33,7 +37,8 @@ def variant_table(rows, methods, variants):
         for m in runs:
             t = [r for r in sel[m] if "inverted_elements" in r]  # a field given without its run has no extras
             cells += [str(max(r["inverted_elements"] for r in t)) if t else "-",
-                      ", ".join(f"{r['E_ratio']:.2f} ({r['true_E_ratio']:.2f})" for r in t) or "-"]
+                      ", ".join(f"{r['E_ratio']:.2f}{UNDETERMINED_MARK if r.get('E_determined') is False else ''} "
+                                f"({r['true_E_ratio']:.2f})" for r in t) or "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

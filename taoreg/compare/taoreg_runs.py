@@ -59,6 +59,8 @@ def leave_one_out(case, taoreg_options, log):
          if key != "landmark_errors_mm"}
     m["fe_min_jacobian"] = float(min(x["fe_min_jacobian"] for x in extras))
     m.update({key: float(np.mean([x[key] for x in extras])) for key in ("E_ratio", "true_E_ratio", "surface_rms_mm")})
+    known = [x["E_determined"] for x in extras if x.get("E_determined") is not None]
+    m["E_determined"] = all(known) if known else None  # in every run
     m.update(landmark_errors_mm=errors, inverted_elements=int(max(x["inverted_elements"] for x in extras)),
              stop_reason="; ".join(x["stop_reason"] for x in extras), seconds=float(np.mean(seconds)),
              runs=len(errors))
@@ -68,7 +70,8 @@ def leave_one_out(case, taoreg_options, log):
 def taoreg_extras(folder, case_dir):
     """What a taoreg run says of itself beyond its field: the FE map's inverted elements and
     smallest det(I + grad u), the estimated E ratio of the prostate to the tissue, the RMS
-    surface distance reached, its stop reason."""
+    surface distance reached, its stop reason; E_determined: whether the data determined the
+    prostate's E (summary.json's `determined`; None: not estimated, or a summary without it)."""
     with open(os.path.join(folder, "summary.json")) as fh:
         s = json.load(fh)
     with open(os.path.join(case_dir, "truth.json")) as fh:
@@ -77,7 +80,8 @@ def taoreg_extras(folder, case_dir):
     E = s["E"]
     return dict(inverted_elements=s["map"]["inverted_elements"], fe_min_jacobian=s["map"]["min_jacobian"],
                 E_ratio=E["2"] / E["1"], true_E_ratio=true_E.get("2", true_E["default"]) / true_E["default"],
-                surface_rms_mm=max(s["surface_rms_mm"].values()), stop_reason=s["stop_reason"])
+                surface_rms_mm=max(s["surface_rms_mm"].values()), stop_reason=s["stop_reason"],
+                E_determined=(s.get("determined") or {}).get("2"))
 
 
 def run_taoreg(folder, options_file, log, method="taoreg", extra=()):

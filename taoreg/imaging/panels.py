@@ -146,7 +146,7 @@ def convergence_panels(ax, ax_E, history, organs, names, E_sd):
         values = [h["E"][label] for h in history]
         if max(values) != min(values) or int(label) in organs:
             sd = by_label(E_sd, label)
-            final = f" {values[-1]:.3g} ± {sd:.2g} kPa" if sd is not None else f" {values[-1]:.3g} kPa"
+            final = f" {values[-1]:.3g} ± {sd:.2g} kPa" if sd is not None and np.isfinite(sd) else f" {values[-1]:.3g} kPa"
             ax_E.plot(its, values, label=name_of(label, names) + final)
     ax_E.set_xlabel("iteration")
     ax_E.set_ylabel("E (kPa)")

@@ -18,6 +18,7 @@ standard deviation, the map's quality); and the optimizer's convergence.
 import numpy as np
 
 from ..fem.element import deformation_jacobians
+from ..inverse.determined import reason
 from ..labels import label_name
 from . import panels
 from .panels import by_label, cell, counted, name_of, safe
@@ -57,10 +58,14 @@ def intensity_window(values, percentiles=(1.0, 99.0)):
     return float(lo), float(hi)
 
 
-def identifiable(E, sd):
-    """Whether an estimated modulus is determined by the data: a finite standard deviation no
-    larger than the value (coefficient of variation <= 1)."""
-    return E is not None and sd is not None and bool(np.isfinite(sd)) and sd <= E
+def identifiable(E, sd, label=None, summary=None):
+    """Whether an estimated modulus is determined by the data, by the one rule
+    (taoreg.inverse.determined): the summary's verdict when it has one (`undetermined`, made
+    knowing the bounds), else the rule on E and sd alone (not at a bound is then not checked)."""
+    verdict = (summary or {}).get("undetermined")
+    if verdict is not None and label is not None:
+        return str(int(label)) not in verdict
+    return E is not None and reason(float(E), None if sd is None else float(sd)) is None
 
 
 def summary_lines(reg, names):
@@ -86,10 +91,11 @@ def summary_lines(reg, names):
         text = f"{cell(label, names, width)}  {f(E, '.3g')}"
         if reg.E_sd is None:
             lines.append((text + "  (no standard deviation computed)", "black"))
-        elif identifiable(E, sd):
+        elif identifiable(E, sd, label, s):
             lines.append((text + f" ± {sd:.2g}", "black"))
         else:
-            lines.append((text + f" ± {f(sd, '.2g')}  not identifiable", "red"))
+            shown = f" ± {sd:.2g}" if sd is not None and np.isfinite(sd) else ""
+            lines.append((text + f"{shown}  not identifiable", "red"))
     fixed = [l for l in sorted(reg.E, key=int) if int(l) not in {int(e) for e in reg.estimated}]
     if fixed:
         lines.append(("E (kPa), given: " + ", ".join(f"{name_of(l, names)} {reg.E[l]:.3g}" for l in fixed), "black"))

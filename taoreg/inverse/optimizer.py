@@ -91,7 +91,7 @@ class Optimizer:
         self.settings = s = settings or OptimizerSettings()
         self.log = log
         alternate = not self.params.loads.small if s.alternate is None else s.alternate
-        self.alternate = alternate and self.params.n_E > 0
+        self.alternate = alternate and self.params.n_E > len(self.params.held)
         self.names = names or {}
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
@@ -248,6 +248,9 @@ class Optimizer:
                      E={int(labels[r]): float(E[r]) for r in range(len(labels))},
                      gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+        if problem.params.held:  # a refit's (ParameterSpace.hold): what a resumed run holds again
+            entry.update(held=[[k, why] for k, why in sorted(problem.params.held.items())],
+                         refit=problem.params.refits)
         self.history.append(entry)
         Etxt = " ".join(f"{self._name(labels[r])}={E[r]:.4g}" for r in est)
         if len(problem.params.est_nu):

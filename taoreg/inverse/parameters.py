@@ -13,7 +13,9 @@ gradients of comparable size (the seed notes that E otherwise converges very slo
 With x_E = E/E0 a unit step changes the displacement by about its own size (u ~ 1/E), and
 load_scale is the RMS of the initial guess's load parameters, so that a unit step in every
 load entry does the same.  Index sets select the material entries (is_E) and the load
-entries (is_F): the alternating scheme optimizes over one of them at a time.
+entries (is_F): the alternating scheme optimizes over one of them at a time.  A material
+entry can be held at its initial value (hold: bounds [1, 1], the refit of an undetermined
+modulus, taoreg.inverse.determined), so that a TAO restart optimizes the others alone.
 """
 import numpy as np
 from petsc4py import PETSc
@@ -41,6 +43,8 @@ class ParameterSpace:
         # x's material entry k is material_scale[k] times the modulus or ratio
         self.material_scale = np.concatenate([self.E0[self.est], self.nu0[self.est_nu]])
         self.n_E = len(self.materials)
+        self.held = {}  # material entry -> why it is held at its initial value (hold)
+        self.refits = 0  # how many times entries were held (the refit's rounds)
         self.loads = loads
         self.load_scale = float(load_scale)
         rank0 = self.comm.rank == 0
@@ -97,7 +101,30 @@ class ParameterSpace:
             ua[:k] = self.E_max[self.est] / self.E0[self.est]
             la[k:self.n_E] = self.nu_min / nu0
             ua[k:self.n_E] = self.nu_max / nu0
+            for e in self.held:
+                la[e] = ua[e] = 1.0
         return lb, ub
+
+    def hold(self, entries, x):
+        """Hold the material entries {k: why} at their initial value (E0, nu0) from now on:
+        their entries of x set to 1 and their bounds to [1, 1] (collective)."""
+        self.held.update({int(k): why for k, why in entries.items()})
+        if self.n_E_local:
+            a = x.getArray()
+            a[list(self.held)] = 1.0
+
+    def decoupled(self, H):
+        """A Gauss-Newton matrix H whose first n_E rows and columns are the material entries,
+        with those of the held entries cut from the others (their diagonal kept): its inverse
+        then steps the free entries as the matrix of the free entries alone would."""
+        if not self.held:
+            return H
+        H = np.array(H, dtype=float)
+        for k in self.held:
+            d = H[k, k]
+            H[k, :] = H[:, k] = 0.0
+            H[k, k] = d if d > 0 else 1.0
+        return H
 
     # ---------------------------------------------------------------- x -> physical
     def _material_entries(self, x):

@@ -9,7 +9,8 @@ from a scaled gradient, and such steps can send E to its bounds, each costing a
 refactorization before the line search comes back (README, How it works).  With a step
 bound, H0 is damped (Levenberg-Marquardt) until its step changes no free entry of x by more
 than the bound; a joint phase whose Gauss-Newton model predicts less than `alternate_rtol`
-is not run.  Collective: x and its part are distributed PETSc Vecs, H0 is whole on every rank.
+is not run.  A material entry held at its initial value (ParameterSpace.hold) is cut from
+H0.  Collective: x and its part are distributed PETSc Vecs, H0 is whole on every rank.
 """
 import numpy as np
 from petsc4py import PETSc
@@ -124,6 +125,8 @@ class Phase:
         self.x = x
         if self.H0 is not None:
             H = self.opt.problem.gauss_newton(x, self.block)
+            if self.block != "loads":  # the material entries first: a held one cut from the rest
+                H = self.opt.params.decoupled(H)
             test = self.name == "joint" and self.opt.settings.alternate_rtol > 0
             bound = self.opt.step_bound
             # one gradient at x, for both the test and the bound

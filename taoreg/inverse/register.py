@@ -24,6 +24,7 @@ from ..mesh.tetmesh import signed_volumes
 from ..parallel import bcast_on_root, on_root, print0, world
 from . import state as saved
 from . import surfaces
+from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .distance import distance_map
 from .initial import best_scale, closest_point_field, initial_forces, rms_force
 from .loads import LOAD_MODELS
@@ -190,15 +191,8 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     t = time.perf_counter()
     x = s.x0
     start = resumed(comm, s, x, resume, log)
-    opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
-                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective),
-                    contour_uncertainty=settings.contour_uncertainty or 0.0)
-    if on_phase_end is not None:
-        opt.on_phase_end = lambda xx, cycle, phase, cycle_start: on_phase_end(
-            saved.capture(s.params, s.model, xx, cycle, phase, cycle_start, opt, s.problem))
-    if start is not None:
-        opt.history, opt.reasons = list(start.history), list(start.reasons)
-        s.problem.forward_solves, s.problem.adjoint_solves = start.forward_solves, start.adjoint_solves
+    new_optimizer = lambda start=None: optimizer(s, settings, log, on_phase_end, start)  # noqa: E731
+    opt = new_optimizer(start)
     sigma, before = settings.contour_uncertainty or 0.0, s.rms_before_total
     if start is None and before <= sigma:
         # the discrepancy principle before any fit: what is left is within the contours' own
@@ -212,9 +206,58 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
         log(f"taoreg: {stop}")
     else:
         stop = opt.run(x)
+        stop, opt = refit(comm, s, settings, x, opt, stop, log, new_optimizer)
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+
+
+def optimizer(s, settings, log, on_phase_end, start=None):
+    """The Optimizer of the Setup s: checkpointing through on_phase_end, and going on from the
+    saved state `start` (None: a fresh run), with the material entries a refit held then."""
+    if start is not None and start.history and start.history[-1].get("held"):
+        last = start.history[-1]
+        s.params.hold({int(k): why for k, why in last["held"]}, s.x0)
+        s.params.refits = int(last.get("refit", 1))
+    opt = Optimizer(s.problem, settings.optimizer, log=log, names=settings.label_names,
+                    resume=None if start is None else (start.cycle, start.phase, start.cycle_start_objective),
+                    contour_uncertainty=settings.contour_uncertainty or 0.0)
+    if on_phase_end is not None:
+        opt.on_phase_end = lambda xx, cycle, phase, cycle_start: on_phase_end(
+            saved.capture(s.params, s.model, xx, cycle, phase, cycle_start, opt, s.problem))
+    if start is not None:
+        opt.history, opt.reasons = list(start.history), list(start.reasons)
+        s.problem.forward_solves, s.problem.adjoint_solves = start.forward_solves, start.adjoint_solves
+    return opt
+
+
+def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
+    """Collective, with `undetermined` refit: while the finished fit leaves material entries
+    undetermined (taoreg.inverse.determined) that are not held yet, at most REFIT_ROUNDS
+    times, hold them at their initial value (E0, nu0) and restart the optimization from x
+    over the rest (a new Optimizer: fresh TAO solves over the free entries, the history
+    carried on).  Returns the last stop reason and Optimizer."""
+    params, names = s.params, settings.label_names
+    while settings.undetermined == "refit" and params.refits < REFIT_ROUNDS and not opt.solver_failure:
+        sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
+        nu = params.nu(x)
+        why = material_reasons(params, params.E(x), nu, sd)
+        new = {k: w for k, w in enumerate(why) if w is not None and k not in params.held}
+        if not new:
+            break
+        params.refits += 1
+        left = [f"{kind} {label_name(params.labels[r], names)} ({new[k]})"
+                for k, (r, kind) in enumerate(params.materials) if k in new]
+        log(f"taoreg: refit {params.refits}: left out as not determined by these data, held at its initial "
+            f"value (E0: the least informative assumption): {', '.join(left)}; restarting the fit over the "
+            f"remaining parameters")
+        params.hold(new, x)
+        history, reasons, t0 = opt.history, opt.reasons, opt.t0
+        opt.destroy()
+        opt = new_optimizer()
+        opt.history, opt.reasons, opt.t0 = history, reasons, t0
+        stop = opt.run(x)
+    return stop, opt
 
 
 def console_log(comm):
@@ -279,6 +322,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
     sd = E_uncertainty(comm, problem, x, sigma)
+    why = material_reasons(params, E, nu, sd)  # None: determined by the data
+    why = [params.held.get(k, w) for k, w in enumerate(why)]
     E_sd, nu_sd = sd[:len(params.est)], sd[len(params.est):]
     U = model.gather_nodal(problem.u)
     folding = comm.bcast(map_folding(mesh, U) if comm.rank == 0 else None, root=0)
@@ -290,7 +335,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     # is not a failure
     failed = opt.solver_failure or folding["inverted_elements"]
     log(Alert(f"taoreg: stopped: {stop}") if failed else f"taoreg: stopped: {stop}")
-    log_end(log, params, labels, settings.label_names, phi, rms_after, sigma, E, E_sd, nu, nu_sd)
+    log_end(log, params, labels, settings.label_names, phi, rms_after, sigma, E, nu, sd, why)
     if folding["inverted_elements"]:
         log(Alert(f"taoreg: WARNING: {folding['inverted_elements']} elements of the map are inverted: the result "
                   f"is not physically valid (try smoother loads, `loads` pressure)"))
@@ -300,7 +345,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     Fv.destroy()
     E_cells = model.gather_cells(E[np.searchsorted(labels, lm.regions)])
     summary = registration_summary(comm, s, opt, x, mesh, settings, started, phi=phi, rms_after=rms_after, E=E,
-                                   E_sd=E_sd, nu=nu, nu_sd=nu_sd, folding=folding, stop=stop)
+                                   E_sd=E_sd, nu=nu, nu_sd=nu_sd, folding=folding, stop=stop, why=why)
     return Registration(mesh=mesh, E={int(l): float(e) for l, e in zip(labels, E)},
                         estimated=tuple(int(l) for l in s.roles.estimate), displacement=U, forces=F,
                         E_cells=E_cells, history=opt.history, summary=summary, stop_reason=stop, comm=comm,
@@ -308,11 +353,20 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
                         label_names=dict(settings.label_names))
 
 
-def log_end(log, params, labels, names, phi, rms_after, sigma, E, E_sd, nu, nu_sd):
-    """The log line of the final objective, surface distances and material parameters."""
+def log_end(log, params, labels, names, phi, rms_after, sigma, E, nu, sd, why):
+    """The log line of the final objective, surface distances and material parameters: each
+    estimate with its sd, or why the data do not determine it (why: per material entry,
+    None when determined; taoreg.inverse.determined), and the value a refit held it at."""
     name = lambda l: label_name(l, names)  # noqa: E731
+
+    def text(k):
+        r, kind = params.materials[k]
+        value = E[r] if kind == "E" else nu[r]
+        return estimate_text(name(labels[r]), value, sd[k], why[k], kind, value if k in params.held else None)
+
+    k_E = range(len(params.est))
     log(f"taoreg: objective {phi:.6g} mm^2; RMS surface distance " +
         ", ".join(f"{name(l)} {v:.4f} mm" for l, v in rms_after.items()) +
         (f" (contour uncertainty {sigma:.3g} mm)" if sigma else "") + "; E " +
-        ", ".join(f"{name(labels[r])} {E[r]:.4g} ± {E_sd[k]:.2g} kPa" for k, r in enumerate(params.est)) +
-        "".join(f"; nu {name(labels[r])} {nu[r]:.3f} ± {nu_sd[k]:.2g}" for k, r in enumerate(params.est_nu)))
+        ", ".join(text(k) for k in k_E) +
+        "".join(f"; nu {text(k)}" for k in range(len(params.est), params.n_E)))

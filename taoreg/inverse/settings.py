@@ -19,6 +19,7 @@ from ..errors import InputError
 from ..fem.forward import ModelSettings
 from ..labels import (check_label_list, check_label_value, check_labelmap, check_names, check_number, check_regions,
                       lookup_or_none)
+from .determined import UNDETERMINED
 from .image import IMAGE_METRICS
 from .initial import INITS
 from .loads import LOADS
@@ -60,7 +61,11 @@ class RegistrationSettings:
       uncertainty of E is scaled by it at least;
     - force_scale: the unit of the load parameters in the optimization variables (mN for
       nodal loads, kPa for pressures; 0: the RMS of the initial guess's);
-    - label_names: {label: name} for messages and reports.
+    - label_names: {label: name} for messages and reports;
+    - undetermined: what to do with an estimate the data do not determine at the end of the
+      fit (taoreg.inverse.determined: at a bound, or sd >= its value): "report" it as such,
+      or "refit": leave it out, held at its E0 (by default the tissue's value, the least
+      informative assumption) or nu0, and restart the fit over the rest (at most twice).
 
     The further data terms (taoreg.inverse.image, taoreg.inverse.pairs), used when their
     inputs are given:
@@ -106,6 +111,7 @@ class RegistrationSettings:
     image_smoothing: float = 1.0
     image_window: float = 4.0
     pair_weight: float = 1000.0  # tuned on seed 11, as the image weight
+    undetermined: str = UNDETERMINED[0]  # "report" until refit is measured better on the phantoms
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
@@ -114,7 +120,7 @@ class RegistrationSettings:
                 raise InputError(f"`{name}` must be a {cls.__name__} (got {type(getattr(self, name)).__name__}); "
                                  f"its fields can be given by name instead", collective=True)
         for name, allowed in (("weights", WEIGHTS), ("init", INITS), ("gradient", GRADIENTS), ("loads", LOADS),
-                              ("image_metric", IMAGE_METRICS)):
+                              ("image_metric", IMAGE_METRICS), ("undetermined", UNDETERMINED)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"`{name}` must be one of {', '.join(allowed)} (got {getattr(self, name)!r})",
                                  collective=True)

@@ -20,21 +20,26 @@ UNCERTAINTY_PATCH_MM = 10.0
 
 
 def registration_summary(comm, s, opt, x, mesh, settings, started, *, phi, rms_after, E, E_sd, nu, nu_sd, folding,
-                         stop):
+                         stop, why=None):
     """The summary of a registration (summary.json) at its final parameters x: s its Setup,
     opt its Optimizer, phi its objective (mm^2), rms_after {label: RMS surface distance (mm)},
     E (kPa) and nu per label, E_sd and nu_sd of the estimated ones (E_uncertainty), folding
-    map_folding's, stop the reason it stopped."""
+    map_folding's, stop the reason it stopped, why per material entry the reason the data
+    do not determine it (None: they do; taoreg.inverse.determined).
+
+    Of the estimates: `determined` {label: bool} per estimated E, `undetermined` {label: why
+    not, e.g. "at the lower bound 0.1 kPa"}, E_sd null for an undetermined one;
+    `poisson_determined`, `poisson_undetermined` and poisson_sd alike for the Poisson ratios;
+    `held`, `held_poisson`: the labels a refit (`undetermined` refit) held at E0 (nu0)."""
     model, misfit, params, problem, roles = s.model, s.misfit, s.params, s.problem, s.roles
     labels = model.labels
     return dict(
         mode="register", mesh=mesh.source if comm.rank == 0 else None, ranks=comm.size,
         E={str(int(l)): float(e) for l, e in zip(labels, E)},
         estimated=[int(l) for l in roles.estimate], tissue_label=roles.tissue,
-        E_sd={str(int(labels[r])): float(E_sd[k]) for k, r in enumerate(params.est)},
+        **determined_summary(params, labels, E_sd, nu_sd, why or [None] * params.n_E),
         poisson={str(int(l)): float(v) for l, v in zip(labels, nu)},
         estimated_poisson=[int(labels[r]) for r in params.est_nu],
-        poisson_sd={str(int(labels[r])): float(nu_sd[k]) for k, r in enumerate(params.est_nu)},
         objective=phi, **data_summary(misfit), surface_rms_mm={str(l): v for l, v in rms_after.items()},
         contour_uncertainty_mm=settings.contour_uncertainty or 0.0,
         surface_rms_before_mm={str(l): v for l, v in s.rms_before.items()}, initial_load_scale=s.init_scale,
@@ -53,6 +58,21 @@ def registration_summary(comm, s, opt, x, mesh, settings, started, *, phi, rms_a
         peak_rss_mb=comm.allreduce(peak_rss_mb()))
 
 
+def determined_summary(params, labels, E_sd, nu_sd, why):
+    """The summary's entries of the estimates' standard deviations and whether the data
+    determine them (registration_summary): sd null where they do not."""
+    out = {}
+    for kind, key, rows, sd, first in (("E", "", params.est, E_sd, 0),
+                                       ("nu", "poisson_", params.est_nu, nu_sd, len(params.est))):
+        ks = {str(int(labels[r])): first + k for k, r in enumerate(rows)}
+        out[f"{kind}_sd" if kind == "E" else "poisson_sd"] = {
+            l: None if why[k] is not None else float(sd[k - first]) for l, k in ks.items()}
+        out[f"{key}determined"] = {l: why[k] is None for l, k in ks.items()}
+        out[f"{key}undetermined"] = {l: why[k] for l, k in ks.items() if why[k] is not None}
+        out["held" if kind == "E" else "held_poisson"] = [int(l) for l, k in ks.items() if k in params.held]
+    return out
+
+
 def data_summary(misfit):
     """The summary's entries of the data terms: each term's Phi (mm^2), the pairs' distances."""
     if not misfit.terms:
@@ -66,7 +86,8 @@ def data_summary(misfit):
 
 def E_uncertainty(comm, problem, x, contour_uncertainty):
     """Standard deviations of the material entries (params.materials: the estimated E in kPa,
-    then the estimated Poisson ratios), on every rank.
+    then the estimated Poisson ratios; NaN for one held at its initial value, whose value is
+    then given, not estimated, and the others' conditional on it), on every rank.
 
     From the Gauss-Newton matrix H of Phi at x (in E, and in the loads too when the load
     model has few parameters, so that their correlation with E counts), the larger of
@@ -81,10 +102,15 @@ def E_uncertainty(comm, problem, x, contour_uncertainty):
     if p.n_E == 0:
         return np.zeros(0)
     H, S = problem.gauss_newton(x, "all" if p.loads.small else "E", patch_mm=UNCERTAINTY_PATCH_MM)
+    free = np.array([k for k in range(len(H)) if k not in p.held], dtype=int)  # a held entry is no estimate
+    H, S = H[np.ix_(free, free)], S[:, free]
     Hi = np.linalg.pinv(H)
     sandwich = Hi @ (S.T @ S) @ Hi
-    var = np.maximum(np.diag(sandwich), contour_uncertainty ** 2 * np.diag(Hi))[:p.n_E]
-    return np.sqrt(np.maximum(var, 0.0)) * p.material_scale
+    var = np.maximum(np.diag(sandwich), contour_uncertainty ** 2 * np.diag(Hi))
+    sd = np.full(p.n_E, np.nan)
+    materials = free < p.n_E
+    sd[free[materials]] = np.sqrt(np.maximum(var[materials], 0.0))
+    return sd * p.material_scale
 
 
 def map_folding(mesh, U):
