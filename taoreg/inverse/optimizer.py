@@ -9,7 +9,9 @@ phase; the length of a phase is alternate_its (in joint mode -tao_max_it overrid
 below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol overrides).
 
 Each phase is a taoreg.inverse.phase.Phase (with PHASE_GTTOL), which also says how an E phase
-starts BLMVM from the Gauss-Newton Hessian.
+starts BLMVM from the Gauss-Newton Hessian.  Material entries a refit holds at their initial
+value (ParameterSpace.hold) stay there, and each history record of a refit names them
+(`held`, `refit`: what a run resumed from its checkpoint holds again).
 """
 import time
 from dataclasses import dataclass

@@ -5,7 +5,8 @@
 
 register_mesh() builds the problem (build: roles, distance maps, forward model, the data
 terms of dataterms.DATA_TERMS and the load model of loads.LOAD_MODELS, parameters, initial
-forces), optimizes it (Optimizer) and returns a Registration with its summary
+forces), optimizes it (Optimizer; with `undetermined` refit, again over the estimates the
+data determine, the others held at E0: refit) and returns a Registration with its summary
 (taoreg.inverse.summary).  It writes nothing: the checkpoints of the command line go
 through on_phase_end.  Collective: the mesh and the reference surfaces are given on rank 0
 (None on the other ranks).

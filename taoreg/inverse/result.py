@@ -23,7 +23,8 @@ class Registration:
 
     E: {label: Young's modulus in kPa} of every region; estimated: the labels whose E was
     estimated, E_sd their standard deviations (kPa, a lower bound: see
-    inverse.summary.E_uncertainty); label_names: {label: name} (messages, reports, the
+    inverse.summary.E_uncertainty; NaN for one a refit held at E0; whether the data
+    determine each: summary["determined"]); label_names: {label: name} (messages, reports, the
     XDMF's region names); history: one record per optimizer iteration (phase, cycle, iteration,
     objective in mm^2, RMS surface distances, E, ...); summary: everything above that is
     not an array, with the objective, the surface distances before and after, the solver's

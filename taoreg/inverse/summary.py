@@ -2,8 +2,9 @@
 
 E_uncertainty: the standard deviations of the estimated material entries (kPa, and the
 Poisson ratios); map_folding: how many tetrahedra the FE map inverts; registration_summary:
-the summary itself, with the data terms' values, the estimated pressures and where the
-solver's time went.  Collective unless said: every rank gets the same numbers.
+the summary itself, with the data terms' values, the estimated pressures, where the
+solver's time went, and which estimates the data determine (determined_summary, by the
+rule of taoreg.inverse.determined).  Collective unless said: every rank gets the same numbers.
 """
 import time
 

@@ -79,3 +79,23 @@ def test_leave_one_out_scores_each_run_at_the_landmark_it_did_not_see(case, monk
         assert np.allclose(pm, mov[keep]) and np.allclose(pr, ref[keep])
     assert np.allclose(m["landmark_errors_mm"], np.linalg.norm(mov - ref, axis=1), atol=1e-9)
     assert m["E_ratio"] == pytest.approx(3.0)
+
+
+def test_the_extras_say_whether_the_prostate_E_was_determined(tmp_path):
+    import json
+
+    from taoreg.compare.table import UNDETERMINED_MARK, variant_table
+
+    (tmp_path / "truth.json").write_text(json.dumps({"E": {"default": 10.0, "2": 30.0}}))
+    base = dict(map=dict(inverted_elements=0, min_jacobian=0.5), E={"1": 10.0, "2": 0.1},
+                surface_rms_mm={"2": 0.4}, stop_reason="converged")
+    seen = []
+    for extra in ({}, dict(determined={"2": True}), dict(determined={"2": False})):
+        (tmp_path / "summary.json").write_text(json.dumps(dict(base, **extra)))
+        seen.append(taoreg_runs.taoreg_extras(str(tmp_path), str(tmp_path))["E_determined"])
+    assert seen == [None, True, False]  # None: a summary from before `determined`
+    rows = [dict(variant="clean", method="taoreg", landmark_errors_mm=[1.0], dense_prostate_mean_mm=1.0,
+                 **taoreg_runs.taoreg_extras(str(tmp_path), str(tmp_path)))]
+    assert f"0.01{UNDETERMINED_MARK} (3.00)" in variant_table(rows, ["taoreg"], ["clean"])
+    rows[0]["E_determined"] = True
+    assert "| 0.01 (3.00) |" in variant_table(rows, ["taoreg"], ["clean"])

@@ -1,5 +1,6 @@
 """Whether the data determine an estimate (taoreg.inverse.determined): the rule, what the console
-and summary.json say of an undetermined E, and the refit that holds it at E0 (also resumed)."""
+and summary.json say of an undetermined E, and the refit that holds it at E0 (also resumed, in
+the library and from the command line's checkpoint on 2 ranks)."""
 import json
 import math
 
@@ -10,7 +11,6 @@ from taoreg.inverse.determined import reason
 from taoreg.inverse.register import register_mesh
 from tests.helpers.meshes import ball_surface, cube_with_organ, on_rank0
 
-pytestmark = pytest.mark.mpi
 
 
 def test_the_rule_at_a_bound_and_with_a_large_sd():
@@ -59,6 +59,7 @@ def tiny(comm, **changes):
     return reg, lines
 
 
+@pytest.mark.mpi
 def test_an_E_at_its_bound_is_reported_undetermined(comm):
     reg, lines = tiny(comm)
     s = json.loads(json.dumps(reg.summary))  # as summary.json holds it
@@ -70,6 +71,7 @@ def test_an_E_at_its_bound_is_reported_undetermined(comm):
     assert "±" not in end and not any("refit" in l for l in lines)
 
 
+@pytest.mark.mpi
 def test_refit_holds_the_undetermined_E_at_E0_and_fits_the_rest(comm):
     reg, lines = tiny(comm, undetermined="refit")
     s = reg.summary
@@ -85,6 +87,7 @@ def test_refit_holds_the_undetermined_E_at_E0_and_fits_the_rest(comm):
     assert refit and all(h["E"][2] == 10.0 for h in refit) and refit[-1]["objective"] < refit[0]["objective"]
 
 
+@pytest.mark.mpi
 def test_a_run_resumed_in_its_refit_holds_what_the_refit_held(comm):
     states = []
     tiny(comm, undetermined="refit", on_phase_end=states.append)
@@ -93,3 +96,27 @@ def test_a_run_resumed_in_its_refit_holds_what_the_refit_held(comm):
     reg, lines = tiny(comm, undetermined="refit", resume=during)
     assert reg.summary["held"] == [2] and reg.E[2] == 10.0
     assert not any("refit 2" in l for l in lines)
+
+
+def test_the_command_line_refits_and_resumes_its_checkpoint_on_two_ranks(tmp_path, taoreg_cli):
+    import h5py
+    import meshio
+
+    from tests.helpers.cases import finished, summary
+
+    m, ball = cube_with_organ(), ball_surface((6.3, 5.8, 6.1), 2.9)
+    meshio.write(tmp_path / "cube.vtu", meshio.Mesh(m.points, [("tetra", m.tets)], cell_data={"region": [m.regions]}))
+    meshio.write(tmp_path / "ball.stl", meshio.Mesh(ball.vertices, [("triangle", ball.triangles)]))
+    args = ["-taoreg_moving_mesh", str(tmp_path / "cube.vtu"), "-taoreg_reference_surfaces",
+            f"2:{tmp_path / 'ball.stl'}", "-taoreg_fix_outer_boundary", "-taoreg_distance_spacing", "0.5",
+            "-taoreg_alternate_cycles", "3", "-taoreg_undetermined", "refit"]
+    r = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "one")])
+    finished(r, tmp_path / "one")
+    assert summary(tmp_path / "one")["held"] == [2] and "refit 1: left out" in r.stdout
+    with h5py.File(tmp_path / "one" / "checkpoint.h5") as h5:
+        assert json.loads(h5["history"][()])[-1]["held"] == [[0, "at the lower bound 0.1 kPa"]]
+    r = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "two"), "-taoreg_restart",
+                           str(tmp_path / "one" / "checkpoint.h5")], ranks=2)
+    finished(r, tmp_path / "two")
+    s = summary(tmp_path / "two")
+    assert s["held"] == [2] and s["E"]["2"] == 10.0 and s["undetermined"] == {"2": "at the lower bound 0.1 kPa"}
