@@ -9,7 +9,9 @@ phase; the length of a phase is alternate_its (in joint mode -tao_max_it overrid
 below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol overrides).
 
 Each phase is a taoreg.inverse.phase.Phase (with PHASE_GTTOL), which also says how an E phase
-starts BLMVM from the Gauss-Newton Hessian.
+starts BLMVM from the Gauss-Newton Hessian.  Material entries a refit holds at their initial
+value (ParameterSpace.hold) stay there, and each history record of a refit names them
+(`held`, `refit`: what a run resumed from its checkpoint holds again).
 """
 import time
 from dataclasses import dataclass
@@ -91,7 +93,7 @@ class Optimizer:
         self.settings = s = settings or OptimizerSettings()
         self.log = log
         alternate = not self.params.loads.small if s.alternate is None else s.alternate
-        self.alternate = alternate and self.params.n_E > 0
+        self.alternate = alternate and self.params.n_E > len(self.params.held)
         self.names = names or {}
         self.on_phase_end = on_phase_end or (lambda *args: None)
         self.resume = resume
@@ -248,6 +250,9 @@ class Optimizer:
                      E={int(labels[r]): float(E[r]) for r in range(len(labels))},
                      gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+        if problem.params.held:  # a refit's (ParameterSpace.hold): what a resumed run holds again
+            entry.update(held=[[k, why] for k, why in sorted(problem.params.held.items())],
+                         refit=problem.params.refits)
         self.history.append(entry)
         Etxt = " ".join(f"{self._name(labels[r])}={E[r]:.4g}" for r in est)
         if len(problem.params.est_nu):
