@@ -134,6 +134,9 @@ def taoreg_options():
     t.add(r, "pressure_modes", "int", "pressure loads: how many of each wall's smoothest pressure distributions "
           "are estimated (1: a uniform pressure per organ; more: its variation over the wall)",
           sets=(R, "pressure_modes"))
+    t.add(r, "boundary_modes", "int", "pressure loads: also a traction on the mesh's free outer boundary in "
+          "this many of its smoothest distributions, 3 components each (0: none; motion driven from outside)",
+          sets=(R, "boundary_modes"))
     t.add(r, "traction_smoothing", "real", "traction loads: gamma of the smoothness prior gamma/2 int |grad t|^2 "
           "over the walls (mm^2/kPa^2)", sets=(R, "traction_smoothing"))
     t.add(r, "E_min", "labelmap", "lower bound of E in kPa per region (> 0)", sets=(R, "E_min"))

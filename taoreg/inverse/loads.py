@@ -35,8 +35,9 @@ factory, and an entry there.  Collective unless said.
 import numpy as np
 from scipy import sparse
 
+from ..errors import InputError
 from ..parallel import on_root
-from .walls import pressure_basis, traction_matrices
+from .walls import OUTER, boundary_basis, outer_surface, pressure_basis, traction_matrices
 
 
 
@@ -175,10 +176,12 @@ class PressureLoads:
         return 0.0
 
     def describe(self, names):
-        organs = sorted({o for o, _ in self.terms})
-        per = self.n_params // max(len(organs), 1)
+        organs = sorted({o for o, _ in self.terms if o != OUTER})
+        outer = sum(o == OUTER for o, _ in self.terms)
+        per = (self.n_params - outer) // max(len(organs), 1)
         return (f"pressure on {', '.join(str(names.get(o, o)) for o in organs)} ({per} term(s) each, "
-                f"{self.n_params} load parameters")
+                + (f"a traction on the outer boundary in {outer // 3} mode(s), " if outer else "")
+                + f"{self.n_params} load parameters")
 
 
 class TractionLoads(NodalLoads):
@@ -323,9 +326,19 @@ def nodal_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
 
 
 def pressure_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
-    """PressureLoads on each loaded organ's wall, `pressure_modes` terms each."""
-    basis, terms = on_root(comm, lambda: pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"],
-                                                          settings.pressure_modes)) or (None, None)
+    """PressureLoads on each loaded organ's wall, `pressure_modes` terms each, and with
+    `boundary_modes` a traction on the outer boundary in that many modes (3 terms each)."""
+    def basis_terms():
+        B, terms = pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"], settings.pressure_modes)
+        if settings.boundary_modes:
+            faces = outer_surface(mesh, settings.model.fixed_labels)
+            if not len(faces):
+                raise InputError("`boundary_modes`: the mesh has no free outer boundary (it is all fixed)")
+            Bo, outer = boundary_basis(mesh, faces, nodes["fixed"], settings.boundary_modes)
+            B, terms = sparse.hstack([B, Bo]).tocsr(), terms + outer
+        return B, terms
+
+    basis, terms = on_root(comm, basis_terms) or (None, None)
     return PressureLoads(lm, distributed_basis(comm, basis, lm), comm.bcast(terms, root=0))
 
 

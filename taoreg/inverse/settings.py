@@ -45,6 +45,9 @@ class RegistrationSettings:
       wall, in pressure_modes of its smoothest distributions over it, 1: uniform) or
       "traction" (a traction field on the walls, its smoothness prior's weight
       traction_smoothing, mm^2/kPa^2);
+    - boundary_modes: with pressure loads, a traction on the mesh's free outer boundary too,
+      in that many of its smoothest distributions, 3 components each (0: none; the motion
+      driven from outside the mesh, which E would absorb otherwise; taoreg.inverse.walls);
     - E_min, E_max: labelmaps of the bounds of E (kPa), E_min > 0;
     - estimate_poisson: regions whose Poisson ratio is estimated too (K is linear in lambda
       and mu, taoreg.fem.stiffness), within [poisson_min, poisson_max], 0 <= min < max < 0.5;
@@ -86,6 +89,7 @@ class RegistrationSettings:
     loads: str = "pressure"  # the README's comparison: nodal forces fold elements and miss the interior
     pressure_modes: int = 9  # 1 misses a load on part of a wall (the partial variant), 4 its E
     traction_smoothing: float = 1.0
+    boundary_modes: int = 0
     E_min: dict = field(default_factory=lambda: {None: 0.1})
     E_max: dict = field(default_factory=lambda: {None: 1e4})
     weights: str = WEIGHTS[0]
@@ -134,12 +138,22 @@ class RegistrationSettings:
         set_("contour_uncertainty", check_number(self.contour_uncertainty, "contour_uncertainty", low=0.0, none=True))
         set_("init_smoothing", check_number(self.init_smoothing, "init_smoothing", low=0, integer=True))
         set_("pressure_modes", check_number(self.pressure_modes, "pressure_modes", low=1, integer=True))
+        set_("boundary_modes", check_number(self.boundary_modes, "boundary_modes", low=0, integer=True))
+        self._check_boundary_modes()
         for name in ("poisson_min", "poisson_max"):
             set_(name, check_number(getattr(self, name), name, low=0.0, high=0.5, high_open=True))
         if not self.poisson_min < self.poisson_max:
             raise InputError(f"`poisson_min` and `poisson_max` must satisfy 0 <= min < max < 0.5 (got "
                              f"{self.poisson_min}, {self.poisson_max})", collective=True)
         self._check_moduli()
+
+    def _check_boundary_modes(self):
+        """Outer-boundary modes are columns of the pressure model's basis, on a free boundary."""
+        if self.boundary_modes and self.loads != "pressure":
+            raise InputError(f"`boundary_modes` needs `loads` pressure (got {self.loads})", collective=True)
+        if self.boundary_modes and self.model.fix_outer_boundary:
+            raise InputError("`boundary_modes` loads the outer boundary, which `fix_outer_boundary` fixes: "
+                             "choose one", collective=True)
 
     def _check_moduli(self):
         """E_min <= E0 <= E_max, before any mesh: for every label whose bounds are given, for

@@ -90,7 +90,7 @@ def check(state, params, n_nodes, n_tets, force_nodes):
                          f"(`force_labels` or the mesh differ)")
     if not params.loads.per_node and len(state.coefficients) != params.loads.n_params:
         raise InputError(f"{state.source} has {len(state.coefficients)} load parameters, this run "
-                         f"{params.loads.n_params} (`force_labels` or `pressure_modes` differ)")
+                         f"{params.loads.n_params} (`force_labels`, `pressure_modes` or `boundary_modes` differ)")
     if not np.array_equal(state.labels, params.labels):
         raise InputError(f"{state.source} has other region labels than this mesh")
     if len(params.est_nu) and len(state.nu) != len(params.labels):

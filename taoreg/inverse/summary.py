@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import plain
 from ..fem.element import deformation_jacobians
 from ..parallel import peak_rss_mb
+from .walls import OUTER
 
 # Surface patches (mm) whose contour errors are taken as independent of each other in the
 # uncertainty of E (E_uncertainty): larger than the correlation of segmentation errors
@@ -94,7 +95,8 @@ def map_folding(mesh, U):
 
 
 def load_summary(comm, params, x):
-    """The estimated pressures (kPa) per organ and term, of a pressure load model."""
+    """The estimated pressures (kPa) per organ and term, of a pressure load model, and the
+    outer boundary's traction modes (kPa) when it has them (organ "outer", `boundary_modes`)."""
     loads = params.loads
     if loads.kind != "pressure":
         return {}
@@ -102,7 +104,8 @@ def load_summary(comm, params, x):
     out = {}
     for (organ, term), value in zip(loads.terms, c):
         out.setdefault(str(organ), {})[term] = float(value)
-    return dict(pressure_kPa=out)
+    outer = out.pop(OUTER, None)
+    return dict(pressure_kPa=out, **({} if outer is None else {"outer_traction_kPa": outer}))
 
 
 def solver_summary(solver, choice=None):

@@ -7,10 +7,19 @@ outside); its matrices are P1 over the wall's nodes (sorted mesh node numbers): 
 Laplace-Beltrami stiffness L and the mass M (mm^2).  Loads at `unloaded` nodes (the fixed
 nodes and the surfaces of passive organs, as in the nodal model) are zero.  Dofs are 3 i + d
 of mesh node i; forces in mN, pressures and tractions in kPa.
+
+The outer boundary (`boundary_modes`) is treated as a wall too: the mesh's faces against the
+outside, less those of the fixed regions (outer_surface), carry a traction t(x) =
+sum_k t_k phi_k(x) in the surface's `boundary_modes` smoothest distributions phi_k
+(wall_modes), each with its 3 components t_k (kPa): loads that reach the organs from outside
+(the pelvic floor, breathing, a probe).  The consistent nodal loads of mode k along axis d are
+F_i = e_d integral of phi_k phi_i = e_d (M phi_k)_i (boundary_basis), zero at fixed nodes.
 """
 import numpy as np
 from scipy import sparse
 
+# the organ key of the outer boundary's terms in a load model's (organ, term) list
+OUTER = "outer"
 # walls of up to this many nodes get their pressure modes from a dense eigensolver
 DENSE_MODES_MAX = 4000
 
@@ -93,6 +102,42 @@ def pressure_basis(mesh, loaded, organs, unloaded, modes):
             columns.append(sparse.csc_matrix(F.reshape(-1, 1)))
             terms.append((int(organ), f"mode{k}"))
     return sparse.hstack(columns).tocsr(), terms
+
+
+def outer_surface(mesh, fixed_labels):
+    """The faces of the mesh's outer boundary (against the outside) that are not faces of a
+    fixed region (the bone's outside is held, not loaded)."""
+    from ..mesh.tetmesh import boundary_faces
+
+    faces, inner, outer = boundary_faces(mesh.tets, mesh.regions)
+    return faces[(outer < 0) & ~np.isin(inner, list(fixed_labels))]
+
+
+def boundary_basis(mesh, faces, unloaded, modes):
+    """Rank 0: the columns of B of a traction on the outer surface `faces` (outer_surface),
+    in the mesh's node order: a sparse (3 n, 3 modes) matrix (mN per kPa), column 3 k + d
+    the loads of a unit traction along axis d distributed as the surface's mode k
+    (wall_modes: mode 0 uniform, each of unit RMS, its first clearly nonzero entry positive), F_i = e_d (M phi_k)_i, zero at the
+    `unloaded` nodes (the fixed ones); and the ("outer", "mode{k} {x|y|z}") of each column."""
+    nodes, v = wall_modes(mesh.points, faces, modes)
+    # each mode's sign by its first clearly nonzero entry: wall_modes' largest-entry rule ties
+    # on the nearly odd modes of a symmetric surface, which rounding then flips from run to run
+    first = np.argmax(np.abs(v) > 1e-3 * np.abs(v).max(axis=0), axis=0)
+    v *= np.sign(v[first, np.arange(v.shape[1])])
+    _, _, M = wall_matrices(mesh.points, faces)
+    n = len(mesh.points)
+    keep = ~unloaded[nodes]
+    Mv = (M @ v)[keep]  # (kept nodes, modes): the integral of phi_k phi_i over the surface
+    rows, cols, vals, terms = [], [], [], []
+    for k in range(v.shape[1]):
+        for d in range(3):
+            rows.append(3 * nodes[keep] + d)
+            cols.append(np.full(int(keep.sum()), 3 * k + d))
+            vals.append(Mv[:, k])
+            terms.append((OUTER, f"mode{k} {'xyz'[d]}"))
+    B = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(3 * n, 3 * v.shape[1]))
+    return B, terms
 
 
 def traction_matrices(mesh, loaded, organs, unloaded):
