@@ -108,6 +108,24 @@ def test_taylor_remainder_with_boundary_modes_is_second_order(comm, penalty, ene
     assert np.abs(outer).max() > 1e-6
 
 
+@pytest.mark.mpi
+def test_gauss_newton_with_boundary_modes_is_JtJ_and_they_start_at_zero(comm):
+    """The joint Gauss-Newton matrix (E, the pressure, the outer modes) against finite
+    differences of the residuals; the initial guess (the reactions' least-squares fit) gives
+    the outer modes nothing, the organ's wall sharing no node with the outer boundary."""
+    from tests.inverse.test_gradient import fd_gauss_newton, perturbed_point
+
+    s = setup_on_bone(comm, pressure_modes=1, boundary_modes=4)
+    p = s.problem
+    x0 = comm.bcast(s.x0.getArray(readonly=True).copy() if comm.rank == 0 else None)
+    assert np.abs(x0[p.params.n_E + 1:]).max() < 1e-12 * abs(x0[p.params.n_E]) and len(x0) == p.params.n_E + 13
+    x, _ = perturbed_point(s)
+    n = p.params.n_E + p.params.loads.n_params
+    H = p.gauss_newton(x, "all")
+    assert H.shape == (n, n) == (14, 14)
+    np.testing.assert_allclose(H, fd_gauss_newton(comm, s, x, n), rtol=1e-4, atol=1e-7 * np.abs(H).max())
+
+
 def test_boundary_modes_explain_a_push_from_outside(comm):
     """The organ moves because the top of the cube is pushed: with its own uniform pressure
     alone, the fit throws E to a bound and stays millimetres off; with 4 outer modes it
