@@ -11,7 +11,10 @@
   distributions (the lowest eigenfunctions of its Laplace-Beltrami operator,
   taoreg.inverse.walls.wall_modes), so that a pressure on part of a wall is a handful of
   parameters too.  The consistent nodal loads of each mode are the integral of p n phi_i over
-  the faces (fem.boundary.face_loads).
+  the faces (fem.boundary.face_loads).  With `boundary_modes` N, B has 3 N more columns: a
+  traction (kPa, 3 components) on the mesh's free outer boundary in its N smoothest
+  distributions (walls.boundary_basis), terms ("outer", "mode{k} x|y|z"): motion driven from
+  outside the mesh.  Other load models refuse it (settings).
 - TractionLoads (`loads` traction): a traction field t (kPa, 3 components) on the loaded
   organs' walls, P1 over their nodes, F = (M x I3) t with the walls' mass matrix M, and a
   smoothness prior gamma/2 times the integral of |grad_s t|^2 over the walls
@@ -121,7 +124,8 @@ class PressureLoads:
 
     def __init__(self, lm, basis, terms):
         """basis: this rank's rows of B, a sparse (3 n_owned, n_params) matrix (mN per kPa);
-        terms: (organ label, term name) of each parameter, the same on every rank."""
+        terms: (organ label, term name) of each parameter, the same on every rank (organ
+        walls.OUTER for the outer boundary's traction modes, after the organs')."""
         self.comm, self.lm = lm.comm, lm
         self.B = basis
         self.terms = list(terms)

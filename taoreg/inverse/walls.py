@@ -117,8 +117,9 @@ def boundary_basis(mesh, faces, unloaded, modes):
     """Rank 0: the columns of B of a traction on the outer surface `faces` (outer_surface),
     in the mesh's node order: a sparse (3 n, 3 modes) matrix (mN per kPa), column 3 k + d
     the loads of a unit traction along axis d distributed as the surface's mode k
-    (wall_modes: mode 0 uniform, each of unit RMS, its first clearly nonzero entry positive), F_i = e_d (M phi_k)_i, zero at the
-    `unloaded` nodes (the fixed ones); and the ("outer", "mode{k} {x|y|z}") of each column."""
+    (wall_modes: mode 0 uniform, each of unit RMS, its first clearly nonzero entry positive),
+    F_i = e_d (M phi_k)_i, zero at the `unloaded` nodes (the fixed ones); and the
+    ("outer", "mode{k} {x|y|z}") of each column."""
     nodes, v = wall_modes(mesh.points, faces, modes)
     # each mode's sign by its first clearly nonzero entry: wall_modes' largest-entry rule ties
     # on the nearly odd modes of a symmetric surface, which rounding then flips from run to run

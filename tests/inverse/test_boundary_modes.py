@@ -56,8 +56,8 @@ def pushed_organ(comm, mesh):
 def test_outer_modes_are_orthogonal_smooth_and_integrate_to_the_traction():
     mesh = cube_on_bone()
     faces = outer_surface(mesh, (BONE,))
-    assert len(faces) and not np.isin(faces, np.flatnonzero(np.isin(np.arange(len(mesh.points)),
-                                                                     mesh.tets[mesh.regions == BONE]))).all(axis=1).any()
+    bone = np.unique(mesh.tets[mesh.regions == BONE])
+    assert len(faces) and not np.isin(faces, bone).all(axis=1).any()  # no face of the bone's
     nodes, v = wall_modes(mesh.points, faces, 6)
     _, _, M = wall_matrices(mesh.points, faces)
     area = M.sum()
@@ -74,7 +74,7 @@ def test_outer_modes_are_orthogonal_smooth_and_integrate_to_the_traction():
     for k in range(1, 6):  # the other modes carry no net force (orthogonal to the constant)
         assert np.abs((B[:, 3 * k:3 * k + 3] @ t).reshape(-1, 3).sum(axis=0)).max() < 1e-9 * area
     fixed = np.zeros(len(mesh.points), dtype=bool)
-    fixed[mesh.tets[mesh.regions == BONE].ravel()] = True
+    fixed[bone] = True
     Bf, _ = boundary_basis(mesh, faces, fixed, 6)
     assert np.abs(Bf.toarray().reshape(len(mesh.points), 3, -1)[fixed]).max() == 0.0
     assert np.abs(Bf.toarray().reshape(len(mesh.points), 3, -1)[~fixed]).max() > 0.0
