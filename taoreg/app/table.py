@@ -138,6 +138,9 @@ def taoreg_options():
     t.add(r, "load_selection", "bool", "pressure loads: choose from the data which walls carry loads and in how "
           "many modes (1, 4 or pressure_modes; the least BIC of the surface residuals at the initial guess); "
           "0: every wall of force_labels in pressure_modes modes", sets=(R, "load_selection"))
+    t.add(r, "boundary_modes", "int", "pressure loads: also a traction on the mesh's free outer boundary in "
+          "this many of its smoothest distributions, 3 components each (0: none; motion driven from outside)",
+          sets=(R, "boundary_modes"))
     t.add(r, "traction_smoothing", "real", "traction loads: gamma of the smoothness prior gamma/2 int |grad t|^2 "
           "over the walls (mm^2/kPa^2)", sets=(R, "traction_smoothing"))
     t.add(r, "E_min", "labelmap", "lower bound of E in kPa per region (> 0)", sets=(R, "E_min"))

@@ -11,7 +11,10 @@
   distributions (the lowest eigenfunctions of its Laplace-Beltrami operator,
   taoreg.inverse.walls.wall_modes), so that a pressure on part of a wall is a handful of
   parameters too.  The consistent nodal loads of each mode are the integral of p n phi_i over
-  the faces (fem.boundary.face_loads).
+  the faces (fem.boundary.face_loads).  With `boundary_modes` N, B has 3 N more columns: a
+  traction (kPa, 3 components) on the mesh's free outer boundary in its N smoothest
+  distributions (walls.boundary_basis), terms ("outer", "mode{k} x|y|z"): motion driven from
+  outside the mesh.  Other load models refuse it (settings).
 - TractionLoads (`loads` traction): a traction field t (kPa, 3 components) on the loaded
   organs' walls, P1 over their nodes, F = (M x I3) t with the walls' mass matrix M, and a
   smoothness prior gamma/2 times the integral of |grad_s t|^2 over the walls
@@ -35,8 +38,9 @@ factory, and an entry there.  Collective unless said.
 import numpy as np
 from scipy import sparse
 
+from ..errors import InputError
 from ..parallel import on_root
-from .walls import pressure_basis, traction_matrices
+from .walls import OUTER, boundary_basis, outer_surface, pressure_basis, traction_matrices
 
 
 
@@ -120,7 +124,8 @@ class PressureLoads:
 
     def __init__(self, lm, basis, terms):
         """basis: this rank's rows of B, a sparse (3 n_owned, n_params) matrix (mN per kPa);
-        terms: (organ label, term name) of each parameter, the same on every rank."""
+        terms: (organ label, term name) of each parameter, the same on every rank (organ
+        walls.OUTER for the outer boundary's traction modes, after the organs')."""
         self.comm, self.lm = lm.comm, lm
         self.B = basis
         self.terms = list(terms)
@@ -181,12 +186,14 @@ class PressureLoads:
         return 0.0
 
     def describe(self, names):
-        organs = sorted({o for o, _ in self.terms})
+        organs = sorted({o for o, _ in self.terms if o != OUTER})
+        outer = sum(o == OUTER for o, _ in self.terms)
         per = {o: sum(1 for t, _ in self.terms if t == o) for o in organs}
         each = (f"{per[organs[0]]} term(s) each" if len(set(per.values())) == 1 else
-                ", ".join(f"{per[o]}" for o in organs) + " terms")
-        return (f"pressure on {', '.join(str(names.get(o, o)) for o in organs)} ({each}, "
-                f"{self.n_params} load parameters")
+                ", ".join(f"{per[o]}" for o in organs) + " terms") if organs else "no wall"
+        return (f"pressure on {', '.join(str(names.get(o, o)) for o in organs) or 'no organ'} ({each}, "
+                + (f"a traction on the outer boundary in {outer // 3} mode(s), " if outer else "")
+                + f"{self.n_params} load parameters")
 
 
 class TractionLoads(NodalLoads):
@@ -331,9 +338,19 @@ def nodal_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
 
 
 def pressure_loads(comm, settings, mesh, roles, nodes, lm, force_mask):
-    """PressureLoads on each loaded organ's wall, `pressure_modes` terms each."""
-    basis, terms = on_root(comm, lambda: pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"],
-                                                          settings.pressure_modes)) or (None, None)
+    """PressureLoads on each loaded organ's wall, `pressure_modes` terms each, and with
+    `boundary_modes` a traction on the outer boundary in that many modes (3 terms each)."""
+    def basis_terms():
+        B, terms = pressure_basis(mesh, roles.force, roles.organs, ~nodes["force_mask"], settings.pressure_modes)
+        if settings.boundary_modes:
+            faces = outer_surface(mesh, settings.model.fixed_labels)
+            if not len(faces):
+                raise InputError("`boundary_modes`: the mesh has no free outer boundary (it is all fixed)")
+            Bo, outer = boundary_basis(mesh, faces, nodes["fixed"], settings.boundary_modes)
+            B, terms = sparse.hstack([B, Bo]).tocsr(), terms + outer
+        return B, terms
+
+    basis, terms = on_root(comm, basis_terms) or (None, None)
     return PressureLoads(lm, distributed_basis(comm, basis, lm), comm.bcast(terms, root=0))
 
 

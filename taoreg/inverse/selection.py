@@ -27,12 +27,14 @@ fewer parameters).  A mode that lowers chi2 by less than ln n_p (about 4 for a f
 patches: residuals below the contour uncertainty) is not told by the data and is left out.
 Collective: every rank holds the same H and S, and so makes the same choice.
 """
+import re
 from dataclasses import dataclass, replace
 from itertools import product
 
 import numpy as np
 
 from .summary import UNCERTAINTY_PATCH_MM
+from .walls import OUTER
 
 # The numbers of modes a wall may keep (up to `pressure_modes`): 1 a uniform pressure, 4 and
 # 9 its smooth variations (the partial load of the phantoms needs several; README).
@@ -58,7 +60,7 @@ class LoadChoice:
         """One line: the walls kept with their modes, the walls left out, why."""
         from ..labels import label_name
 
-        name = lambda l: label_name(l, names or {})  # noqa: E731
+        name = lambda l: "the outer boundary" if l == OUTER else label_name(l, names or {})  # noqa: E731
         kept = [f"{name(l)} {k} mode(s)" for l, k in self.levels.items() if k]
         off = [name(l) for l, k in self.levels.items() if not k]
         return (f"loads chosen from the data: {', '.join(kept)}" + (f"; no load on {', '.join(off)}" if off else "") +
@@ -74,6 +76,15 @@ def wall_levels(modes, required):
     return tuple(levels) if required else (0,) + tuple(levels)
 
 
+def full_levels(settings, roles):
+    """The levels of the full candidate: every loaded wall in `pressure_modes` modes, and the
+    outer boundary (walls.OUTER) in `boundary_modes` when it is loaded."""
+    levels = {l: settings.pressure_modes for l in roles.force}
+    if settings.boundary_modes:
+        levels[OUTER] = settings.boundary_modes
+    return levels
+
+
 def predicted_misfit(H, g, phi0, x0, free):
     """The least Phi of the quadratic model over the entries `free` (bool), the others moved
     to zero (delta = -x0 there): Phi0 + g.delta + delta^T H delta / 2."""
@@ -84,11 +95,11 @@ def predicted_misfit(H, g, phi0, x0, free):
     return max(float(phi0 + g @ delta + 0.5 * delta @ H @ delta), 0.0)
 
 
-def screen(problem, x0, sigma, walls, modes, named=False):
-    """Collective: the LoadChoice of the walls {label: [their load entries' indices in the
-    load model, mode order]} for the initial x0, sigma the contour uncertainty (mm, > 0),
-    modes each wall's modes in the model (`pressure_modes`); named: the user named the walls
-    (`force_labels`), so each keeps at least one mode."""
+def screen(problem, x0, sigma, walls, named=False):
+    """Collective: the LoadChoice of the walls (wall_columns: {wall: its load entries'
+    indices in the load model, per mode}) at x0, sigma the contour uncertainty (mm, > 0);
+    named: the user named the organs' walls (`force_labels`), so each keeps a mode (the
+    outer boundary may always go)."""
     p, comm = problem.params, problem.params.comm
     problem.objective(x0)  # the surface term's value and weights at x0
     surface = problem.misfit.surface
@@ -99,15 +110,16 @@ def screen(problem, x0, sigma, walls, modes, named=False):
     x_all = np.concatenate([np.zeros(p.n_E), xa[p.n_E:]])  # E's entries are always free
     n_p = max(S.shape[0], 1)
     scale = sigma * sigma * weight / n_p
-    labels = sorted(walls)
+    labels = list(walls)
+    options = [wall_levels(len(walls[l]), named and l != OUTER) for l in labels]
     table = []
-    for combo in product(*(wall_levels(modes, named) for _ in labels)):
+    for combo in product(*options):
         if not any(combo):
             continue
         free = np.zeros(len(x_all), dtype=bool)
         free[:p.n_E] = True
         for label, k in zip(labels, combo):
-            free[p.n_E + np.asarray(walls[label][:k], dtype=int)] = True
+            free[p.n_E + np.asarray([j for mode in walls[label][:k] for j in mode], dtype=int)] = True
         phi = predicted_misfit(H, g, phi0, x_all, free)
         k_A = int(free.sum())
         table.append((dict(zip(labels, combo)), k_A, float(np.sqrt(2 * phi / weight)),
@@ -118,17 +130,23 @@ def screen(problem, x0, sigma, walls, modes, named=False):
 
 
 def wall_columns(terms):
-    """{wall label: [the indices of its terms, in mode order]} of a pressure model's terms."""
+    """{wall: [[the indices of its terms of mode 0], [of mode 1], ...]} of a pressure model's
+    terms (organ label, "mode{k}") or (walls.OUTER, "mode{k} x|y|z"), walls in the terms'
+    order."""
     walls = {}
-    for j, (organ, _) in enumerate(terms):
-        walls.setdefault(int(organ), []).append(j)
+    for j, (wall, name) in enumerate(terms):
+        k = int(re.match(r"mode(\d+)", name).group(1))
+        modes = walls.setdefault(wall if wall == OUTER else int(wall), [])
+        while len(modes) <= k:
+            modes.append([])
+        modes[k].append(j)
     return walls
 
 
 def kept_columns(terms, levels):
-    """The indices of the terms the levels keep (each wall's first k), in the model's order."""
-    walls = wall_columns(terms)
-    return sorted(j for label, cols in walls.items() for j in cols[:levels.get(label, len(cols))])
+    """The indices of the terms the levels keep (each wall's first k modes), in the model's order."""
+    return sorted(j for wall, modes in wall_columns(terms).items() for mode in modes[:levels.get(wall, len(modes))]
+                  for j in mode)
 
 
 def with_levels(choice, levels):

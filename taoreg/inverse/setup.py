@@ -24,7 +24,8 @@ from .misfit import DataMisfit, SurfaceMisfit
 from .parameters import ParameterSpace
 from .problem import RegistrationProblem
 from .roles import label_roles
-from .selection import kept_columns, screen, wall_columns, with_levels
+from .selection import full_levels, kept_columns, screen, wall_columns, with_levels
+from .walls import OUTER
 
 
 @dataclass
@@ -109,7 +110,8 @@ def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d
     selection keeps its full candidate's, so that x's load entries mean the same in both)."""
     E0, E_min, E_max = moduli(model.labels, settings, roles.estimate)
     if levels is not None:
-        settings = settings.replace(pressure_modes=max(levels.values()))
+        walls = [k for l, k in levels.items() if l != OUTER]
+        settings = settings.replace(pressure_modes=max(walls + [1]), boundary_modes=levels.get(OUTER, 0))
     loads = LOAD_MODELS[settings.loads](comm, settings, mesh, roles, nodes, model.lm, force_mask)
     if levels is not None:
         loads = loads.restricted(kept_columns(loads.terms, levels))
@@ -140,15 +142,22 @@ def select_walls(comm, settings, mesh, model, misfit, full, d, x):
     every mode: the full candidate is the model)."""
     params, problem, roles, nodes = full
     choice = screen(problem, x, settings.contour_uncertainty, wall_columns(params.loads.terms),
-                    settings.pressure_modes, named=settings.force_labels is not None)
-    if choice.levels == {l: settings.pressure_modes for l in roles.force}:
+                    named=settings.force_labels is not None)
+    if choice.levels == full_levels(settings, roles):
         return choice, roles, nodes, force_mask_of_start(comm, model, nodes), None
-    roles = replace(roles, force=tuple(l for l, k in choice.levels.items() if k))
-    nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
-                                                                       nodes["fixed"])))
-    force_mask = force_mask_of_start(comm, model, nodes)
+    roles, nodes, force_mask = walls_of(comm, mesh, model, roles, nodes, choice.levels)
     return choice, roles, nodes, force_mask, parametrize(comm, settings, mesh, model, misfit, roles, nodes,
                                                          force_mask, d, choice.levels, params.force_scale)
+
+
+def walls_of(comm, mesh, model, roles, nodes, levels):
+    """Collective: the roles, nodes (rank 0) and force mask (distributed) of the organs' walls
+    that the levels load (the outer boundary is loaded apart: walls.OUTER)."""
+    roles = replace(roles, force=tuple(l for l, k in levels.items() if k and l != OUTER))
+    outer = bool(levels.get(OUTER))
+    nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
+                                                                       nodes["fixed"], empty=outer)))
+    return roles, nodes, force_mask_of_start(comm, model, nodes)
 
 
 def force_mask_of_start(comm, model, nodes):
@@ -162,14 +171,11 @@ def setup_for(comm, settings, mesh, s, levels, x):
     params, problem, roles, nodes = s.full
     xf = params.vec()
     transfer(comm, s.params, x, params, xf)
-    if levels == {l: settings.pressure_modes for l in roles.force}:
+    if levels == full_levels(settings, roles):
         chosen = [params, problem, xf]
         force_mask = force_mask_of_start(comm, s.model, nodes)
     else:
-        roles = replace(roles, force=tuple(l for l, k in levels.items() if k))
-        nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
-                                                                           nodes["fixed"])))
-        force_mask = force_mask_of_start(comm, s.model, nodes)
+        roles, nodes, force_mask = walls_of(comm, mesh, s.model, roles, nodes, levels)
         chosen = parametrize(comm, settings, mesh, s.model, s.misfit, roles, nodes, force_mask, None, levels,
                              params.force_scale)
         transfer(comm, params, xf, chosen[0], chosen[2])
@@ -226,9 +232,10 @@ def surface_roles(mesh, reference_surfaces, settings):
     return roles, dict(fixed=fixed, organ_nodes=organ_nodes, force_mask=force_mask)
 
 
-def force_mask_of(mesh, roles, organ_nodes, fixed):
+def force_mask_of(mesh, roles, organ_nodes, fixed, empty=False):
     """Rank 0: bool per node (file order), True at the nodes that bear loads: the surface
-    nodes of roles.force, less the fixed nodes and a passive organ's surface."""
+    nodes of roles.force, less the fixed nodes and a passive organ's surface (none at all is
+    refused unless `empty`: the outer boundary carries the loads)."""
     force_mask = np.zeros(len(mesh.points), dtype=bool)
     for l in roles.force:
         force_mask[organ_nodes[l][0] if l in organ_nodes else surfaces.organ_surface_nodes(mesh, l)[0]] = True
@@ -238,7 +245,7 @@ def force_mask_of(mesh, roles, organ_nodes, fixed):
         if l not in roles.force:
             force_mask[organ_nodes[l][0]] = False
     force_mask &= ~fixed
-    if not force_mask.any():
+    if not force_mask.any() and not empty:
         raise InputError("no force node: every surface node of `force_labels` is fixed")
     return force_mask
 

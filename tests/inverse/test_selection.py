@@ -6,6 +6,7 @@ import os
 import numpy as np
 
 from taoreg.inverse.selection import kept_columns, predicted_misfit, wall_columns, wall_levels
+from taoreg.inverse.walls import OUTER
 from tests.helpers.cases import P, finished, make_case, summary
 
 
@@ -28,10 +29,12 @@ def test_levels_and_columns():
     assert wall_levels(9, required=True) == (1, 4, 9)
     assert wall_levels(6, required=False) == (0, 1, 4, 6)
     assert wall_levels(1, required=True) == (1,)
-    terms = [(3, f"mode{k}") for k in range(4)] + [(4, f"mode{k}") for k in range(4)]
-    assert wall_columns(terms) == {3: [0, 1, 2, 3], 4: [4, 5, 6, 7]}
-    assert kept_columns(terms, {3: 1, 4: 4}) == [0, 4, 5, 6, 7]
-    assert kept_columns(terms, {3: 0, 4: 1}) == [4]
+    terms = ([(3, f"mode{k}") for k in range(4)] + [(4, f"mode{k}") for k in range(4)] +
+             [(OUTER, f"mode{k} {d}") for k in range(2) for d in "xyz"])
+    assert wall_columns(terms) == {3: [[0], [1], [2], [3]], 4: [[4], [5], [6], [7]],
+                                   OUTER: [[8, 9, 10], [11, 12, 13]]}
+    assert kept_columns(terms, {3: 1, 4: 4, OUTER: 0}) == [0, 4, 5, 6, 7]
+    assert kept_columns(terms, {3: 0, 4: 1, OUTER: 1}) == [4, 8, 9, 10]
 
 
 def test_the_selection_keeps_the_wall_the_truth_loads(tmp_path_factory, taoreg_cli):
