@@ -1,13 +1,15 @@
-"""Boundary conditions on a TetMesh: fixed nodes and nodal forces (rank 0, nodes in file order).
+"""Boundary conditions on a TetMesh: fixed nodes, prescribed displacements, and nodal forces
+of pressures and body forces (rank 0, nodes in file order).
 
-Units: mm, kPa, and so forces in mN (1 kPa x 1 mm^2 = 1 mN).
+Units: mm, kPa, and so forces in mN (1 kPa x 1 mm^2 = 1 mN); a body force in mN/mm^3
+(kPa/mm: rho g with rho in kg/mm^3 and g in mm/s^2).
 """
 import csv
 
 import numpy as np
 
 from ..errors import InputError
-from ..mesh.tetmesh import boundary_faces, face_area_normals
+from ..mesh.tetmesh import boundary_faces, face_area_normals, signed_volumes
 
 
 def region_nodes(mesh, labels):
@@ -25,8 +27,11 @@ def outer_boundary_nodes(mesh):
     return mask
 
 
-def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
-    """Bool per node: zero displacement.  Refuses a model that nothing holds in place."""
+def fixed_nodes(mesh, fixed_labels, fix_outer_boundary, held=None):
+    """Bool per node: zero displacement.  Refuses a model that nothing holds in place.
+
+    held: bool per node that prescribed displacements hold (prescribed_nodes), counted
+    with the fixed ones in that check; not fixed themselves."""
     missing = sorted(set(fixed_labels) - set(mesh.labels.tolist()))
     if missing:
         raise InputError(f"`fixed_labels`: label(s) {', '.join(map(str, missing))} "
@@ -34,16 +39,48 @@ def fixed_nodes(mesh, fixed_labels, fix_outer_boundary):
     fixed = region_nodes(mesh, fixed_labels)
     if fix_outer_boundary:
         fixed |= outer_boundary_nodes(mesh)
-    if not fixed.any():
+    holding = fixed if held is None else fixed | held
+    if not holding.any():
         raise InputError("no fixed node: the model could float away as a rigid body (its stiffness "
                          "matrix is singular); set `fixed_labels` (bone) or "
                          "`fix_outer_boundary`")
     # Three non-collinear fixed nodes suppress all six rigid-body modes.
-    p = mesh.points[fixed]
+    p = mesh.points[holding]
     if len(p) < 3 or np.linalg.matrix_rank(p - p.mean(axis=0), tol=1e-9 * np.ptp(mesh.points)) < 2:
         raise InputError("the fixed nodes are too few or all on one line: the model can still rotate "
                          "(singular stiffness matrix); fix more of the mesh")
     return fixed
+
+
+def prescribed_nodes(mesh, prescribed):
+    """The prescribed displacements (nodes, values) as a bool mask per node and an (n, 3)
+    array (zero elsewhere): nodes, indices (k,) into the mesh's nodes as read; values (k, 3)
+    mm.  Refuses indices out of range or repeated, and values not finite."""
+    nodes, values = prescribed
+    nodes = np.asarray(nodes).ravel()
+    nodes = nodes.astype(np.int64) if nodes.size == 0 else nodes
+    values = np.asarray(values, dtype=np.float64)
+    n = len(mesh.points)
+    if nodes.dtype.kind not in "iu" or values.shape != (len(nodes), 3) or len(np.unique(nodes)) != len(nodes) \
+            or (len(nodes) and (nodes.min() < 0 or nodes.max() >= n)) or not np.all(np.isfinite(values)):
+        raise InputError(f"`prescribed`: expected distinct node indices in 0..{n - 1} and one finite "
+                         f"displacement (3 values) each")
+    mask = np.zeros(n, dtype=bool)
+    mask[nodes] = True
+    U = np.zeros((n, 3))
+    U[nodes] = values
+    return mask, U
+
+
+def body_forces(mesh, b, labels=None):
+    """Consistent nodal forces (n, 3) of a uniform body force b (3,) (mN/mm^3) on the
+    elements of the regions `labels` (None: all): f_i = b vol_T / 4 at each node of each
+    tetrahedron T (the integral of b phi_i over T), so that they sum to b times the volume."""
+    b = np.asarray(b, dtype=np.float64).reshape(3)
+    tets = mesh.tets if labels is None else mesh.tets[np.isin(mesh.regions, list(labels))]
+    share = np.repeat(np.abs(signed_volumes(mesh.points, tets)) / 4.0, 4)
+    weight = np.bincount(tets.ravel(), weights=share, minlength=len(mesh.points))
+    return weight[:, None] * b[None, :]
 
 
 def pressure_forces(mesh, pressure, against=None, profile=None):

@@ -192,7 +192,7 @@ class ForwardModel:
         solver = ElasticSolver(A, lm.owned_coords, prefix, direct=self.direct)
         try:
             u.set(0.0)
-            solver.solve(b, u, "with prescribed displacements")
+            self.prescribed_iterations = solver.solve(b, u, "with prescribed displacements")
         finally:
             solver.destroy()
             A.destroy()
