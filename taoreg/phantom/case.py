@@ -10,7 +10,12 @@ prostate moves by 3-7 mm and turns a little; the tissue's texture moves with it.
 Variants make the case hard in the ways real images are (Variant, VARIANTS): a prostate of
 two stiffnesses, another Poisson ratio in the tissue than in the organs, a load on part of
 the rectal wall only (a balloon's: a segment of the rectum, off-centre of the prostate),
-label maps whose contours are perturbed independently on both images.
+label maps whose contours are perturbed independently on both images.  Others move the
+anatomy by other loads than the model's (taoreg.phantom.loads): the rectum's alone, a
+pressure in the prostate too, a probe pressed on the perineum, the pelvic floor lifted (a
+displacement prescribed on the block's inferior face), soft organs moved by two faces of
+the block, gravity (a change of posture).  LPS mm, kPa, mN; collective (make_phantom)
+unless a function says rank 0.
 """
 import json
 import os
@@ -22,7 +27,9 @@ import numpy as np
 from .. import output
 from ..mesh.tetmesh import signed_volumes
 from ..errors import InputError
+from ..parallel import on_root
 from .anatomy import BLADDER, BONE, CENTRAL, NAMES, PROSTATE, RECTUM, TISSUE, Geometry, pelvis_mesh
+from .loads import variant_loads
 from .simulation import simulate
 
 # The truth's Young's moduli (kPa) and wall pressures (kPa) of the nominal case (seed 0).
@@ -43,6 +50,17 @@ class Variant:
     independent perturbation of each image's label contours (0: the labels are the anatomy's);
     bladder_scale: a factor of the bladder's pressure; material: the truth's
     (taoreg.fem.forward.MATERIALS: "neohookean" for finite strain, large motion).
+
+    The loads beyond the bladder's and rectum's (taoreg.phantom.loads): prostate_scale, a
+    pressure on the prostate's wall too, this factor of the mean of the bladder's and the
+    rectum's (before their scales; 0: the prostate passive); organ_E: {label: factor}, the
+    E of those organs as a factor of the tissue's; probe: (face, radius mm, edge mm,
+    pressure kPa), a probe's pressure pushing into the body on a disc of a face of the
+    block (loads.FACES) centred on the prostate, with a smooth edge; moved_faces: ((face,
+    amplitude mm, radius mm), ...), displacements prescribed on discs of those faces, along
+    their inward normal, a smooth bump; gravity: (gx, gy, gz) in standard gravities, a body
+    force on all of the body (of density loads.DENSITY).  Seeds vary neither of the last three;
+    their lengths (mm) are at scale 1 and scale with the anatomy.
     """
 
     central_zone: float = 0.0
@@ -53,6 +71,11 @@ class Variant:
     contour_noise: float = 0.0
     bladder_scale: float = 1.0
     material: str = "linear"
+    prostate_scale: float = 0.0
+    organ_E: dict = field(default_factory=dict)
+    probe: tuple = None
+    moved_faces: tuple = ()
+    gravity: tuple = None
 
 
 VARIANTS = {
@@ -67,6 +90,19 @@ VARIANTS = {
     "large": Variant(material="neohookean", bladder_scale=0.65, rectal_scale=0.65),
     # small strain (0.3 of the pressures, a linear truth): where the two materials must agree
     "small": Variant(bladder_scale=0.3, rectal_scale=0.3),
+    # other loads than the registration's model (issue 31): the rectum's pressure alone
+    "rectum": Variant(bladder_scale=0.0, rectal_scale=1.7),
+    # a pressure in the prostate too (not passive), a quarter of the others', which it resists
+    "allthree": Variant(prostate_scale=0.25, bladder_scale=1.15, rectal_scale=1.15),
+    # a probe pressed on the perineum below the prostate, the organs' pressures small
+    "probe": Variant(bladder_scale=0.2, rectal_scale=0.2, probe=("inferior", 15.0, 10.0, 3.0)),
+    # the pelvic floor lifted: a bump prescribed on the inferior face, the organs' pressures small
+    "boundary": Variant(bladder_scale=0.2, rectal_scale=0.2, moved_faces=(("inferior", 12.0, 50.0),)),
+    # soft bladder and rectum moved by two faces of the block, no pressure
+    "lunglike": Variant(organ_E={BLADDER: 0.25, RECTUM: 0.25}, bladder_scale=0.0, rectal_scale=0.0,
+                        moved_faces=(("inferior", 7.0, 70.0), ("posterior", 6.0, 70.0))),
+    # a change of posture: gravity towards the back (0.6 g: the prostate moves 2-6 mm), the organs' pressures small
+    "gravity": Variant(bladder_scale=0.2, rectal_scale=0.2, gravity=(0.0, 0.6, 0.0)),
 }
 
 
@@ -97,23 +133,16 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
     mesh = pelvis_mesh(h, geo) if comm.rank == 0 else None
     log(f"phantom: seed {seed}, variant {variant}: truth mesh {len(mesh.tets) if mesh else ''} tetrahedra "
         f"(h = {h:g} mm)")
-    U = simulate(comm, mesh, E, pressure, fixed_labels=(BONE,), fix_outer_boundary=False, poisson=poisson,
-                 profile=rectal_profile(geo, var.rectal_segment), material=var.material)
+    U, loads = true_motion(comm, mesh, geo, var, E, pressure, poisson, scale)
     truth = None
     if comm.rank == 0:
         motion = prostate_motion(mesh, U)
         files, marks, marks_r, size = render_case(mesh, U, geo, spacing, n_landmarks, rng, seed, noise, scale,
                                                   var.contour_noise)
-        truth = dict(seed=seed, variant=variant, scale=scale,
-                     E={("default" if k is None else str(k)): v for k, v in E.items()},
-                     pressure={str(k): v for k, v in pressure.items()},
-                     poisson=poisson if not isinstance(poisson, dict) else
-                     {("default" if k is None else str(k)): v for k, v in poisson.items()},
-                     rectal_segment_mm=var.rectal_segment, contour_noise_mm=var.contour_noise,
-                     material=var.material, bladder_radius_mm=geo.bladder_radius, bladder_volume_ratio=volume_ratio(mesh, U, BLADDER),
-                     labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
-                     max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__, prostate=motion,
-                     landmark_displacement_mm=np.linalg.norm(marks_r - marks, axis=1).tolist())
+        truth = truth_record(mesh, U, geo, var, dict(seed=seed, variant=variant, scale=scale), E, pressure,
+                             poisson, motion, marks, marks_r)
+        if loads:
+            truth["loads"] = loads
         write_case(folder, files, marks, marks_r, truth)
         log(f"phantom: wrote {folder}/ (images {size} at {tuple(spacing)} mm, {len(marks)} landmarks, the "
             f"prostate moved {motion['displacement_min_mm']:.1f}-{motion['displacement_max_mm']:.1f} mm and turned "
@@ -121,6 +150,30 @@ def make_phantom(comm, folder, seed=0, scale=1.0, spacing=(1.0, 1.0, 2.0), h=3.0
             f"in {time.perf_counter() - t0:.1f} s")
     comm.Barrier()
     return comm.bcast(truth, root=0)
+
+
+def true_motion(comm, mesh, geo, var, E, pressure, poisson, scale=1.0):
+    """Collective: the truth's displacement (n, 3) on the phantom's mesh, and the record of
+    the variant's loads beyond the walls' pressures (taoreg.phantom.loads), on rank 0 (None
+    elsewhere).  The bone is fixed, the outer boundary free but where the variant moves it."""
+    forces, prescribed, loads = on_root(comm, variant_loads, mesh, geo, var, scale) or (None, None, None)
+    U = simulate(comm, mesh, E, pressure, fixed_labels=(BONE,), fix_outer_boundary=False, poisson=poisson,
+                 profile=rectal_profile(geo, var.rectal_segment), material=var.material,
+                 passive=() if var.prostate_scale else (PROSTATE,), forces=forces, prescribed=prescribed)
+    return U, loads
+
+
+def truth_record(mesh, U, geo, var, head, E, pressure, poisson, motion, marks, marks_r):
+    """Rank 0: truth.json's content (head first: seed, variant, scale)."""
+    label_map = lambda m: {("default" if k is None else str(k)): v for k, v in m.items()}  # noqa: E731
+    return dict(head, E=label_map(E), pressure={str(k): v for k, v in pressure.items()},
+                poisson=label_map(poisson) if isinstance(poisson, dict) else poisson,
+                rectal_segment_mm=var.rectal_segment, contour_noise_mm=var.contour_noise,
+                material=var.material, bladder_radius_mm=geo.bladder_radius,
+                bladder_volume_ratio=volume_ratio(mesh, U, BLADDER),
+                labels={str(k): v for k, v in NAMES.items()}, truth_tetrahedra=len(mesh.tets),
+                max_displacement_mm=float(np.abs(U).max()), geometry=geo.__dict__, prostate=motion,
+                landmark_displacement_mm=np.linalg.norm(marks_r - marks, axis=1).tolist())
 
 
 def patient(rng, seed, scale, E, pressure, variant):
@@ -132,6 +185,11 @@ def patient(rng, seed, scale, E, pressure, variant):
         # another patient: other stiffness ratio and loads too
         E[2] = E.get(2, E.get(None)) * rng.uniform(0.6, 1.6)
         pressure = {k: v * rng.uniform(0.6, 1.4) for k, v in pressure.items()}
+    if variant.prostate_scale and PROSTATE not in pressure:
+        walls = [pressure[k] for k in (BLADDER, RECTUM) if k in pressure]
+        pressure[PROSTATE] = variant.prostate_scale * float(np.mean(walls)) if walls else 0.0
+    for label, factor in variant.organ_E.items():
+        E[label] = factor * E.get(None, TRUE_E[None])
     if RECTUM in pressure:
         pressure[RECTUM] *= variant.rectal_scale
     if BLADDER in pressure:
