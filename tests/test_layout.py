@@ -8,9 +8,9 @@ from tests.helpers.cli import ROOT
 PACKAGE = os.path.join(ROOT, "taoreg")
 # everything but the command lines (app/, the tools' cli.py and __main__.py) and the benchmarks
 NUMERICAL = ["fem", "mesh", "inverse", "imaging", "phantom/__init__.py", "phantom/anatomy.py", "phantom/simulation.py",
-             "phantom/case.py", "phantom/synth.py", "compare/__init__.py", "compare/baselines", "compare/cases.py",
-             "compare/score.py", "compare/run.py", "compare/table.py", "compare/tune.py", "compare/taoreg_runs.py",
-             "labels.py", "errors.py", "grid.py", "output", "parallel.py", "quiet.py"]
+             "phantom/loads.py", "phantom/case.py", "phantom/synth.py", "compare/__init__.py", "compare/baselines",
+             "compare/cases.py", "compare/score.py", "compare/run.py", "compare/table.py", "compare/tune.py",
+             "compare/taoreg_runs.py", "labels.py", "errors.py", "grid.py", "output", "parallel.py", "quiet.py"]
 # the command lines' prefixes (compare runs taoreg's command line, which is what it compares)
 PREFIXES = ("-taoreg_", "-phantom_", "-compare_", "-bench_")
 

@@ -23,9 +23,10 @@ STANDARD_GRAVITY = 9810.0  # mm/s^2
 
 
 def patch_weight(r, radius, edge):
-    """1 within `radius` of the centre, falling as cos^2 to 0 at radius + edge (mm)."""
+    """1 within `radius` of the centre, falling as cos^2 to 0 at radius + edge (mm), and 0
+    (exactly) beyond."""
     t = np.clip((np.asarray(r, dtype=np.float64) - radius) / edge, 0.0, 1.0)
-    return np.cos(0.5 * np.pi * t) ** 2
+    return np.where(t < 1.0, np.cos(0.5 * np.pi * t) ** 2, 0.0)
 
 
 def face_frame(geo, face):
