@@ -6,12 +6,14 @@
   to update for a new E, with products by dK/dE_r = K_r;
 - solver: one PETSc KSP for the forward, adjoint and sensitivity solves (a Cholesky factor
   or CG + GAMG), and the rule that decides when a factor is rebuilt; the tangent's solver;
-- boundary: fixed nodes, pressure loads, nodal forces (rank 0, file order);
+- boundary: fixed nodes, prescribed displacements, pressure and body-force loads, nodal
+  forces (rank 0, file order);
 - forward: ModelSettings, ForwardModel (a distributed mesh, K, the solver and the
   conversions between nodal arrays and dof Vecs);
 - neohookean: the neo-Hookean material's stress and tangent per element;
 - hyperelastic: HyperelasticModel, the forward model of that material (Newton, continuation);
 - model: ElasticModel, the interface of a model that taoreg.inverse uses (a Protocol both
   models conform to), and make_model, which chooses one by ModelSettings.material;
-- simulation: simulate() (one forward solve) and its Simulation.
+- simulation: simulate() (one forward solve, optionally with prescribed displacements) and
+  its Simulation.
 """

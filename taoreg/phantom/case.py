@@ -90,18 +90,22 @@ VARIANTS = {
     "large": Variant(material="neohookean", bladder_scale=0.65, rectal_scale=0.65),
     # small strain (0.3 of the pressures, a linear truth): where the two materials must agree
     "small": Variant(bladder_scale=0.3, rectal_scale=0.3),
-    # other loads than the registration's model (issue 31): the rectum's pressure alone
-    "rectum": Variant(bladder_scale=0.0, rectal_scale=1.7),
-    # a pressure in the prostate too (not passive), a quarter of the others', which it resists
+    # Other loads than the registration's model (issue 31); the prostate's motion on seeds 1
+    # and 2 at h = 3 mm in the comments.  The rectum's pressure alone (1-5 mm, 2-11 mm: the
+    # seeds' rectal pressures differ by 1.8 times)
+    "rectum": Variant(bladder_scale=0.0, rectal_scale=1.2),
+    # a pressure in the prostate too (not passive), a quarter of the others', which it
+    # resists (1.6-4.5 mm, 1-6 mm)
     "allthree": Variant(prostate_scale=0.25, bladder_scale=1.15, rectal_scale=1.15),
-    # a probe pressed on the perineum below the prostate, the organs' pressures small
+    # a probe pressed on the perineum below the prostate, the organs' pressures small (2-4.5 mm)
     "probe": Variant(bladder_scale=0.2, rectal_scale=0.2, probe=("inferior", 15.0, 10.0, 3.0)),
-    # the pelvic floor lifted: a bump prescribed on the inferior face, the organs' pressures small
+    # the pelvic floor lifted by 12 mm: a bump prescribed on the inferior face, the organs'
+    # pressures small (2-4 mm)
     "boundary": Variant(bladder_scale=0.2, rectal_scale=0.2, moved_faces=(("inferior", 12.0, 50.0),)),
-    # soft bladder and rectum moved by two faces of the block, no pressure
+    # soft bladder and rectum moved by two faces of the block, no pressure (2-4 mm)
     "lunglike": Variant(organ_E={BLADDER: 0.25, RECTUM: 0.25}, bladder_scale=0.0, rectal_scale=0.0,
                         moved_faces=(("inferior", 7.0, 70.0), ("posterior", 6.0, 70.0))),
-    # a change of posture: gravity towards the back (0.6 g: the prostate moves 2-6 mm), the organs' pressures small
+    # a change of posture: gravity towards the back, 0.6 g, the organs' pressures small (2-6 mm, 2-7.5 mm)
     "gravity": Variant(bladder_scale=0.2, rectal_scale=0.2, gravity=(0.0, 0.6, 0.0)),
 }
 
