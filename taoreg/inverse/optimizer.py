@@ -250,6 +250,9 @@ class Optimizer:
                      E={int(labels[r]): float(E[r]) for r in range(len(labels))},
                      gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+        levels = getattr(problem.params, "load_levels", None)
+        if levels:  # the load selection's walls and modes (what a resumed run fits with again)
+            entry.update(loads=[[str(w), int(k)] for w, k in levels.items()])
         if problem.params.held:  # a refit's (ParameterSpace.hold): what a resumed run holds again
             entry.update(held=[[k, why] for k, why in sorted(problem.params.held.items())],
                          refit=problem.params.refits)

@@ -28,6 +28,7 @@ from .settings import RegistrationSettings
 from .selection import fewer_walls, fitted_bic
 from .setup import build, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
+from .walls import OUTER
 
 
 def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=None, on_phase_end=None,
@@ -53,6 +54,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     log_start(log, comm, s, settings.label_names)
     t = time.perf_counter()
     x = s.x0
+    s, x, checked = resumed_walls(comm, settings, mesh, s, x, resume, log)
     start = resumed(comm, s, x, resume, log)
     opt = optimizer(s, settings, log, on_phase_end, start)
     sigma, before = settings.contour_uncertainty or 0.0, s.rms_before_total
@@ -68,13 +70,31 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
         log(f"taoreg: {stop}")
     else:
         stop = opt.run(x)
-        if s.full is not None and not opt.solver_failure:
+        if s.full is not None and not opt.solver_failure and not checked:
             s, x, opt, stop = verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end)
         stop, opt = refit(comm, s, settings, x, opt, stop, log,
                           lambda: optimizer(s, settings, log, on_phase_end, None))
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
     return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+
+
+def resumed_walls(comm, settings, mesh, s, x, resume, log):
+    """Collective: the Setup of the walls and modes a saved state was fitting with, when the
+    selection's check had moved to other walls (its history's `loads`, Optimizer): (s, x,
+    whether the check is behind it)."""
+    last = resume.history[-1] if comm.rank == 0 and resume is not None and resume.history else {}
+    levels = comm.bcast(last.get("loads"), root=0)
+    if s.full is None or not levels:
+        return s, x, False
+    levels = {OUTER if w == OUTER else int(w): int(k) for w, k in levels}
+    if levels == s.load_choice.levels:
+        return s, x, False
+    s2, x2 = setup_for(comm, settings, mesh, s, levels, x)
+    release(s, x)
+    log(f"taoreg: the checkpoint was fitting other walls after the selection's check: "
+        f"{s2.load_choice.describe(settings.label_names)}")
+    return s2, x2, True
 
 
 def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):

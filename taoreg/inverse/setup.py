@@ -85,6 +85,7 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     choice = full = None
     if selecting(settings):
         full = (start[0], start[1], roles, nodes)
+        start[0].load_levels = full_levels(settings, roles)
         choice, roles, nodes, force_mask, chosen = select_walls(comm, settings, mesh, model, misfit, full, d,
                                                                 start[2])
         if chosen is not None:
@@ -117,6 +118,7 @@ def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d
         loads = loads.restricted(kept_columns(loads.terms, levels))
     params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
                             estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
+    params.load_levels = None if levels is None else dict(levels)  # the selection's (Optimizer's history)
     F0 = None
     if d is not None:
         F0, u0 = initial_forces(model, params, E0, force_mask, d)

@@ -181,3 +181,19 @@ def test_boundary_modes_need_pressure_loads_and_a_free_boundary(changes, message
     with pytest.raises(InputError) as e:
         RegistrationSettings().replace(**{"boundary_modes": 3, **changes})
     assert e.value.marked.startswith(message) and e.value.collective, e.value.marked
+
+
+def test_the_selection_keeps_the_outer_boundary_when_the_push_comes_from_outside(comm):
+    """The same push from outside, the walls chosen from the data (load_selection, a contour
+    uncertainty to weigh the residuals by): the outer boundary is loaded, and the fit is as
+    good as with the outer modes named by hand."""
+    import taoreg
+
+    mesh = cube_on_bone()
+    ref = {2: pushed_organ(comm, mesh)}
+    r = taoreg.register(mesh, ref, fixed_labels=(BONE,), poisson=0.45, pressure_modes=1, boundary_modes=4,
+                        distance_spacing=0.5, distance_margin=4.0, contour_uncertainty=0.02,
+                        log=lambda text: None)
+    modes = r.summary["load_selection"]["modes"]
+    assert modes["outer"] > 0, modes
+    assert r.summary["surface_rms_mm"]["2"] < 0.25 * r.summary["surface_rms_before_mm"]["2"]

@@ -61,3 +61,11 @@ def test_the_selection_keeps_the_wall_the_truth_loads(tmp_path_factory, taoreg_c
     assert (fitted[0]["modes"] if fitted else modes) == best["modes"]
     if fitted:
         assert min(fitted, key=lambda f: f["bic"])["modes"] == modes
+    # resumed from its checkpoint, the run fits with the walls it had moved to
+    again = os.path.join(folder, "again")
+    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_contour_uncertainty", "0.2",
+                           "-taoreg_output", again, "-taoreg_alternate_cycles", "3",
+                           "-taoreg_restart", os.path.join(out, "checkpoint.h5")])
+    s2 = finished(r, again)
+    assert s2["load_selection"]["modes"] == modes and s2["force_parameters"] == s["force_parameters"]
+    assert abs(s2["objective"] / s["objective"] - 1) < 0.01
