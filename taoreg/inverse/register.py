@@ -26,7 +26,7 @@ from .optimizer import Optimizer
 from .result import Registration
 from .settings import RegistrationSettings
 from .selection import fewer_walls, fitted_bic
-from .setup import build, release, setup_for
+from .setup import build, carry_solves, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
 from .walls import OUTER
 
@@ -115,11 +115,13 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
     log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "
         f"{'fewer' if keep else 'the screen' + chr(39) + 's'}")
+    carry_solves(s.problem, s2.problem)
     if keep:
         release(s, x)
         opt.destroy()
         s, x, opt, stop = s2, x2, opt2, stop2
     else:
+        carry_solves(s2.problem, s.problem)
         release(s2, x2)
         opt2.destroy()
     s.load_choice = replace(s.load_choice, fitted=fits)

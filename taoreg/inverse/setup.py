@@ -90,6 +90,7 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
                                                                 start[2])
         if chosen is not None:
             start[2].destroy()
+            carry_solves(start[1], chosen[1])
             start = chosen
     if d is not None:
         d.destroy()
@@ -160,6 +161,14 @@ def walls_of(comm, mesh, model, roles, nodes, levels):
     nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
                                                                        nodes["fixed"], empty=outer)))
     return roles, nodes, force_mask_of_start(comm, model, nodes)
+
+
+def carry_solves(src, dst):
+    """Add the solves of the problem src to those of dst (the selection's fits are one run)."""
+    if src is not dst:
+        for name in ("forward_solves", "adjoint_solves", "sensitivity_solves"):
+            setattr(dst, name, getattr(dst, name) + getattr(src, name))
+            setattr(src, name, 0)
 
 
 def force_mask_of_start(comm, model, nodes):
