@@ -11,7 +11,9 @@ below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol 
 Each phase is a taoreg.inverse.phase.Phase (with PHASE_GTTOL), which also says how an E phase
 starts BLMVM from the Gauss-Newton Hessian.  Material entries a refit holds at their initial
 value (ParameterSpace.hold) stay there, and each history record of a refit names them
-(`held`, `refit`: what a run resumed from its checkpoint holds again).
+(`held`, `refit`: what a run resumed from its checkpoint holds again); a record of a load
+selection's model names its walls and modes (`loads`) and where its check by fitting stands
+(`check`: "fitting", "done"), for the same reason.
 """
 import time
 from dataclasses import dataclass
@@ -250,9 +252,11 @@ class Optimizer:
                      E={int(labels[r]): float(E[r]) for r in range(len(labels))},
                      gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
-        levels = getattr(problem.params, "load_levels", None)
+        levels = problem.params.load_levels
         if levels:  # the load selection's walls and modes (what a resumed run fits with again)
             entry.update(loads=[[str(w), int(k)] for w, k in levels.items()])
+        if problem.params.load_check:  # the selection's check by fitting: "fitting" or "done"
+            entry.update(check=problem.params.load_check)
         if problem.params.held:  # a refit's (ParameterSpace.hold): what a resumed run holds again
             entry.update(held=[[k, why] for k, why in sorted(problem.params.held.items())],
                          refit=problem.params.refits)

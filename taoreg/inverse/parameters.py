@@ -47,6 +47,10 @@ class ParameterSpace:
         self.refits = 0  # how many times entries were held (the refit's rounds)
         self.loads = loads
         self.load_scale = float(load_scale)
+        # the load selection's {wall: modes} of this model, and its check by fitting ("fitting",
+        # "done"), as the Optimizer's history records them (None: no selection)
+        self.load_levels = None
+        self.load_check = None
         rank0 = self.comm.rank == 0
         self.n_E_local = self.n_E if rank0 else 0
         nloc = self.n_E_local + loads.n_local

@@ -240,6 +240,14 @@ class RegistrationProblem:
                                 "point): more load than the material carries", collective=True)
         return phi, self.misfit.last.copy(), self.last[3]
 
+    def forget(self):
+        """Forget the points evaluated so far (the best, the last, its gradient): after the
+        parameters' bounds changed (a refit's hold), none of them may be gone back to."""
+        self.best = self.last = None
+        if self._last_gradient is not None:
+            self._last_gradient[1].destroy()
+            self._last_gradient = None
+
     def destroy(self):
         for v in (self.u, self.f, self.lam, self.dphi):
             v.destroy()

@@ -80,33 +80,40 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
 
 
 def resumed_walls(comm, settings, mesh, s, x, resume, log):
-    """Collective: the Setup of the walls and modes a saved state was fitting with, when the
-    selection's check had moved to other walls (its history's `loads`, Optimizer): (s, x,
-    whether the check is behind it)."""
+    """Collective: the Setup of the walls and modes a saved state was fitting with (its
+    history's `loads`), and whether the selection's check by fitting is behind it (its
+    `check`: "fitting" the check's fit, which the resumed run then keeps; "done"): (s, x,
+    checked)."""
     last = resume.history[-1] if comm.rank == 0 and resume is not None and resume.history else {}
-    levels = comm.bcast(last.get("loads"), root=0)
+    levels, check = comm.bcast((last.get("loads"), last.get("check")) if comm.rank == 0 else None, root=0)
     if s.full is None or not levels:
         return s, x, False
     levels = {OUTER if w == OUTER else int(w): int(k) for w, k in levels}
-    if levels == s.load_choice.levels:
-        return s, x, False
-    s2, x2 = setup_for(comm, settings, mesh, s, levels, x)
-    release(s, x)
-    log(f"taoreg: the checkpoint was fitting other walls after the selection's check: "
-        f"{s2.load_choice.describe(settings.label_names)}")
-    return s2, x2, True
+    if not any(row[0] == levels for row in s.load_choice.table):
+        raise InputError(f"the checkpoint's loads {levels} are not a candidate of this run's load selection "
+                         f"(`pressure_modes`, `boundary_modes` or `force_labels` differ)", collective=True)
+    if levels != s.load_choice.levels:
+        s2, x2 = setup_for(comm, settings, mesh, s, levels, x)
+        release(s, x)
+        s, x = s2, x2
+        log(f"taoreg: {s.load_choice.describe(settings.label_names, 'resuming the walls of the checkpoint')}")
+    s.params.load_check = check
+    return s, x, check is not None
 
 
 def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     """Collective: the load selection checked by fitting.  The screen linearizes E at E0, and a
     wall's load can stand in for a stiffness the fit has not reached; so the best candidate
     of fewer walls (selection.fewer_walls) is fitted too, from this fit's E, and the fit of
-    the lesser BIC at its end (selection.fitted_bic) is kept.  Returns (s, x, opt, stop)."""
+    the lesser BIC at its end (selection.fitted_bic) is kept.  The history's `check` says
+    where this stands, and when the first fit is kept, a last checkpoint of it is written
+    (the check's fit wrote its own).  Returns (s, x, opt, stop)."""
     levels = fewer_walls(s.load_choice)
     if levels is None:
         return s, x, opt, stop
     s2, x2 = setup_for(comm, settings, mesh, s, levels, x)
-    log(f"taoreg: fitting fewer walls to check the selection: {s2.load_choice.describe(settings.label_names)}")
+    s2.params.load_check = "fitting"
+    log(f"taoreg: {s2.load_choice.describe(settings.label_names, 'fitting fewer walls to check the selection')}")
     opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
     stop2 = opt2.run(x2)
     bics = [fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches) for r, xx in
@@ -115,7 +122,6 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
     log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "
         f"{'fewer' if keep else 'the screen' + chr(39) + 's'}")
-    carry_solves(s.problem, s2.problem)
     if keep:
         release(s, x)
         opt.destroy()
@@ -124,7 +130,13 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
         carry_solves(s2.problem, s.problem)
         release(s2, x2)
         opt2.destroy()
+    s.params.load_check = "done"
     s.load_choice = replace(s.load_choice, fitted=fits)
+    if opt.history:
+        opt.history[-1].update(loads=[[str(w), int(k)] for w, k in s.load_choice.levels.items()], check="done")
+        if not keep and on_phase_end is not None:
+            last = opt.history[-1]
+            on_phase_end(saved.capture(s.params, s.model, x, last["cycle"], last["phase"], None, opt, s.problem))
     return s, x, opt, stop
 
 
@@ -171,6 +183,7 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
             f"value (E0: the least informative assumption): {', '.join(left)}; restarting the fit over the "
             f"remaining parameters")
         params.hold(new, x)
+        s.problem.forget()  # the points before the hold had the held entries free
         history, reasons, t0 = opt.history, opt.reasons, opt.t0
         opt.destroy()
         opt = new_optimizer()

@@ -15,7 +15,8 @@ scores summed),
     Phi_A = min over delta_A of  Phi0 + g.delta + 1/2 delta^T H delta,  delta_j = -x0_j off A
 
 (the loads A leaves out set to zero, E always free), the least surface misfit A can reach to
-first order.  The criterion is the Bayesian information criterion over the surface's
+first order.  The columns of a wall's modes in a pressure model come from its terms
+(wall_columns, kept_columns: each wall's first k modes).  The criterion is the Bayesian information criterion over the surface's
 independent patches (the cells of UNCERTAINTY_PATCH_MM that the E uncertainty also takes as
 independent), with the contour uncertainty sigma as the residuals' scale:
 
@@ -26,6 +27,11 @@ k_A the number of parameters of A and n_p the number of patches; the least BIC w
 fewer parameters).  A mode that lowers chi2 by less than ln n_p (about 4 for a few tens of
 patches: residuals below the contour uncertainty) is not told by the data and is left out.
 Collective: every rank holds the same H and S, and so makes the same choice.
+
+The screen linearizes E at E0, where a wall's load can stand in for a stiffness not reached
+yet; the registration (taoreg.inverse.register.verified) checks its pick by fitting the best
+candidate of fewer walls (fewer_walls, with_levels) from the first fit's E, and keeps the fit
+of the lesser BIC at its end (fitted_bic: the same criterion, of the misfit reached).
 """
 import re
 from dataclasses import dataclass, replace
@@ -56,14 +62,14 @@ class LoadChoice:
     table: tuple
     fitted: tuple = ()  # the fits that checked it: (levels, BIC at the fit's end) each
 
-    def describe(self, names=None):
+    def describe(self, names=None, lead="loads chosen from the data"):
         """One line: the walls kept with their modes, the walls left out, why."""
         from ..labels import label_name
 
         name = lambda l: "the outer boundary" if l == OUTER else label_name(l, names or {})  # noqa: E731
         kept = [f"{name(l)} {k} mode(s)" for l, k in self.levels.items() if k]
         off = [name(l) for l, k in self.levels.items() if not k]
-        return (f"loads chosen from the data: {', '.join(kept)}" + (f"; no load on {', '.join(off)}" if off else "") +
+        return (f"{lead}: {', '.join(kept)}" + (f"; no load on {', '.join(off)}" if off else "") +
                 f" (least BIC over {len(self.table)} candidates on {self.patches} surface patches: predicted RMS "
                 f"{self.rms_mm:.3g} mm, BIC {self.bic:.4g}; every wall in every mode: {self.full_rms_mm:.3g} mm, "
                 f"BIC {self.full_bic:.4g})")

@@ -1,8 +1,10 @@
 """The set-up of a registration: roles, distance maps, the forward model, the data terms, the
 load model and its parameters, and the initial guess (build), with the load selection
-(taoreg.inverse.selection) that chooses the walls and modes of a pressure model from the data
-at the initial guess and again at the fit (select_walls, reselect).  Collective: the mesh and
-the reference surfaces on rank 0 (None on the other ranks).
+(taoreg.inverse.selection): the screen that chooses the walls and modes of a pressure model
+from the data at the initial guess (select_walls), and the set-up of another of its
+candidates from a fit (setup_for, transfer, release), which the check by fitting
+(taoreg.inverse.register.verified) and a resumed run use.  Collective: the mesh and the
+reference surfaces on rank 0 (None on the other ranks).
 """
 import time
 from dataclasses import dataclass, replace
@@ -34,8 +36,10 @@ class Setup:
 
     roles: the Roles of the regions; organ_nodes {label: (nodes, weights)} and force_mask
     (bool per node) in the distributed numbering, on every rank; maps: {label: DistanceMap};
-    x0: the initial parameters; rms_before: {label: RMS surface distance (mm)} at u = 0;
-    init_scale: the factor of the initial loads (taoreg.inverse.initial.best_scale).
+    x0: the initial parameters (after setup_for: the fit's x carried over); rms_before:
+    {label: RMS surface distance (mm)} at u = 0; init_scale: the factor of the initial loads
+    (taoreg.inverse.initial.best_scale); load_choice: the selection's LoadChoice, full its
+    candidate of every wall in every mode (params, problem, roles, nodes) (None: no selection).
     """
 
     model: object
@@ -119,7 +123,7 @@ def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d
         loads = loads.restricted(kept_columns(loads.terms, levels))
     params = ParameterSpace(model.lm, model.labels, E0, roles.estimate, E_min, E_max, loads, nu0=model.poisson,
                             estimate_nu=roles.poisson, nu_min=settings.poisson_min, nu_max=settings.poisson_max)
-    params.load_levels = None if levels is None else dict(levels)  # the selection's (Optimizer's history)
+    params.load_levels = None if levels is None else dict(levels)
     F0 = None
     if d is not None:
         F0, u0 = initial_forces(model, params, E0, force_mask, d)
@@ -156,7 +160,7 @@ def select_walls(comm, settings, mesh, model, misfit, full, d, x):
 def walls_of(comm, mesh, model, roles, nodes, levels):
     """Collective: the roles, nodes (rank 0) and force mask (distributed) of the organs' walls
     that the levels load (the outer boundary is loaded apart: walls.OUTER)."""
-    roles = replace(roles, force=tuple(l for l, k in levels.items() if k and l != OUTER))
+    roles = replace(roles, force=tuple(sorted(l for l, k in levels.items() if k and l != OUTER)))
     outer = bool(levels.get(OUTER))
     nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
                                                                        nodes["fixed"], empty=outer)))
@@ -191,6 +195,10 @@ def setup_for(comm, settings, mesh, s, levels, x):
                              params.force_scale)
         transfer(comm, params, xf, chosen[0], chosen[2])
         xf.destroy()
+    if s.params.held:  # what a refit held stays held
+        chosen[0].refits = s.params.refits
+        chosen[0].hold(dict(s.params.held), chosen[2])
+    carry_solves(s.problem, chosen[1])
     return replace(s, params=chosen[0], problem=chosen[1], roles=roles, force_mask=force_mask, x0=chosen[2],
                    load_choice=with_levels(s.load_choice, levels)), chosen[2]
 

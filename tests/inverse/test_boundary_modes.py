@@ -7,7 +7,7 @@ import pytest
 
 from taoreg.errors import InputError
 from taoreg.inverse.gradcheck import taylor_test
-from taoreg.inverse.register import build
+from taoreg.inverse.setup import build
 from taoreg.inverse.settings import RegistrationSettings
 from taoreg.inverse.walls import boundary_basis, outer_surface, wall_matrices, wall_modes
 from tests.helpers.cases import DIRECT1, finished
