@@ -137,7 +137,8 @@ def taoreg_options():
           sets=(R, "pressure_modes"))
     t.add(r, "load_selection", "bool", "pressure loads: choose from the data which walls carry loads and in how "
           "many modes (1, 4 or pressure_modes; the least BIC of the surface residuals at the initial guess); "
-          "0: every wall of force_labels in pressure_modes modes", sets=(R, "load_selection"))
+          "0: every wall of force_labels in pressure_modes modes (off with force_penalty or energy_penalty)",
+          sets=(R, "load_selection"))
     t.add(r, "boundary_modes", "int", "pressure loads: also a traction on the mesh's free outer boundary in "
           "this many of its smoothest distributions, 3 components each (0: none; motion driven from outside)",
           sets=(R, "boundary_modes"))

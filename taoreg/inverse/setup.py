@@ -138,8 +138,10 @@ def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d
 
 def selecting(settings):
     """Whether the loads are chosen from the data (`load_selection`): for the pressure model,
-    given a contour uncertainty to measure the residuals against."""
-    return bool(settings.load_selection) and settings.loads == "pressure" and bool(settings.contour_uncertainty)
+    given a contour uncertainty to measure the residuals against, and without the force and
+    energy penalties (the screen's quadratic model is of the surface misfit alone)."""
+    return (bool(settings.load_selection) and settings.loads == "pressure" and bool(settings.contour_uncertainty)
+            and not settings.force_penalty and not settings.energy_penalty)
 
 
 def select_walls(comm, settings, mesh, model, misfit, full, d, x):
