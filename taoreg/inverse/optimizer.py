@@ -24,6 +24,7 @@ from ..errors import Alert, SolverError
 from ..fem.solver import LAG_MAX_ITS, reason_name
 from ..labels import check_flag, check_number, label_name
 from .phase import GN_CONVERGED, Phase
+from .selection import levels_record
 
 
 @dataclass(frozen=True)
@@ -254,7 +255,7 @@ class Optimizer:
                      adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
         levels = problem.params.load_levels
         if levels:  # the load selection's walls and modes (what a resumed run fits with again)
-            entry.update(loads=[[str(w), int(k)] for w, k in levels.items()])
+            entry.update(loads=levels_record(levels))
         if problem.params.load_check:  # the selection's check by fitting: "fitting" or "done"
             entry.update(check=problem.params.load_check)
         if problem.params.held:  # a refit's (ParameterSpace.hold): what a resumed run holds again

@@ -25,10 +25,9 @@ from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
 from .result import Registration
 from .settings import RegistrationSettings
-from .selection import fewer_walls, fitted_bic
+from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record
 from .setup import build, carry_solves, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
-from .walls import OUTER
 
 
 def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=None, on_phase_end=None,
@@ -88,7 +87,7 @@ def resumed_walls(comm, settings, mesh, s, x, resume, log):
     levels, check = comm.bcast((last.get("loads"), last.get("check")) if comm.rank == 0 else None, root=0)
     if s.full is None or not levels:
         return s, x, False
-    levels = {OUTER if w == OUTER else int(w): int(k) for w, k in levels}
+    levels = levels_of_record(levels)
     if not any(row[0] == levels for row in s.load_choice.table):
         raise InputError(f"the checkpoint's loads {levels} are not a candidate of this run's load selection "
                          f"(`pressure_modes`, `boundary_modes` or `force_labels` differ)", collective=True)
@@ -133,7 +132,7 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     s.params.load_check = "done"
     s.load_choice = replace(s.load_choice, fitted=fits)
     if opt.history:
-        opt.history[-1].update(loads=[[str(w), int(k)] for w, k in s.load_choice.levels.items()], check="done")
+        opt.history[-1].update(loads=levels_record(s.load_choice.levels), check="done")
         if not keep and on_phase_end is not None:
             last = opt.history[-1]
             on_phase_end(saved.capture(s.params, s.model, x, last["cycle"], last["phase"], None, opt, s.problem))

@@ -115,7 +115,6 @@ def screen(problem, x0, sigma, walls, named=False):
     xa = comm.bcast(x0.getArray(readonly=True).copy() if comm.rank == 0 else None, root=0)
     x_all = np.concatenate([np.zeros(p.n_E), xa[p.n_E:]])  # E's entries are always free
     n_p = max(S.shape[0], 1)
-    scale = sigma * sigma * weight / n_p
     labels = list(walls)
     options = [wall_levels(len(walls[l]), named and l != OUTER) for l in labels]
     table = []
@@ -129,7 +128,7 @@ def screen(problem, x0, sigma, walls, named=False):
         phi = predicted_misfit(H, g, phi0, x_all, free)
         k_A = int(free.sum())
         table.append((dict(zip(labels, combo)), k_A, float(np.sqrt(2 * phi / weight)),
-                      2 * phi / scale + k_A * np.log(n_p)))
+                      bic(phi, weight, sigma, n_p, k_A)))
     best = min(table, key=lambda row: (row[3], row[1]))
     full = max(table, key=lambda row: row[1])
     return LoadChoice(best[0], best[2], best[3], full[2], full[3], n_p, tuple(table))
@@ -169,12 +168,27 @@ def fewer_walls(choice):
     return min(rows, key=lambda row: (row[3], row[1]))[0] if rows else None
 
 
+def bic(phi, weight, sigma, patches, k):
+    """The criterion of a candidate of k parameters whose surface misfit is phi (mm^2), the
+    surface weights summing to `weight`, over `patches` independent patches (> 0):
+    2 phi / (sigma^2 m) + k ln n_p with m = weight / n_p."""
+    return 2 * phi / (sigma * sigma * weight / patches) + k * np.log(patches)
+
+
 def fitted_bic(problem, x, sigma, patches):
     """Collective: the BIC of a fit at x (the screen's criterion, of the surface misfit reached
-    there rather than predicted): 2 Phi / (sigma^2 m) + k ln n_p."""
+    there rather than predicted)."""
     problem.objective(x)
     surface = problem.misfit.surface
-    weight = float(surface.last[:, 1].sum())
     k = problem.params.n_E + problem.params.loads.n_params
-    n_p = max(patches, 1)
-    return 2 * surface.value / (sigma * sigma * weight / n_p) + k * np.log(n_p)
+    return bic(surface.value, float(surface.last[:, 1].sum()), sigma, max(patches, 1), k)
+
+
+def levels_record(levels):
+    """The levels {wall: modes} as the history and its checkpoint keep them: [[wall, modes], ...]."""
+    return [[str(w), int(k)] for w, k in levels.items()]
+
+
+def levels_of_record(record):
+    """The levels {wall: modes} of a history's record (levels_record)."""
+    return {OUTER if w == OUTER else int(w): int(k) for w, k in record}

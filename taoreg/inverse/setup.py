@@ -147,26 +147,27 @@ def selecting(settings):
 def select_walls(comm, settings, mesh, model, misfit, full, d, x):
     """Collective: the selection's LoadChoice (taoreg.inverse.selection.screen of the full
     candidate (params, problem, roles, nodes) at its x) with the roles, nodes and force mask
-    of the walls it keeps and their start (parametrize's; None when it keeps every wall in
-    every mode: the full candidate is the model)."""
-    params, problem, roles, nodes = full
+    of the walls it keeps and their start (candidate's)."""
+    params, problem = full[:2]
     choice = screen(problem, x, settings.contour_uncertainty, wall_columns(params.loads.terms),
                     named=settings.force_labels is not None)
-    if choice.levels == full_levels(settings, roles):
-        return choice, roles, nodes, force_mask_of_start(comm, model, nodes), None
-    roles, nodes, force_mask = walls_of(comm, mesh, model, roles, nodes, choice.levels)
-    return choice, roles, nodes, force_mask, parametrize(comm, settings, mesh, model, misfit, roles, nodes,
-                                                         force_mask, d, choice.levels, params.force_scale)
+    return (choice,) + candidate(comm, settings, mesh, model, misfit, full, d, choice.levels)
 
 
-def walls_of(comm, mesh, model, roles, nodes, levels):
-    """Collective: the roles, nodes (rank 0) and force mask (distributed) of the organs' walls
-    that the levels load (the outer boundary is loaded apart: walls.OUTER)."""
+def candidate(comm, settings, mesh, model, misfit, full, d, levels):
+    """Collective: the roles, nodes (rank 0), force mask (distributed) and start (parametrize's;
+    None when the levels are every wall in every mode: the full candidate is the model) of the
+    walls and modes `levels` of the full candidate (params, problem, roles, nodes)."""
+    params, _, roles, nodes = full
+    if levels == full_levels(settings, roles):
+        return roles, nodes, distributed_force_mask(comm, model, nodes), None
     roles = replace(roles, force=tuple(sorted(l for l, k in levels.items() if k and l != OUTER)))
-    outer = bool(levels.get(OUTER))
+    outer = bool(levels.get(OUTER))  # the outer boundary is loaded apart (walls.OUTER)
     nodes = on_root(comm, lambda: dict(nodes, force_mask=force_mask_of(mesh, roles, nodes["organ_nodes"],
                                                                        nodes["fixed"], empty=outer)))
-    return roles, nodes, force_mask_of_start(comm, model, nodes)
+    force_mask = distributed_force_mask(comm, model, nodes)
+    return roles, nodes, force_mask, parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d,
+                                                 levels, params.force_scale)
 
 
 def carry_solves(src, dst):
@@ -177,7 +178,7 @@ def carry_solves(src, dst):
             setattr(src, name, 0)
 
 
-def force_mask_of_start(comm, model, nodes):
+def distributed_force_mask(comm, model, nodes):
     """The force mask of nodes (rank 0's dict) in the distributed numbering, on every rank."""
     return bcast_on_root(comm, distributed_nodes, nodes, model.lm)[1]
 
@@ -185,16 +186,13 @@ def force_mask_of_start(comm, model, nodes):
 def setup_for(comm, settings, mesh, s, levels, x):
     """Collective: the Setup of the walls and modes `levels` of s's full candidate, and its x
     started from the fit x of s (its E, and the loads of the terms both have); s is kept."""
-    params, problem, roles, nodes = s.full
+    params, problem = s.full[:2]
     xf = params.vec()
     transfer(comm, s.params, x, params, xf)
-    if levels == full_levels(settings, roles):
+    roles, _, force_mask, chosen = candidate(comm, settings, mesh, s.model, s.misfit, s.full, None, levels)
+    if chosen is None:
         chosen = [params, problem, xf]
-        force_mask = force_mask_of_start(comm, s.model, nodes)
     else:
-        roles, nodes, force_mask = walls_of(comm, mesh, s.model, roles, nodes, levels)
-        chosen = parametrize(comm, settings, mesh, s.model, s.misfit, roles, nodes, force_mask, None, levels,
-                             params.force_scale)
         transfer(comm, params, xf, chosen[0], chosen[2])
         xf.destroy()
     if s.params.held:  # what a refit held stays held
