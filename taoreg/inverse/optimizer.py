@@ -7,6 +7,9 @@ the E entries).  In joint mode each cycle is one TAO solve over all of x: a rest
 fresh Gauss-Newton H0 with a few load parameters.  Any PETSc -tao_* option applies to every
 phase; the length of a phase is alternate_its (in joint mode -tao_max_it overrides it).  A phase also ends when its projected gradient has fallen
 below PHASE_GTTOL times its value at the phase's start (TAO's gttol; -tao_gttol overrides).
+A cycle whose last phase ended in a failed line search is no convergence, even below the
+relative tolerance: the next cycle restarts from the Gauss-Newton start at that point (once; a
+second failure in a row ends the run, not converged).
 
 Each phase is a taoreg.inverse.phase.Phase (with PHASE_GTTOL), which also says how an E phase
 starts BLMVM from the Gauss-Newton Hessian.  Material entries a refit holds at their initial
@@ -146,6 +149,7 @@ class Optimizer:
         names = [name for name, _ in phases]
         first, done, resumed_start = (1, None, None) if self.resume is None else self.resume
         reason = "none"
+        failed_before = False  # the last cycle ended in a line-search failure below alternate_rtol
         for cycle in range(first, s.alternate_cycles + 1):
             start = resumed_start if cycle == first and resumed_start is not None else self.problem.state_at(x)[0]
             for name, iset in phases:
@@ -177,11 +181,19 @@ class Optimizer:
                 # once did, by a factor 10^5): that is no convergence, and the best point is kept
                 return self._worse(x, cycle, start, end, reason)
             if start - end <= s.alternate_rtol * start:
+                if reason.startswith("DIVERGED_LS") and not failed_before and cycle < s.alternate_cycles:
+                    # a line search that failed says nothing of convergence: restart once, from
+                    # the Gauss-Newton H0 at this point (whose model, in joint mode, tells at no
+                    # more than a gradient whether anything is left to gain)
+                    failed_before = True
+                    self.log(f"taoreg: restarting after the line-search failure (cycle {cycle + 1})")
+                    continue
                 self.converged = not reason.startswith("DIVERGED_LS")
                 self.stop_reason = (f"cycle {cycle} improved the objective by {(start - end) / max(start, 1e-300):.2e}"
                                     f" (relative), below `alternate_rtol` {s.alternate_rtol:g}; "
                                     f"last TAO phase: {reason}")
                 return self.stop_reason
+            failed_before = False
         self.converged = False
         self.stop_reason = f"reached `alternate_cycles` {s.alternate_cycles}; last TAO phase: {reason}"
         return self.stop_reason

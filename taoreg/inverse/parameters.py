@@ -121,14 +121,7 @@ class ParameterSpace:
         """A Gauss-Newton matrix H whose first n_E rows and columns are the material entries,
         with those of the held entries cut from the others (their diagonal kept): its inverse
         then steps the free entries as the matrix of the free entries alone would."""
-        if not self.held:
-            return H
-        H = np.array(H, dtype=float)
-        for k in self.held:
-            d = H[k, k]
-            H[k, :] = H[:, k] = 0.0
-            H[k, k] = d if d > 0 else 1.0
-        return H
+        return cut_entries(H, sorted(self.held))
 
     # ---------------------------------------------------------------- x -> physical
     def _material_entries(self, x):
@@ -180,3 +173,18 @@ class ParameterSpace:
         for o in (self.x_template, self.is_E, self.is_F):
             o.destroy()
         getattr(self.loads, "destroy", lambda: None)()
+
+
+def cut_entries(H, entries):
+    """H with the rows and columns of `entries` (indices) cut from the others, their diagonal
+    kept (1 where it is not positive): H^-1 then steps the other entries as their own block
+    alone would, and each cut entry by its own gradient over its diagonal."""
+    entries = list(entries)
+    if not entries:
+        return H
+    H = np.array(H, dtype=float)
+    for k in entries:
+        d = H[k, k]
+        H[k, :] = H[:, k] = 0.0
+        H[k, k] = d if d > 0 else 1.0
+    return H

@@ -15,6 +15,8 @@ H0.  Collective: x and its part are distributed PETSc Vecs, H0 is whole on every
 import numpy as np
 from petsc4py import PETSc
 
+from .parameters import cut_entries
+
 # An alternating phase ends when its projected gradient has dropped by this factor (TAO's
 # gttol): the E phases (a few moduli) get there in a few iterations, after which further
 # iterations no longer move Phi while each still costs two solves.
@@ -129,8 +131,9 @@ class Phase:
                 H = self.opt.params.decoupled(H)
             test = self.name == "joint" and self.opt.settings.alternate_rtol > 0
             bound = self.opt.step_bound
-            # one gradient at x, for both the test and the bound
+            # one gradient at x, for the test, the bound and the active set
             at = self._gradient_at(x) if test or bound else None
+            H = _cut(H, ~at["free"] if at is not None else self._at_bound(x))
             if test and self._nothing_to_gain(at, H):
                 self.H0.set(H)
                 self.opt._record(x, self.name, self.cycle, 0, at["gnorm"])  # its iteration 0
@@ -166,6 +169,18 @@ class Phase:
             xp.destroy()
         free = ~(((xa <= la) & (ga > 0)) | ((xa >= ua) & (ga < 0)))
         return dict(phi=phi, g=ga, gnorm=gnorm, free=free)
+
+    def _at_bound(self, x):
+        """Which entries of this phase's part of x sit at a bound (whole on every rank)."""
+        xp = x if self.scatter is None else self.xp.duplicate()
+        if xp is not x:
+            self._forward(x, xp)
+        comm = x.getComm().tompi4py()
+        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
+        xa, la, ua = whole(xp), whole(self.lb), whole(self.ub)
+        if xp is not x:
+            xp.destroy()
+        return (xa <= la) | (xa >= ua)
 
     def _bounded(self, at, H, bound):
         """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3, at most MAX_DAMPING)
@@ -210,6 +225,20 @@ class Phase:
             v.destroy()
         if self.scatter is not None:
             self.scatter.destroy()
+
+
+def _cut(H, active):
+    """H with the rows and columns of the `active` entries (at a bound, held there by the
+    gradient) cut from the others, their diagonal kept.
+
+    BLMVM steps along d = -H0^-1 P(g), P(g) the gradient with the active entries zeroed, and
+    projects the trial points onto the bounds.  With the active entries coupled to the others
+    in H0, d moves them off their bound, against their own gradient, by as much as the
+    coupling says, and g.d can be positive: the line search then fails at the phase's first
+    step (seen with an organ's E at its lower bound, boundary 1 and lunglike 1 of the
+    comparison).  Cut, d is zero on them and -H_ff^-1 g_f on the free entries: the Newton
+    step of the free entries alone, a descent direction."""
+    return cut_entries(H, np.flatnonzero(active))
 
 
 class _SmallMatrix:

@@ -36,3 +36,35 @@ def test_the_step_bound_damps_the_gauss_newton_start_just_enough(comm):
     np.testing.assert_allclose(phase._bounded(at, H, 1e9), 0.5 * (H + H.T))  # a bound already met: H itself
     phase.destroy()
     opt.destroy()
+
+
+def test_an_entry_at_its_bound_is_cut_from_the_gauss_newton_start():
+    """BLMVM steps along -H0^-1 P(g) (P: the gradient with the entries held at a bound zeroed).
+    Coupled in H0, such an entry is moved off its bound against its own gradient and the
+    direction can climb (the line-search failures of boundary 1 and lunglike 1); cut, the
+    direction is the free entries' own Newton step, which descends."""
+    from taoreg.inverse.phase import _cut
+    H = np.array([[1.0, 0.9], [0.9, 1.0]])
+    g = np.array([1.0, 2.0])  # entry 1 sits at its lower bound, its gradient pushing it below
+    active = np.array([False, True])
+    Pg = np.where(active, 0.0, g)
+    assert g @ -np.linalg.solve(H, Pg) > 0  # uncut: the direction climbs
+    Hc = _cut(H, active)
+    d = -np.linalg.solve(Hc, Pg)
+    assert g @ d < 0 and d[1] == 0.0 and d[0] == pytest.approx(-1.0)
+    np.testing.assert_array_equal(_cut(H, np.array([False, False])), H)
+
+
+def test_an_E_phase_starts_from_a_gauss_newton_matrix_cut_at_the_bounds(comm):
+    """An E phase (no gradient at its start) cuts the entries that sit at a bound from H0."""
+    s = two_organ_setup(comm)
+    opt = Optimizer(s.problem, log=lambda *a: None)
+    x = s.x0.copy()
+    if comm.rank == 0:
+        x.getArray()[0] = s.params.E_min[s.params.est[0]] / s.params.E0[s.params.est[0]]
+    phase = Phase(opt, x, s.params.is_E, "E", 1, joint=False)
+    phase.solve(x)
+    H = phase.H0.H
+    assert H[0, 1] == 0.0 and H[1, 0] == 0.0 and H[0, 0] > 0 and H[1, 1] > 0
+    phase.destroy()
+    opt.destroy()
