@@ -120,7 +120,8 @@ def taoreg_options():
           "e.g. 2:prostate.stl,3:bladder.stl", {})
     t.add(r, "tissue_label", "int", "region whose E stays at E0 and so fixes the scale of E and F",
           default_text="the largest label other than 0 that is neither an organ nor fixed (label 0 when no "
-          "other is left, as in a 0/1 mask)", sets=(R, "tissue_label"))
+          "other is left, as in a 0/1 mask; refused where label 0 is larger and surrounds the organs more)",
+          sets=(R, "tissue_label"))
     t.add(r, "estimate_labels", "labels", "regions whose E is estimated", default_text="all organs",
           sets=(R, "estimate_labels"))
     t.add(r, "estimate_poisson", "labels", "regions whose Poisson ratio is estimated too (any free region, "

@@ -20,7 +20,7 @@ from ..errors import Alert, InputError
 from ..inverse.dataterms import ImageData
 from ..inverse.image import Volume
 from ..inverse.register import console_log, register_mesh
-from ..inverse.roles import largest_label
+from ..inverse.roles import check_force_labels, largest_label
 from ..inverse.settings import RegistrationSettings
 from ..inverse.surfaces import surface_input
 from ..labels import label_name
@@ -30,7 +30,7 @@ from ..mesh.quality import quality
 from ..mesh.tetmesh import TetMesh
 from ..parallel import bcast_on_root, on_root, world
 from . import fields as maps
-from . import io, landmarks, metrics
+from . import checks, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
 from .inputs import RegistrationInputs
 from .result import ImageRegistration
@@ -124,7 +124,8 @@ def read_inputs(inputs, settings, meshing):
     if not grid.overlap(ml_img, rl_img):
         raise InputError(f"the images {_name(moving_labels, 'moving')} and {_name(reference_labels, 'reference')} "
                          f"do not overlap in physical space (check their origin and direction)")
-    organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels)
+    organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels, ml_img.GetSpacing())
+    check_force_labels(settings.force_labels, tissue, settings.model.fixed_labels, settings.label_names)
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
     images = image_pair(image, inputs.reference_image, settings.image_smoothing,
                         (_image_name(moving_image, "moving"), _image_name(inputs.reference_image, "reference")))
@@ -156,11 +157,13 @@ def read_inputs(inputs, settings, meshing):
                           {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh))
 
 
-def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
+def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels, spacing=None):
     """The organs (given, or every label but 0, the tissue and the fixed ones) and the tissue
     (given, or the most frequent label of the moving image that is neither; label 0 when
     that would leave no organ, as in a mask of 0 and 1), checked to be in both images.
-    Voxels of label 0 are always meshed as tissue."""
+    Voxels of label 0 are always meshed as tissue.  An automatic tissue is refused where
+    label 0 looks like the body (checks.check_automatic_tissue; spacing: the moving labels',
+    (x, y, z) mm)."""
     mcount = {int(k): int(v) for k, v in zip(*np.unique(ml, return_counts=True))}
     rcount = {int(k): int(v) for k, v in zip(*np.unique(rl, return_counts=True))}
     fixed = set(settings.model.fixed_labels)
@@ -181,6 +184,9 @@ def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels):
     if not organs:
         raise InputError(f"no organ: {_name(moving_labels, 'moving')} has no label besides the tissue and the "
                          f"fixed ones")
+    if given is None:
+        checks.check_automatic_tissue(ml, spacing, organs, tissue, mcount, _name(moving_labels, "moving"),
+                                      settings.label_names)
     for organ in organs:
         for count, image, which in ((mcount, moving_labels, "moving"), (rcount, reference_labels, "reference")):
             if count.get(organ, 0) == 0:

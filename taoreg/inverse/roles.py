@@ -73,6 +73,7 @@ def label_roles(sizes, organs, fixed_labels, tissue_label=None, estimate_labels=
             raise InputError(f"`force_labels`: {l} is not a region of the mesh")
     if not force:
         raise InputError("`force_labels` is empty: without forces nothing deforms")
+    check_force_labels(force_labels, tissue, fixed_labels, names)
     for l in estimate_poisson or ():
         if l not in labels:
             raise InputError(f"`estimate_poisson`: {l} is not a region of the mesh")
@@ -80,6 +81,21 @@ def label_roles(sizes, organs, fixed_labels, tissue_label=None, estimate_labels=
             raise InputError(f"`estimate_poisson`: {name(l)} is fixed; its Poisson ratio has no effect")
     return Roles(tuple(sorted(organs)), None if tissue is None else int(tissue), tuple(sorted(estimate)),
                  tuple(sorted(force)), tuple(sorted(int(l) for l in estimate_poisson or ())))
+
+
+def check_force_labels(force_labels, tissue, fixed_labels, names=None):
+    """Refuse `force_labels` (as given; None: the organs) naming a fixed label or the tissue.
+
+    A fixed region's nodes do not move, so a load on it does nothing; the tissue's E0 fixes
+    the scale of E and F, and its walls are every organ's and the mesh's outer boundary:
+    loads go on organs' walls.  Called before the meshing and again with the mesh's roles."""
+    for l in force_labels or ():
+        if l in fixed_labels:
+            raise InputError(f"`force_labels` names {label_text(l, names or {})}, a fixed label (`fixed_labels`): "
+                             f"its nodes do not move, so a load on it does nothing; name organs only")
+        if tissue is not None and l == tissue:
+            raise InputError(f"`force_labels` names {label_text(l, names or {})}, the tissue (`tissue_label`), whose "
+                             f"E0 fixes the scale of E and F: loads go on the organs' walls; name organs only")
 
 
 def _tissue(sizes, organs, fixed_labels, tissue_label, labels):
