@@ -139,6 +139,7 @@ PARSERS = {
     "labelmap": _labelmap,
     "namemap": _namemap,
     "reals": _reals,
+    "strings": lambda name, text: tuple(_items(text)),
 }
 
 

@@ -5,7 +5,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
-from ..imaging.inputs import OUTSIDE_MESH
+from ..imaging.inputs import OUTSIDE_MESH, RegistrationInputs
 from ..imaging.result import ImageRegistration
 from ..inverse.determined import UNDETERMINED
 from ..inverse.image import IMAGE_METRICS
@@ -60,9 +60,13 @@ def taoreg_options():
           sets=(M, "fix_outer_boundary"))
 
     i = "images"
-    t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
+    t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD, a DICOM "
+          "series folder)")
     t.add(i, "reference_labels", "path", "label image of the reference anatomy")
-    t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
+    t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional; it must cover "
+          "half of the moving labels, all of them or a WARNING says how much of warped_image is fill)")
+    t.add(i, "dicom_series", "strings", "Series Instance UIDs: in an image given as a DICOM folder of several "
+          "series, the one to read (a folder of one series needs none)", sets=(RegistrationInputs, "dicom_series"))
     t.add(i, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
     t.add(i, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "

@@ -1,11 +1,12 @@
 """Checks of the inputs that no single file shows wrong: the automatic tissue on a label map
-whose 0 is the body.
+whose 0 is the body, and a moving image that does not cover the moving labels.
 
-Measured on the label array (no meshing); a refusal is one line naming the file and the
-option that settles it.
+Both are measured on the arrays and grids (no meshing) and end in one line naming the files
+and the option that settles them.
 """
 import numpy as np
 
+from .. import grid
 from ..errors import InputError
 from ..labels import label_text
 
@@ -62,3 +63,55 @@ def check_automatic_tissue(array, spacing, organs, tissue, counts, where, names=
                      f"their outer faces against {chosen:.0%}): if label 0 is the body, set `tissue_label` 0 "
                      f"(or `tissue_label` {tissue} to keep label {t} as the tissue)")
 
+
+# Below this share of the moving labels' extent covered by the moving image, the run is refused.
+MIN_COVERAGE = 0.5
+
+
+def coverage(image, labels, samples=32):
+    """The share of the moving labels' voxel centres inside the image's voxels (the box ITK's
+    interpolators read: continuous index in [-0.5, n - 0.5] along each axis), any grids and
+    directions: 1.0 when the labels' eight corner voxels are inside (both boxes are convex),
+    else counted on a grid of at most samples**3 points spread over the labels."""
+    origin, m, size = grid.geometry(labels)
+    o2, m2, size2 = grid.geometry(image)
+    to_index = np.linalg.inv(m2)
+
+    def inside(index):
+        c = (origin + index @ m.T - o2) @ to_index.T
+        return np.all((c >= -0.5 - 1e-6) & (c <= size2 - 0.5 + 1e-6), axis=1)
+
+    corners = np.array(np.meshgrid(*[[0, s - 1] for s in size], indexing="ij")).reshape(3, -1).T
+    if inside(corners.astype(np.float64)).all():
+        return 1.0
+    axes = [np.linspace(0, s - 1, min(int(s), samples)) for s in size]
+    return float(inside(np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T).mean())
+
+
+def extent(image):
+    """'x a..b, y c..d, z e..f mm': the physical box of an image's voxel centres."""
+    lo, hi = grid.physical_bounds(image)
+    return ", ".join(f"{axis} {a:.4g}..{b:.4g}" for axis, a, b in zip("xyz", lo, hi)) + " mm"
+
+
+def check_moving_image(image, labels, image_name, labels_name):
+    """A warning (or None) for a moving image that covers only part of the moving labels'
+    physical extent; an InputError when it covers less than MIN_COVERAGE of it.
+
+    What breaks, measured on a 30 x 30 x 15 case (tests.app.test_inputs.image_case): the
+    fit does not use the moving image (Phi is the same to every digit), but warped_image is
+    the fill value exactly where the image does not reach: 27%, 50% and 73% fill at 75%, 50%
+    and 25% coverage; an image term sees only the covered voxels (a cropped image: Phi 24.3
+    at full, 17.2 at half coverage), and an image in the wrong place, the usual cause, wrecks
+    it (Phi 24 -> 14786 at 75% coverage, 876 inverted elements at 25%); with no overlap the
+    image term is refused for having no voxel.  So: mostly fill (below half) is refused, a
+    partial cover is warned of with the share that will be fill."""
+    share = coverage(image, labels)
+    if share >= 1.0:
+        return None
+    what = (f"{image_name} covers {share:.0%} of {labels_name} (image {extent(image)}; labels "
+            f"{extent(labels)})")
+    if share < MIN_COVERAGE:
+        raise InputError(f"{what}: the warped image would be mostly fill; is it the image of these labels, "
+                         f"in the same frame?")
+    return f"{what}: about {1 - share:.0%} of warped_image will be fill, and an image term sees only the rest"

@@ -2,7 +2,7 @@
 the results carry, as one object for register_images().
 
 Conventions: ITK's physical coordinates, in mm, LPS (x to the patient's left, y posterior, z
-superior); images are file names (any format SimpleITK reads) or SimpleITK images; points
+superior); images are file names (any format SimpleITK reads), DICOM series folders or SimpleITK images; points
 are landmark files (any of taoreg.imaging.landmarks.FORMATS) or (k, 3) arrays.  The inputs
 live on rank 0: the other ranks may leave every input None (outside_mesh excepted, which
 every rank uses alike).  Nothing is read when the object is made: register_images reads and
@@ -58,12 +58,21 @@ class RegistrationInputs:
     reference_surfaces: dict = None
     """{label: Surface or surface file} (closed, LPS mm) of each organ, to use instead of the
     surfaces made from reference_labels."""
+    dicom_series: tuple = ()
+    """The Series Instance UIDs that choose, in an image given as a DICOM series folder that
+    holds several series, the one to read (a folder of one series needs none; a folder of
+    several without one of them named is refused, listing its UIDs)."""
     outside_mesh: str = OUTSIDE_MESH[0]
     """What the displacement fields hold beyond the deformed mesh, where there is no
     simulation (imaging.fields): "extend" (the nearest simulated voxel's displacement,
     continuous) or "identity" (zero displacement)."""
 
     def __post_init__(self):
+        uids = (self.dicom_series,) if isinstance(self.dicom_series, str) else self.dicom_series
+        if not isinstance(uids, (tuple, list)) or not all(isinstance(u, str) and u for u in uids):
+            raise InputError(f"`dicom_series` must be Series Instance UIDs (strings), not {self.dicom_series!r}",
+                             collective=True)
+        object.__setattr__(self, "dicom_series", tuple(uids))
         if self.outside_mesh not in OUTSIDE_MESH:
             raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {self.outside_mesh!r}",
                              collective=True)

@@ -17,7 +17,7 @@ import SimpleITK as sitk
 from ..errors import InputError
 from ..output import fsync, write_atomically
 from ..quiet import captured_stderr
-from . import headers
+from . import dicom, headers
 from .headers import CHUNK
 
 # Formats whose header and data are separate files (the header names the data file, so
@@ -90,13 +90,16 @@ def header_size(path):
     return size, voxels * reader.GetNumberOfComponents() * pixel.GetSizeOfPixelComponent()
 
 
-def _check_fits_in_memory(path, what):
+def _check_fits_in_memory(path, what, slices=1, where=None):
     """Refuse, from its header, an image whose voxels need more memory than the machine has
-    available (/proc/meminfo MemAvailable; nothing is checked where that is unknown)."""
+    available (/proc/meminfo MemAvailable; nothing is checked where that is unknown); slices:
+    the files of a DICOM series, each as large as this one (where: how messages name it)."""
     size, need = header_size(path)
+    if slices > 1:
+        size, need = (*size[:2], slices), need * slices
     free = _available_memory()
     if free is not None and need > free:
-        raise InputError(f"cannot read {_called(what)} {path}: its header says {size} voxels "
+        raise InputError(f"cannot read {where or f'{_called(what)} {path}'}: its header says {size} voxels "
                          f"({need / 2**30:.1f} GB), more than the {free / 2**30:.1f} GB of memory available")
 
 
@@ -114,7 +117,8 @@ def _available_memory():
 def check_geometry(image, where):
     """Refuse an image that is not 3-D or whose spacing, origin or direction is unusable."""
     if image.GetDimension() != 3:
-        raise InputError(f"{where} is {image.GetDimension()}-D; a 3-D image is needed")
+        raise InputError(f"{where} is {image.GetDimension()}-D ({_size_text(image.GetSize())} voxels); a 3-D "
+                         f"image is needed")
     spacing = np.array(image.GetSpacing())
     if not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
         raise InputError(f"{where}: the voxel spacing {tuple(spacing.tolist())} must be finite "
@@ -131,40 +135,79 @@ def check_geometry(image, where):
         raise InputError(f"{where} has no voxels")
 
 
+def check_volume(image, where):
+    """Refuse an image with a single voxel along an axis (a 2-D slice saved as a volume, one
+    DICOM file): a 3-D registration needs a volume; a warped image on such a grid was all
+    fill (98.6% of a 97 x 107 x 1 DICOM slice's)."""
+    size = image.GetSize()
+    if min(size) == 1:
+        flat = "xyz"[size.index(1)]
+        dicom_file = image.HasMetaDataKey("0020|000e")  # a Series Instance UID: read from one DICOM file
+        raise InputError(f"{where} is a single slice ({_size_text(size)} voxels, one along {flat}): a 3-D "
+                         f"registration needs a volume of at least 2 voxels along every axis"
+                         f"{'; a DICOM file is one slice: give the folder of its series' if dicom_file else ''}")
+
+
+def _size_text(size):
+    return " x ".join(str(n) for n in size)
+
+
 def _called(what):
     """How messages call an input image: "moving labels" -> "moving labels image"; "moving
     image" stays as it is."""
     return what if what.endswith("image") else f"{what} image"
 
 
-def image_input(image, what):
-    """An image given as a file name (read and checked) or as a SimpleITK image (checked:
-    its geometry, and every voxel finite)."""
+def image_input(image, what, series=()):
+    """An image given as a file name or a DICOM series folder (read and checked; series:
+    the UIDs that choose among a folder's series, dicom.series_files) or as a SimpleITK
+    image (checked: its geometry, a volume, and every voxel finite)."""
     if isinstance(image, sitk.Image):
         check_geometry(image, _called(what))
+        check_volume(image, _called(what))
         bad = _nonfinite_voxel(image)
         if bad is not None:
             raise _refuse_nonfinite(_called(what), bad, labels=False)
         return image
-    return read_image(os.fspath(image), what)
+    return read_image(os.fspath(image), what, series=series)
 
 
-def labels_input(image, what):
-    """(image, array [z, y, x]) of a label image given as a file name or a SimpleITK image."""
+def labels_input(image, what, series=()):
+    """(image, array [z, y, x]) of a label image given as a file name, a DICOM series folder
+    or a SimpleITK image."""
     if isinstance(image, sitk.Image):
         check_geometry(image, _called(what))
+        check_volume(image, _called(what))
         return as_labels(image, _called(what))
-    return read_labels(os.fspath(image), what)
+    return read_labels(os.fspath(image), what, series)
 
 
-def read_image(path, what, labels=False):
-    """Read a 3-D image with SimpleITK; `what` names it in messages ("moving labels",
-    "moving image").  Refused with one line: a header whose voxel spacing is not finite and
-    positive, a NIfTI file cut short, more voxels than the memory holds (all before ITK
-    reads the voxels), a geometry check_geometry refuses, and a NaN or infinite voxel (read
-    from the file itself for NIfTI, whose reader turns them into 0); labels: the message
-    says that labels must be integers."""
+def read_image(path, what, labels=False, series=()):
+    """Read a 3-D image with SimpleITK, from a file or a DICOM series folder (dicom; series:
+    the UIDs that choose among a folder's series); `what` names it in messages ("moving
+    labels", "moving image").  Refused with one line: a header whose voxel spacing is not
+    finite and positive, a NIfTI file cut short, more voxels than the memory holds (all
+    before ITK reads the voxels), a geometry check_geometry refuses, a single slice
+    (check_volume), a folder that is not one DICOM series, and a NaN or infinite voxel
+    (read from the file itself for NIfTI, whose reader turns them into 0); labels: the
+    message says that labels must be integers."""
     where = f"{_called(what)} {path}"
+    h = None
+    if os.path.isdir(path):
+        image = _read_series(path, what, where, series)
+    else:
+        image, h = _read_file(path, what, where)
+    check_geometry(image, where)
+    check_volume(image, where)
+    # a NIfTI file's voxels from the file (ITK made its NaN and inf 0), any other's as read
+    bad = headers.nifti_nonfinite_voxel(path, h) if h is not None else _nonfinite_voxel(image)
+    if bad is not None:
+        raise _refuse_nonfinite(where, bad, labels)
+    return image
+
+
+def _read_file(path, what, where):
+    """(image, its NIfTI header or None) of an image file, or an InputError saying why not."""
     if not os.path.isfile(path):
         raise InputError(f"{where} {'is not a file' if os.path.lexists(path) else 'does not exist'}")
     # before the voxels are read: a 69-byte file whose header claims 1 GB made ITK allocate
@@ -182,20 +225,27 @@ def read_image(path, what, labels=False):
         if h is not None and h["version"] == 2:
             reason += "; it is a NIfTI-2 file, which this SimpleITK may not read (save it as NIfTI-1, .mha or .nrrd)"
         raise InputError(f"cannot read {where}: {reason}") from None
-    check_geometry(image, where)
-    # a NIfTI file's voxels from the file (ITK made its NaN and inf 0), any other's as read
-    bad = headers.nifti_nonfinite_voxel(path, h) if h is not None else _nonfinite_voxel(image)
-    if bad is not None:
-        raise _refuse_nonfinite(where, bad, labels)
-    return image
+    return image, h
 
 
-def read_labels(path, what):
-    """A label image file: (image with an integer pixel type, its array [z, y, x]).
+def _read_series(path, what, where, series):
+    """The volume of the DICOM series in a folder (dicom.series_files chooses it)."""
+    files = dicom.series_files(path, where, series)
+    try:
+        with captured_stderr():
+            _check_fits_in_memory(files[0], what, slices=len(files), where=where)
+            return dicom.read_series(files)
+    except RuntimeError as exc:
+        raise InputError(f"cannot read {where} (a DICOM series of {len(files)} files): {_sitk_reason(exc)}") from None
+
+
+def read_labels(path, what, series=()):
+    """A label image file or DICOM series folder: (image with an integer pixel type, its
+    array [z, y, x]).
 
     A floating-point image is accepted when every voxel holds an integer (some tools save
     label maps as float); it is converted to 32-bit integers."""
-    image = read_image(path, what, labels=True)
+    image = read_image(path, what, labels=True, series=series)
     return as_labels(image, f"{_called(what)} {path}")
 
 

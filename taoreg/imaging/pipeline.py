@@ -56,6 +56,7 @@ class PreparedInputs:
     tissue: int
     made_mesh: bool
     quality: dict
+    warnings: tuple = ()  # lines the console shows as WARNING (checks.check_moving_image)
 
 
 def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None, on_phase_end=None, resume=None,
@@ -80,8 +81,11 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     prepared = on_root(comm, read_inputs, inputs, settings, meshing)
-    organs, tissue, q, made = comm.bcast((prepared.organs, prepared.tissue, prepared.quality, prepared.made_mesh)
-                                         if comm.rank == 0 else None, root=0)
+    organs, tissue, q, made, warnings = comm.bcast(
+        (prepared.organs, prepared.tissue, prepared.quality, prepared.made_mesh, prepared.warnings)
+        if comm.rank == 0 else None, root=0)
+    for warning in warnings:
+        log(Alert(f"taoreg: WARNING: {warning}"))
     if made and comm.rank == 0:  # what meshing changed: sizes grown for max_tets, a grading that failed
         for note in prepared.mesh.notes[:-1]:  # the last is the summary below
             log(f"taoreg: meshing: {note}")
@@ -119,16 +123,19 @@ def read_inputs(inputs, settings, meshing):
     the tissue, make (or read) the mesh and the reference surfaces; a PreparedInputs."""
     moving_labels, reference_labels = inputs.moving_labels, inputs.reference_labels
     moving_image, moving_mesh, reference_surfaces = inputs.moving_image, inputs.moving_mesh, inputs.reference_surfaces
-    ml_img, ml = io.labels_input(moving_labels, "moving labels")
-    rl_img, rl = io.labels_input(reference_labels, "reference labels")
+    series = inputs.dicom_series
+    ml_img, ml = io.labels_input(moving_labels, "moving labels", series)
+    rl_img, rl = io.labels_input(reference_labels, "reference labels", series)
     if not grid.overlap(ml_img, rl_img):
         raise InputError(f"the images {_name(moving_labels, 'moving')} and {_name(reference_labels, 'reference')} "
                          f"do not overlap in physical space (check their origin and direction)")
     organs, tissue = organs_and_tissue(ml, rl, settings, moving_labels, reference_labels, ml_img.GetSpacing())
     check_force_labels(settings.force_labels, tissue, settings.model.fixed_labels, settings.label_names)
-    image = io.image_input(moving_image, "moving image") if moving_image is not None else None
+    image = io.image_input(moving_image, "moving image", series) if moving_image is not None else None
+    cover = image is not None and checks.check_moving_image(image, ml_img, _image_name(moving_image, "moving"),
+                                                            _labels_name(moving_labels, "moving"))
     images = image_pair(image, inputs.reference_image, settings.image_smoothing,
-                        (_image_name(moving_image, "moving"), _image_name(inputs.reference_image, "reference")))
+                        (_image_name(moving_image, "moving"), _image_name(inputs.reference_image, "reference")), series)
     pairs = landmark_pairs_input(inputs.landmark_pairs)
     points, rows, fmt = landmarks_input(inputs.landmarks)
     truth = reference_landmarks_input(inputs.reference_landmarks, points)
@@ -154,7 +161,8 @@ def read_inputs(inputs, settings, meshing):
     if missing:
         raise InputError(f"`reference_surfaces` has no surface for organ(s) {missing}")
     return PreparedInputs(ml_img, rl_img, image, points, rows, fmt, truth, mesh, images, pairs,
-                          {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh))
+                          {l: reference[l] for l in organs}, organs, tissue, moving_mesh is None, quality(mesh),
+                          (cover,) if cover else ())
 
 
 def organs_and_tissue(ml, rl, settings, moving_labels, reference_labels, spacing=None):
@@ -199,6 +207,11 @@ def _name(image, which):
     return f"the {which} label image" if isinstance(image, sitk.Image) else image
 
 
+def _labels_name(image, which):
+    """How messages name a label image: "moving labels FILE", or "the moving label image"."""
+    return f"the {which} label image" if isinstance(image, sitk.Image) else f"{which} labels {os.fsdecode(image)}"
+
+
 def _image_name(image, which):
     """How messages name an intensity image: "moving image FILE", or "the moving image"."""
     return f"the {which} image" if image is None or isinstance(image, sitk.Image) else \
@@ -217,15 +230,15 @@ def landmarks_input(points):
     return p, [{} for _ in p], "csv"
 
 
-def image_pair(moving, reference, smoothing_mm, names=("the moving image", "the reference image")):
+def image_pair(moving, reference, smoothing_mm, names=("the moving image", "the reference image"), series=()):
     """The ImageData of an image term: both intensity images smoothed alike (Gaussian sigma
     smoothing_mm), as Volumes; None without a reference image.  names: how messages call
-    them (their files)."""
+    them (their files); series: as for io.image_input."""
     if reference is None:
         return None
     if moving is None:
         raise InputError("`reference_image` (the image term) needs `moving_image`, the moving intensities")
-    reference = io.image_input(reference, "reference image")
+    reference = io.image_input(reference, "reference image", series)
     for img, what in zip((moving, reference), names):
         grid.check_image(img, what, scalar=True)
     return ImageData(volume(moving, smoothing_mm, names[0]), volume(reference, smoothing_mm, names[1]))

@@ -1,6 +1,7 @@
 """The command line's inputs and console (issue 29): a mesh elsewhere than its reference
 surfaces refused with one line, what -taoreg_quiet may not hide, control characters escaped
-on the console and in taoreg.log, and non-finite voxels and spacings of the images refused."""
+on the console and in taoreg.log, and non-finite voxels and spacings of the images refused;
+a DICOM series folder chosen by its UID (issue 32)."""
 import os
 import subprocess
 import sys
@@ -126,7 +127,7 @@ def image_case(folder):
 
 def test_the_intensity_images_are_named_by_their_files(tmp_path):
     """The image term's checks of the intensity images said "moving image must be a scalar
-    image" without saying which file."""
+    image" without saying which file; a single slice is refused as it is read (issue 32)."""
     import SimpleITK as sitk
 
     from tests.app.test_fuzz import label_arrays, write_image
@@ -139,8 +140,8 @@ def test_the_intensity_images_are_named_by_their_files(tmp_path):
     for moving, reference, says in (
             (tmp_path / "rgb.mha", scalar, f"moving image {tmp_path / 'rgb.mha'} must be a scalar image, got 3 "
                                            f"components per pixel"),
-            (scalar, thin, f"the image term needs images of at least 2 voxels along each axis: reference image "
-                           f"{thin} has (30, 30, 1)")):
+            (scalar, thin, f"reference image {thin} is a single slice (30 x 30 x 1 voxels, one along z): a 3-D "
+                           f"registration needs a volume of at least 2 voxels along every axis")):
         r = run_taoreg(image_case(str(tmp_path)) + ["-taoreg_moving_image", str(moving),
                                                     "-taoreg_reference_image", str(reference)])
         assert one_error_line(r) == says
@@ -195,3 +196,22 @@ def test_a_label_no_region_will_have_is_refused_before_the_meshing(tmp_path, ext
     r = run_taoreg(image_case(str(tmp_path)) + extra)
     assert one_error_line(r).startswith(message) and "(regions: 1, 2, 5)" in r.stderr, r.stderr
     assert "meshed" not in r.stdout and not os.path.exists(tmp_path / "out")
+
+
+def test_a_dicom_series_folder_is_chosen_by_its_uid(tmp_path):
+    """A folder of two DICOM series as the moving image: refused in one line listing the UIDs
+    and naming -taoreg_dicom_series; with the option, the series named is read (here, one
+    that lies beside the labels: refused for covering none of them, with both extents)."""
+    from tests.imaging.test_checks import UIDS, write_series
+
+    folder = tmp_path / "dcm"
+    write_series(folder, np.zeros((4, 5, 6)), UIDS[0])
+    write_series(folder, np.zeros((4, 5, 6)), UIDS[1], origin=(100.0, 0.0, 0.0))
+    args = image_case(str(tmp_path)) + ["-taoreg_moving_image", str(folder)]
+    assert one_error_line(run_taoreg(args)) == (f"moving image {folder} holds 2 DICOM series and -taoreg_dicom_series "
+                                                f"names none of them: choose one by its UID ({UIDS[0]}, {UIDS[1]})")
+    assert one_error_line(run_taoreg(args + ["-taoreg_dicom_series", UIDS[1]])) == (
+        f"moving image {folder} covers 0% of moving labels {tmp_path / 'moving.nii.gz'} (image x 100..105, y 0..4, "
+        f"z 0..6 mm; labels x 0..29, y 0..29, z 0..28 mm): the warped image would be mostly fill; is it the image "
+        f"of these labels, in the same frame?")
+    assert not (tmp_path / "out").exists()

@@ -38,7 +38,7 @@ def test_read_image_bad_inputs(tmp_path):
     cases.append((str(tmp_path / "garbage.nii.gz"), "cannot read moving labels image .*garbage.nii.gz: "
                   "not an image file"))
     sitk.WriteImage(sitk.Image((5, 5), sitk.sitkUInt8), str(tmp_path / "flat.nii.gz"))
-    cases.append((str(tmp_path / "flat.nii.gz"), "flat.nii.gz is 2-D; a 3-D image is needed"))
+    cases.append((str(tmp_path / "flat.nii.gz"), r"flat.nii.gz is 2-D \(5 x 5 voxels\); a 3-D image is needed"))
     # MetaImage headers are text: a spacing of NaN or zero is refused from the header
     for name, spacing in (("nan.mha", "nan 1 1"), ("zero.mha", "1 0 1")):
         cases.append((write_mha(tmp_path / name, ElementSpacing=spacing),
