@@ -5,7 +5,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
-from ..imaging.inputs import OUTSIDE_MESH
+from ..imaging.inputs import OUTSIDE_MESH, RegistrationInputs
 from ..imaging.result import ImageRegistration
 from ..inverse.determined import UNDETERMINED
 from ..inverse.image import IMAGE_METRICS
@@ -60,9 +60,13 @@ def taoreg_options():
           sets=(M, "fix_outer_boundary"))
 
     i = "images"
-    t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD)")
+    t.add(i, "moving_labels", "path", "label image of the moving anatomy (NIfTI, MetaImage, NRRD, a DICOM "
+          "series folder)")
     t.add(i, "reference_labels", "path", "label image of the reference anatomy")
-    t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
+    t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional; it must cover "
+          "half of the moving labels, all of them or a WARNING says how much of warped_image is fill)")
+    t.add(i, "dicom_series", "strings", "Series Instance UIDs: in an image given as a DICOM folder of several "
+          "series, the one to read (a folder of one series needs none)", sets=(RegistrationInputs, "dicom_series"))
     t.add(i, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
     t.add(i, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
@@ -120,7 +124,8 @@ def taoreg_options():
           "e.g. 2:prostate.stl,3:bladder.stl", {})
     t.add(r, "tissue_label", "int", "region whose E stays at E0 and so fixes the scale of E and F",
           default_text="the largest label other than 0 that is neither an organ nor fixed (label 0 when no "
-          "other is left, as in a 0/1 mask)", sets=(R, "tissue_label"))
+          "other is left, as in a 0/1 mask; refused where label 0 is larger and surrounds the organs more)",
+          sets=(R, "tissue_label"))
     t.add(r, "estimate_labels", "labels", "regions whose E is estimated", default_text="all organs",
           sets=(R, "estimate_labels"))
     t.add(r, "estimate_poisson", "labels", "regions whose Poisson ratio is estimated too (any free region, "
