@@ -1,5 +1,5 @@
-"""What `python -m taoreg` runs: a forward simulation, or a registration of a mesh to surfaces
-or of label images.  Each mode reads its options into settings, checks that every option
+"""What `python -m taoreg` runs: a forward simulation, a registration of a mesh to surfaces
+or of label images, or a result applied to other data (taoreg.app.apply).  Each mode reads its options into settings, checks that every option
 given is used, claims the output folder before any work (check_output: it is held to the
 end, and a run that writes no results leaves nothing there), calls the library, writes the
 results and prints where they are.  A registration records the SHA-256 of each of its input
@@ -34,9 +34,14 @@ SOLVER_HINT = "or try -options_file options/direct.opts"
 
 
 def dispatch(comm, opts):
-    """taoreg's command line: a registration, or one forward simulation (-taoreg_mode)."""
+    """taoreg's command line: a registration, one forward simulation, or a result applied to
+    other data (-taoreg_mode)."""
     if opts["mode"] == "forward":
         return run_forward(comm, opts)
+    if opts["mode"] == "apply":
+        from .apply import run_apply
+
+        return run_apply(comm, opts, check_output)
     if opts["moving_labels"] is not None:
         res = run_image_registration(comm, opts)
     else:
@@ -331,10 +336,12 @@ def run_image_registration(comm, opts):
     truth = opts["reference_landmarks"]
     reference_image, pairs = opts["reference_image"], landmark_pairs_option(opts["landmark_pairs"])
     surfaces, report, outside, vtu = opts["reference_surfaces"], opts["report"], opts["outside_mesh"], opts["vtu"]
+    image_format = opts["image_format"]
     given = RegistrationInputs(moving, reference, moving_image=moving_image, reference_image=reference_image,
                                landmarks=landmarks, reference_landmarks=truth, landmark_pairs=pairs,
                                moving_mesh=mesh, region_key=opts["region_key"] if mesh is not None else None,
-                               reference_surfaces=surfaces, outside_mesh=outside)
+                               reference_surfaces=surfaces, outside_mesh=outside,
+                               default_value=opts["default_value"])
     log = progress(comm, opts)
     inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),
               *((f"reference surface {l}", p) for l, p in sorted((surfaces or {}).items())),
@@ -353,7 +360,7 @@ def run_image_registration(comm, opts):
     res = register_images(given, settings, meshing, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
     written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
-                                   vtu=vtu), root=0)
+                                   vtu=vtu, image_format=image_format), root=0)
     log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res

@@ -20,6 +20,7 @@ from ..errors import InputError
 from ..mesh.locate import TetLocator
 from ..grid import voxel_centres
 from .io import check_geometry
+from .inputs import INTERPOLATORS as INTERPOLATOR_NAMES
 from .inputs import OUTSIDE_MESH
 
 # Voxels handled at once when building fields.
@@ -123,17 +124,17 @@ def _extend_nearest(field, hit, spacing):
                                                       hit.shape)]
 
 
-INTERPOLATORS = {"linear": sitk.sitkLinear, "nearest": sitk.sitkNearestNeighbor}
+INTERPOLATORS = dict(zip(INTERPOLATOR_NAMES, (sitk.sitkLinear, sitk.sitkNearestNeighbor, sitk.sitkBSpline)))
 
 
 def warp(moving_image, field_image, interpolator="linear", default=0):
     """The moving image resampled on the field's grid through the displacement field.
 
-    "nearest" keeps the pixel type (labels stay labels); "linear" keeps floating types and
-    gives 32-bit floats for integer images.  Points mapped outside the moving image get
-    `default`."""
+    "nearest" keeps the pixel type (labels stay labels); "linear" and "bspline" (cubic)
+    keep floating types and give 32-bit floats for integer images.  Points mapped outside
+    the moving image get `default`."""
     if interpolator not in INTERPOLATORS:
-        raise InputError(f"unknown interpolator '{interpolator}' (use linear or nearest)")
+        raise InputError(f"unknown interpolator '{interpolator}' (use {', '.join(INTERPOLATORS)})")
     # DisplacementFieldTransform takes the image it is given and leaves it empty: give it
     # a copy (SimpleITK copies are shared until written, so this costs nothing).
     field = sitk.Image(field_image)
@@ -141,12 +142,20 @@ def warp(moving_image, field_image, interpolator="linear", default=0):
         field = sitk.Cast(field, sitk.sitkVectorFloat64)
     transform = sitk.DisplacementFieldTransform(field)
     pixel = moving_image.GetPixelID()
-    if interpolator == "linear" and pixel not in (sitk.sitkFloat32, sitk.sitkFloat64,
+    if interpolator != "nearest" and pixel not in (sitk.sitkFloat32, sitk.sitkFloat64,
                                                   sitk.sitkVectorFloat32, sitk.sitkVectorFloat64):
         pixel = sitk.sitkFloat32 if moving_image.GetNumberOfComponentsPerPixel() == 1 \
             else sitk.sitkVectorFloat32
     return sitk.Resample(moving_image, field_image, transform, INTERPOLATORS[interpolator],
                          float(default), pixel)
+
+
+def fill_value(image, default=None):
+    """The value warp() gives points mapped outside image: default, or, when it is None, the
+    image's minimum (its background: -1024 HU in a CT, 0 in most MR images)."""
+    if default is not None:
+        return float(default)
+    return float(sitk.GetArrayViewFromImage(image).min())
 
 
 def transport_points(points_moving, mesh_points, tets, U):

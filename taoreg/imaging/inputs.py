@@ -8,7 +8,8 @@ live on rank 0: the other ranks may leave every input None (outside_mesh excepte
 every rank uses alike).  Nothing is read when the object is made: register_images reads and
 checks each input, naming it in its messages.
 
-Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH.
+Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH and
+INTERPOLATORS.
 """
 from dataclasses import dataclass
 
@@ -16,6 +17,8 @@ from ..errors import InputError
 
 # What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
 OUTSIDE_MESH = ("extend", "identity")
+# How images are resampled through a map (imaging.fields.warp): linear, nearest neighbour, cubic B-spline.
+INTERPOLATORS = ("linear", "nearest", "bspline")
 
 
 @dataclass(frozen=True)
@@ -62,6 +65,9 @@ class RegistrationInputs:
     """What the displacement fields hold beyond the deformed mesh, where there is no
     simulation (imaging.fields): "extend" (the nearest simulated voxel's displacement,
     continuous) or "identity" (zero displacement)."""
+    default_value: float = None
+    """The value of the warped image's voxels that the map takes outside the moving image
+    (None: the moving image's minimum, the background of a CT in HU as of an MR image)."""
 
     def __post_init__(self):
         if self.outside_mesh not in OUTSIDE_MESH:

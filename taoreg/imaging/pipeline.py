@@ -98,7 +98,8 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
                         settings, comm=comm, log=log, on_phase_end=on_phase_end, resume=resume,
                         images=prepared.images if prepared else None,
                         landmark_pairs=prepared.landmark_pairs if prepared else None)
-    images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh) or ({}, None)
+    images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh,
+                            inputs.default_value) or ({}, None)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs), **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
@@ -268,12 +269,13 @@ def reference_landmarks_input(truth, points):
     return p
 
 
-def resample(prepared, U, outside):
+def resample(prepared, U, outside, default_value=None):
     """Rank 0: the displacement field on the reference grid and its inverse on the moving
     grid (filled beyond the mesh as `outside` says, with the masks of the voxels the mesh
-    covers), the warped labels and image, the moving labels on the reference grid, and the
-    carried landmarks; and where the map reached: the fraction of reference voxels inside
-    the deformed mesh, the landmarks outside the mesh."""
+    covers), the warped labels and image (default_value where the map leaves the moving
+    image, None: its minimum), the moving labels on the reference grid, and the carried
+    landmarks; and where the map reached: the fraction of reference voxels inside the
+    deformed mesh, the landmarks outside the mesh, the warped image's fill value."""
     mesh, ml_img, rl_img = prepared.mesh, prepared.moving_labels, prepared.reference_labels
     field, inside, mask = maps.displacement_field(rl_img, mesh.points, mesh.tets, U, outside=outside)
     inverse, _, inverse_mask = maps.inverse_displacement_field(ml_img, mesh.points, mesh.tets, U, outside=outside)
@@ -284,7 +286,8 @@ def resample(prepared, U, outside):
                reference_surfaces=prepared.reference_surfaces)
     where = dict(inside=inside, outside=outside)
     if prepared.moving_image is not None:
-        out["warped_image"] = maps.warp(prepared.moving_image, field, "linear", default=-1000)
+        where["fill"] = maps.fill_value(prepared.moving_image, default_value)
+        out["warped_image"] = maps.warp(prepared.moving_image, field, "linear", default=where["fill"])
     if prepared.landmarks is not None:
         out["landmarks"], where["landmarks_outside"] = maps.transport_points(prepared.landmarks, mesh.points,
                                                                              mesh.tets, U)
@@ -311,13 +314,14 @@ def image_summary(result, where, mesh_quality):
                         reference_voxels_inside_mesh=where["inside"],
                         outside_mesh=OUTSIDE_SAYS[where["outside"]]),
                mesh_quality=mesh_quality)
+    if "fill" in where:
+        out["map"]["warped_image_default_value"] = where["fill"]
     if "landmarks_outside" in where:
         out["landmarks_outside_mesh"] = int(where["landmarks_outside"].sum())
     if result.landmarks_reference is not None:
         out["landmark_error_mm"] = metrics.point_error_summary(result.landmarks_moving, result.landmarks,
                                                                result.landmarks_reference)
     return out
-
 
 
 def log_outcome(log, summary, names):

@@ -17,10 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import output
-from ..errors import plain
+from ..errors import InputError, plain
 from ..inverse.result import Registration
 from ..parallel import on_root
 
+# The formats of the result images (the first is the default), by their extension.
+IMAGE_FORMATS = ("nii.gz", "nrrd", "mha")
 # What each image holds, in its NIfTI header's description (80 characters at most).
 NOTES = {
     "displacement": "taoreg D(y), mm, LPS: reference point y -> moving point y + D(y)",
@@ -78,42 +80,50 @@ class ImageRegistration(Registration):
     reference_surfaces: dict = None
     organs: tuple = ()
 
-    def write(self, folder, report=True, render=plain, console=None, vtu=False):
+    def write(self, folder, report=True, render=plain, console=None, vtu=False, image_format=IMAGE_FORMATS[0]):
         """Write every result into folder (created if missing), all under temporary names and
         renamed together at the end; returns the names written.  report: also report.png;
-        console: as for Registration.write (taoreg.log); vtu: also result.vtu.
+        console: as for Registration.write (taoreg.log); vtu: also result.vtu; image_format:
+        the images' (one of IMAGE_FORMATS: displacement.nii.gz, .nrrd or .mha, ...).
 
         Collective: rank 0 writes; an error there is raised on every rank."""
-        return on_root(self.comm, self._write_images, folder, report, render, console, vtu)
+        if image_format not in IMAGE_FORMATS:
+            raise InputError(f"`image_format` must be one of {', '.join(IMAGE_FORMATS)}, not {image_format!r}",
+                             collective=True)
+        return on_root(self.comm, self._write_images, folder, report, render, console, vtu, image_format)
 
-    def _write_images(self, folder, report, render, console, vtu):
+    def _write_images(self, folder, report, render, console, vtu, image_format):
         import SimpleITK as sitk
 
         from .io import write_image, write_transform
         from .metrics import jacobian_determinant
+        from .transformix import NAME, write_parameters
         from . import landmarks
 
         t = time.perf_counter()
         mesh = self.mesh
+
+        def image(img, stem, notes=None):
+            write_image(img, st.path(f"{stem}.{image_format}"), notes=notes or NOTES[stem])
+
         with output.Staging(folder) as st:
             self.write_into(st, render)
-            write_image(self.field, st.path("displacement.nii.gz"), notes=NOTES["displacement"])
+            image(self.field, "displacement")
             write_transform(self.field, st.path("transform.h5"))
-            write_image(self.field_mask, st.path("field_mask.nii.gz"), notes=NOTES["field_mask"])
-            write_image(self.inverse_field, st.path("inverse_displacement.nii.gz"),
-                        notes=NOTES["inverse_displacement"])
+            write_parameters(st.path(NAME), self.field, f"displacement.{image_format}")
+            image(self.field_mask, "field_mask")
+            image(self.inverse_field, "inverse_displacement")
             write_transform(self.inverse_field, st.path("inverse_transform.h5"))
-            write_image(self.inverse_field_mask, st.path("inverse_field_mask.nii.gz"), notes=NOTES["field_mask"])
-            write_image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), st.path("jacobian.nii.gz"),
-                        notes=NOTES["jacobian"])
-            write_image(self.warped_labels, st.path("warped_labels.nii.gz"), notes=NOTES["warped_labels"])
+            image(self.inverse_field_mask, "inverse_field_mask", NOTES["field_mask"])
+            image(sitk.Cast(jacobian_determinant(self.field), sitk.sitkFloat32), "jacobian")
+            image(self.warped_labels, "warped_labels")
             output.write_result(st.path("moving_mesh.h5"), st.path("moving_mesh.xdmf"), mesh.points, mesh.tets,
                                 cell_data={"region": mesh.regions}, region_names=self.label_names)
             self._write_surfaces(st)
             if vtu:
                 self.write_vtu(st.path("result.vtu"))
             if self.warped_image is not None:
-                write_image(self.warped_image, st.path("warped_image.nii.gz"), notes=NOTES["warped_image"])
+                image(self.warped_image, "warped_image")
             if self.landmarks is not None:
                 self._write_landmarks(st, landmarks)
             if report:

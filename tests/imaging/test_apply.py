@@ -1,0 +1,157 @@
+"""-taoreg_mode apply, the results' formats and fill value, and TransformParameters.txt, on a
+tiny registration (one organ, 20 x 18 x 10 voxels, three optimizer iterations: ~3 s)."""
+import csv
+import os
+import re
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from taoreg.errors import InputError
+from taoreg.imaging import apply as A
+from tests.helpers.cli import run_taoreg
+
+SPACING = (2.0, 2.0, 3.0)
+
+
+def _labels(centre, radii):
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in (20, 18, 10)], indexing="ij"), -1).astype(float)
+    lab = np.ones(idx.shape[:3], np.uint8)
+    lab[(((idx - centre) * SPACING / radii) ** 2).sum(-1) <= 1] = 2
+    img = sitk.GetImageFromArray(np.ascontiguousarray(lab.transpose(2, 1, 0)))
+    img.SetSpacing(SPACING)
+    img.SetOrigin((-10.0, 5.0, 2.0))
+    return img, idx
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    """The inputs and the result folder of a tiny registration, its images written as .mha; the
+    moving image covers part of the labels only (x < 14 voxels), so warped_image has fill voxels."""
+    root = tmp_path_factory.mktemp("apply")
+    moving, idx = _labels(np.array([9.5, 8.5, 4.5]), np.array([9.0, 8.0, 8.0]))
+    reference, _ = _labels(np.array([10.0, 8.5, 4.5]), np.array([10.0, 7.5, 8.0]))
+    sitk.WriteImage(moving, str(root / "moving_labels.nii.gz"))
+    sitk.WriteImage(reference, str(root / "reference_labels.nii.gz"))
+    values = (100 * np.sin(idx[..., 0] / 3) + 50 * idx[..., 1] - 300).astype(np.int16)
+    image = sitk.GetImageFromArray(np.ascontiguousarray(values.transpose(2, 1, 0)))
+    image.CopyInformation(moving)
+    sitk.WriteImage(image[:14], str(root / "moving_image.nii.gz"))
+    (root / "points.csv").write_text("x,y,z,name\n9,22,15,a\n14,20,14,b\n30,30,20,c\n")
+    out = root / "reg"
+    r = run_taoreg(["-taoreg_moving_labels", str(root / "moving_labels.nii.gz"), "-taoreg_reference_labels",
+                    str(root / "reference_labels.nii.gz"), "-taoreg_fix_outer_boundary", "-taoreg_moving_image",
+                    str(root / "moving_image.nii.gz"), "-taoreg_landmarks", str(root / "points.csv"),
+                    "-taoreg_mesh_size", "6", "-taoreg_alternate_cycles", "1", "-tao_max_it", "2",
+                    "-taoreg_contour_uncertainty", "0", "-taoreg_load_selection", "0", "-taoreg_report", "0",
+                    "-taoreg_image_format", "mha", "-taoreg_output", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    return root, out
+
+
+def _array(path):
+    return sitk.GetArrayFromImage(sitk.ReadImage(str(path)))
+
+
+def _same_image(a, b):
+    a, b = sitk.ReadImage(str(a)), sitk.ReadImage(str(b))
+    assert (a.GetSize(), a.GetOrigin(), a.GetSpacing(), a.GetDirection(), a.GetPixelID()) == \
+        (b.GetSize(), b.GetOrigin(), b.GetSpacing(), b.GetDirection(), b.GetPixelID())
+    assert np.array_equal(sitk.GetArrayFromImage(a), sitk.GetArrayFromImage(b))
+
+
+def _points(path):
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return np.array([[float(r[c]) for c in "xyz"] for r in rows]), rows
+
+
+def test_result_images_in_the_format_asked_for_filled_with_the_moving_minimum(case):
+    root, out = case
+    names = os.listdir(out)
+    assert {"displacement.mha", "warped_labels.mha", "warped_image.mha", "jacobian.mha",
+            "TransformParameters.txt"} <= set(names)
+    assert not [n for n in names if n.endswith(".nii.gz")]
+    warped, lowest = _array(out / "warped_image.mha"), float(_array(root / "moving_image.nii.gz").min())
+    assert lowest == -392.0 and warped.min() == lowest  # not -1000: the moving image's own background
+    assert (warped == lowest).mean() > 0.2  # the voxels the map takes beyond the (cropped) moving image
+    s = (out / "summary.json").read_text()
+    assert '"warped_image_default_value": -392.0' in s
+
+
+def test_apply_on_two_ranks_gives_the_registrations_own_outputs_again(case, tmp_path):
+    root, out = case
+    r = run_taoreg(["-taoreg_mode", "apply", "-taoreg_transform", str(out), "-taoreg_output", str(tmp_path),
+                    "-taoreg_apply_labels", str(root / "moving_labels.nii.gz"), "-taoreg_warped_labels",
+                    "warped_labels.mha", "-taoreg_apply_image", str(root / "moving_image.nii.gz"),
+                    "-taoreg_warped_image", "warped_image.mha", "-taoreg_apply_landmarks", str(root / "points.csv")],
+                   ranks=2)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert sorted(os.listdir(tmp_path)) == [".taoreg.lock", "landmarks.csv", "warped_image.mha", "warped_labels.mha"]
+    _same_image(tmp_path / "warped_labels.mha", out / "warped_labels.mha")
+    _same_image(tmp_path / "warped_image.mha", out / "warped_image.mha")
+    moved, rows = _points(tmp_path / "landmarks.csv")
+    want, want_rows = _points(out / "landmarks.csv")
+    assert np.abs(moved - want).max() < 1e-6 and np.abs(want[:2] - _points(root / "points.csv")[0][:2]).max() > 0.5
+    assert [r["inside_mesh"] for r in rows] == [r["inside_mesh"] for r in want_rows] == ["1", "1", "0"]
+
+
+def test_apply_with_bspline_a_default_value_and_other_formats(case, tmp_path):
+    root, out = case
+    rmap = A.read_map(str(out / "transform.h5"))
+    got = A.warp_image(rmap, str(root / "moving_image.nii.gz"), "bspline", 7)
+    field = sitk.ReadImage(str(out / "displacement.mha"))
+    moving = sitk.ReadImage(str(root / "moving_image.nii.gz"))
+    want = sitk.Resample(moving, field, sitk.DisplacementFieldTransform(sitk.Image(field)), sitk.sitkBSpline, 7.0,
+                         sitk.sitkFloat32)
+    assert got.GetOrigin() == field.GetOrigin() and got.GetSize() == field.GetSize()
+    assert np.array_equal(sitk.GetArrayFromImage(got), sitk.GetArrayFromImage(want))
+    assert (sitk.GetArrayFromImage(got) == 7).mean() > 0.2
+    moved = A.move_points(A.read_map(str(out)), str(root / "points.csv"))
+    names = A.write_applied(str(tmp_path), [("image.nrrd", got, "image", "bspline")], [("moved.fcsv", *moved)])
+    assert names == ["image.nrrd", "moved.fcsv"]
+    assert np.array_equal(_array(tmp_path / "image.nrrd"), sitk.GetArrayFromImage(want))
+    # points need the FE map: a field file alone maps reference points, and is refused
+    with pytest.raises(InputError, match="give the result folder"):
+        A.move_points(rmap, str(root / "points.csv"))
+
+
+def test_the_apply_modes_refusals(case, tmp_path):
+    root, out = case
+    with pytest.raises(InputError, match="extension chooses the format"):
+        A.check_name("warped.png", "image", "warped_image")
+    with pytest.raises(InputError, match="must be a file name"):
+        A.check_name("../x.nii.gz", "image", "warped_image")
+    with pytest.raises(InputError, match="not a result folder"):
+        A.read_map(str(tmp_path))
+    with pytest.raises(InputError, match="a displacement field has 3"):
+        A.read_map(str(root / "moving_labels.nii.gz"))
+
+
+def transformix_parameters(path):
+    """An elastix parameter file as transformix reads it: (Name value ...) lines, // comments."""
+    params = {}
+    for line in open(path):
+        line = line.split("//", 1)[0].strip()
+        m = re.fullmatch(r"\((\w+)\s+(.*)\)", line)
+        if m:
+            params[m.group(1)] = [v.strip('"') for v in re.findall(r'"[^"]*"|\S+', m.group(2))]
+    return params
+
+
+def test_transformix_reads_the_parameter_file_as_warped_labels(case):
+    root, out = case
+    p = transformix_parameters(out / "TransformParameters.txt")
+    assert p["Transform"] == ["DeformationFieldTransform"] and p["DeformationFieldInterpolationOrder"] == ["1"]
+    field_path = os.path.join(out, p["DeformationFieldFileName"][0])  # relative: beside the parameter file
+    field = sitk.Cast(sitk.ReadImage(field_path), sitk.sitkVectorFloat64)
+    grid = sitk.Image([int(v) for v in p["Size"]], sitk.sitkUInt8)
+    grid.SetSpacing([float(v) for v in p["Spacing"]])
+    grid.SetOrigin([float(v) for v in p["Origin"]])
+    grid.SetDirection(np.array([float(v) for v in p["Direction"]]).reshape(3, 3).T.ravel().tolist())  # by columns
+    interpolator = {"FinalNearestNeighborInterpolator": sitk.sitkNearestNeighbor}[p["ResampleInterpolator"][0]]
+    moving = sitk.ReadImage(str(root / "moving_labels.nii.gz"))
+    warped = sitk.Resample(moving, grid, sitk.DisplacementFieldTransform(field), interpolator,
+                           float(p["DefaultPixelValue"][0]))
+    assert np.array_equal(sitk.GetArrayFromImage(warped), _array(out / "warped_labels.mha"))
