@@ -29,7 +29,7 @@ def run_app(fn, table, prefix, want_help=False, solver_hint=None):
         opts.check_known()
         debug = "debug" in table and opts["debug"]  # read: an option given is an option used
         if want_help:
-            return print_help(comm, opts)
+            return print_help(comm, opts, petsc=want_help == "petsc")
         check_petsc_options(prefix)
         status = fn(comm, opts) or 0
         warn_unused(comm, prefix)
@@ -88,10 +88,28 @@ def warn_unused(comm, prefix):
                      f"an object this run does not make)", file=sys.stderr)
 
 
-def print_help(comm, opts):
-    """The option table, then the options of the PETSc objects a run creates."""
-    print0(comm, help_table(opts.table, opts.prefix))
-    print0(comm, "\nPETSc options of the objects created (elasticity solver, partitioner, optimizer):")
+# What -help says after the option table: where PETSc's options are, and the options every
+# program takes.
+HELP_TAIL = [
+    "",
+    "PETSc's options, under the prefixes of the objects a run makes (-elast_ the elasticity solver,",
+    "-prescribed_ the systems with prescribed displacements, -tao_ the optimizer, -hyper_ the",
+    "neo-Hookean Newton solver, -part_ the partitioner): {program} -help petsc",
+    "  -options_file FILE   read options from FILE (one a line, # comments; may be repeated)",
+    "  -version             print the versions of taoreg, petsc4py and Python",
+    "  -help                this list ({program} -help petsc: PETSc's options)"]
+
+
+def print_help(comm, opts, petsc=False):
+    """The option table, grouped by job, then where PETSc's options are and the options every
+    program takes; petsc (`-help petsc`): the options of the PETSc objects a run creates."""
+    name = opts.prefix.rstrip("_")
+    program = "python -m " + (name if name == "taoreg" else f"taoreg.{name}")
+    if not petsc:
+        print0(comm, help_table(opts.table, opts.prefix))
+        print0(comm, "\n".join(HELP_TAIL).format(program=program))
+        return 0
+    print0(comm, "PETSc options of the objects created (elasticity solver, partitioner, optimizer):")
     # Creating the objects with -help set makes PETSc list their options.
     PETSc.Options().setValue("help", None)
     ksp = PETSc.KSP().create()

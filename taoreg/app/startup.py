@@ -1,7 +1,7 @@
 """Start-up shared by the entry points (taoreg, taoreg.phantom, taoreg.compare).
 
 petsc4py.init() comes before anything imports PETSc.  -help is held back from PETSc so that
-the application's own option table can be printed before PETSc's.  -version is answered
+the application prints its own option table (and PETSc's options with `-help petsc`).  -version is answered
 without starting PETSc.  Before PETSc starts, the command line and every source of options
 it comes with are read as PETSc would read them (taoreg.app.sources), and what PETSc would
 refuse or misread is said in one line; an options file of the README's (options/demo.opts)
@@ -72,15 +72,19 @@ def check_arguments(argv, environ=None):
 
 
 def without_help(argv):
-    """(argv without -help and the value PETSc would give it, True when there was one)."""
-    kept, i = [], 0
+    """(argv without -help and the value PETSc would give it; False without -help, "petsc"
+    for `-help petsc` (PETSc's options are asked for), True for -help with any other or no
+    value)."""
+    kept, i, want = [], 0, False
     while i < len(argv):
         if i and argv[i] in HELP_FLAGS:
-            i += 2 if i + 1 < len(argv) and argv[i + 1] and not valid_key(argv[i + 1]) else 1
+            value = argv[i + 1] if i + 1 < len(argv) and argv[i + 1] and not valid_key(argv[i + 1]) else None
+            want = "petsc" if (value or "").lower() == "petsc" or want == "petsc" else True
+            i += 2 if value is not None else 1
             continue
         kept.append(argv[i])
         i += 1
-    return kept, len(kept) != len(argv)
+    return kept, want
 
 
 def version_text(program="taoreg"):
@@ -98,7 +102,7 @@ def version_text(program="taoreg"):
 
 
 def init_petsc(argv=None, program="taoreg"):
-    """Initialize PETSc from the command line; returns True when -help was asked for."""
+    """Initialize PETSc from the command line; returns what -help asked for (without_help)."""
     import petsc4py
 
     argv = list(sys.argv if argv is None else argv)

@@ -22,10 +22,7 @@ MODES = ("register", "forward", "apply")
 
 def taoreg_options():
     """The table of -taoreg_ options, in the order -help lists them."""
-    t = Table(intro=[
-        "taoreg options, by job (tuning of the PETSc objects follows, under their own prefixes:",
-        "  -elast_ksp_*/-elast_pc_* for the elasticity solver, -prescribed_* for systems with",
-        "  prescribed displacements, -tao_* for the optimizer, -part_* for the partitioner):"])
+    t = Table(intro=["taoreg's options, by job (python -m taoreg -help petsc lists PETSc's):"])
     M, O, R, G = ModelSettings, OptimizerSettings, RegistrationSettings, MeshingSettings
 
     s = "general"  # what to run, where the results go

@@ -134,13 +134,18 @@ def test_diverged_solve_names_reason_and_options(tmp_path, taoreg_cli):
     assert not (tmp_path / "forward.xdmf").exists()
 
 
-def test_help_lists_taoreg_options_then_petsc(taoreg_cli):
+def test_help_lists_taoreg_options_by_job_then_says_where_petscs_are(taoreg_cli):
     r = taoreg_cli(["-help"])
     assert r.returncode == 0
     out = r.stdout
-    assert out.index("-taoreg_moving_mesh") < out.index("-elast_ksp_type")
-    assert "-taoreg_E0" in out and "default 10" in out
-    assert "-part_mat_partitioning_type" in out
+    assert "-taoreg_E0" in out and "default 10" in out and "  [meshing]" in out and "  [apply]" in out
+    # PETSc's ~600 lines are one command away, not here; the options every program takes are named
+    assert "-elast_pc_type <" not in out and "PCSetType" not in out and len(out.splitlines()) < 250
+    assert "python -m taoreg -help petsc" in out
+    assert all(f"\n  {flag} " in out for flag in ("-options_file", "-version", "-help"))
+    r = taoreg_cli(["-help", "petsc"])
+    assert r.returncode == 0 and "-taoreg_mode" not in r.stdout
+    assert "-elast_ksp_type" in r.stdout and "-part_mat_partitioning_type" in r.stdout and "-tao_" in r.stdout
 
 
 def test_simulation_modules_do_not_load_simpleitk():

@@ -129,3 +129,17 @@ def test_errors_keep_their_marks_across_ranks():
 
     e = pickle.loads(pickle.dumps(Error("`E0`: -1 for label 2", collective=True)))
     assert e.marked == "`E0`: -1 for label 2" and str(e) == "E0: -1 for label 2" and e.collective
+
+
+def test_help_groups_the_options_by_job():
+    import re
+
+    in_section = lambda name: {n for n, o in OPTIONS.items() if o.section == name}  # noqa: E731
+    assert "images" not in {o.section for o in OPTIONS.values()}  # it mixed meshing, outputs and inputs
+    assert {n for n in OPTIONS if n.startswith("mesh_")} | {"margin"} == in_section("meshing")
+    assert in_section("outputs") == {"report", "vtu", "outside_mesh", "image_format", "default_value"}
+    assert {n for n in OPTIONS if n.startswith("image_") and n != "image_format"} <= in_section("objective")
+    assert {"moving_labels", "reference_labels", "moving_image", "landmarks"} <= in_section("inputs")
+    assert {"transform", "apply_image", "apply_labels", "apply_landmarks", "interpolator"} <= in_section("apply")
+    heads = re.findall(r"^  \[(\w+)\]$", help_table(OPTIONS, PREFIX), re.M)
+    assert len(heads) == len(set(heads)) == len({o.section for o in OPTIONS.values()})  # each one block
