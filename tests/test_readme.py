@@ -12,7 +12,7 @@ def test_the_readme_is_a_guide_not_a_logbook():
     assert README.count("\n") < 550  # results and history live in docs/
     first_screen = README[:README.index("\n## ")]
     for needed in ("make demo", "make test", "-taoreg_moving_labels", "-taoreg_organs", "-taoreg_tissue_label",
-                   "-taoreg_fixed_labels", "LPS", "displacement.nii.gz"):
+                   "-taoreg_fixed_labels", "LPS", "displacement.nii.gz", "-taoreg_mode apply", "TransformParameters.txt"):
         assert needed in first_screen, needed
 
 
