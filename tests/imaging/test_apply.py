@@ -155,3 +155,16 @@ def test_transformix_reads_the_parameter_file_as_warped_labels(case):
     warped = sitk.Resample(moving, grid, sitk.DisplacementFieldTransform(field), interpolator,
                            float(p["DefaultPixelValue"][0]))
     assert np.array_equal(sitk.GetArrayFromImage(warped), _array(out / "warped_labels.mha"))
+
+
+def test_the_parameter_files_direction_is_written_column_by_column_as_elastix_does(tmp_path):
+    from taoreg.imaging.transformix import parameter_text
+
+    field = sitk.Image([3, 4, 5], sitk.sitkVectorFloat64, 3)
+    c, s = np.cos(0.3), np.sin(0.3)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    field.SetDirection(rotation.ravel().tolist())
+    (tmp_path / "TransformParameters.txt").write_text(parameter_text(field, "displacement.nrrd"))
+    p = transformix_parameters(tmp_path / "TransformParameters.txt")
+    assert np.allclose(np.array([float(v) for v in p["Direction"]]).reshape(3, 3).T, rotation, atol=1e-15)
+    assert p["Size"] == ["3", "4", "5"] and p["ResultImageFormat"] == ["nrrd"]
