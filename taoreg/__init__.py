@@ -83,7 +83,8 @@ def register(moving, reference, settings=None, **kwargs):
     fixed_labels=(5,), E0={None: 10.0, 2: 30.0}, alternate_cycles=10, size_mm=3.0.  For label
     images, the fields of RegistrationInputs can be given by name too (moving_image,
     landmarks, reference_landmarks, moving_mesh, region_key, reference_surfaces,
-    reference_image and landmark_pairs for the image and pair terms, outside_mesh).  The
+    reference_image and landmark_pairs for the image and pair terms, outside_mesh,
+    default_value).  The
     other keywords are those of register_images or register_mesh (log, on_phase_end, resume,
     comm).
     Collective: the inputs are read on rank 0.
