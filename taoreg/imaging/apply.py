@@ -24,10 +24,12 @@ from . import fields as maps
 from . import io, landmarks
 from .headers import image_ext
 from .pipeline import landmarks_input
-from .result import IMAGE_FORMATS
+from .result import IMAGE_FORMATS, NOTES
 
 # The image formats written, by the output file's extension.
 IMAGE_EXTENSIONS = tuple(f".{f}" for f in IMAGE_FORMATS) + (".nii",)
+# How the header of taoreg's inverse field begins (result.NOTES).
+INVERSE_NOTE = NOTES["inverse_displacement"].split(",")[0]
 # What the output images hold, in their description (80 characters at most).
 NOTE = "taoreg apply: {what} on the reference grid ({interpolator}), through D"
 
@@ -75,7 +77,14 @@ def read_map(path):
 
 def read_field(path):
     """The displacement field (sitkVectorFloat64) of a transform file (.h5: an ITK
-    DisplacementFieldTransform, as transform.h5) or of a vector image file."""
+    DisplacementFieldTransform, as transform.h5) or of a vector image file.  taoreg's
+    inverse field (moving -> reference: it resamples the reference onto the moving grid) is
+    refused, by its name (inverse_transform.h5) or what its header says it holds."""
+    inverse = InputError(f"`transform` {path} is taoreg's inverse field u (moving point x -> reference point "
+                         f"x + u(x)), which does not resample moving images onto the reference: give the result "
+                         f"folder, its transform.h5 or its displacement field")
+    if os.path.basename(path).lower().startswith("inverse_transform"):
+        raise inverse
     if path.lower().endswith((".h5", ".hdf5")):
         try:
             with captured_stderr():
@@ -85,6 +94,9 @@ def read_field(path):
             reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
             raise InputError(f"cannot read transform {path} as a displacement field transform ({reason})") from None
     field = io.read_image(path, "displacement field image")
+    notes = [field.GetMetaData(k) for k in ("descrip", "ITK_FileNotes") if field.HasMetaDataKey(k)]
+    if any(n.startswith(INVERSE_NOTE) for n in notes):
+        raise inverse
     if field.GetNumberOfComponentsPerPixel() != 3:
         raise InputError(f"displacement field image {path} has {field.GetNumberOfComponentsPerPixel()} components "
                          f"per voxel; a displacement field has 3")

@@ -127,6 +127,9 @@ def test_the_apply_modes_refusals(case, tmp_path):
         A.read_map(str(tmp_path))
     with pytest.raises(InputError, match="a displacement field has 3"):
         A.read_map(str(root / "moving_labels.nii.gz"))
+    for inverse in ("inverse_displacement.mha", "inverse_transform.h5"):  # it maps moving -> reference
+        with pytest.raises(InputError, match="inverse field u"):
+            A.read_map(str(out / inverse))
 
 
 def transformix_parameters(path):
