@@ -1,11 +1,12 @@
 """Start-up shared by the entry points (taoreg, taoreg.phantom, taoreg.compare).
 
 petsc4py.init() comes before anything imports PETSc.  -help is held back from PETSc so that
-the application prints its own option table (and PETSc's options with `-help petsc`).  -version is answered
-without starting PETSc.  Before PETSc starts, the command line and every source of options
-it comes with are read as PETSc would read them (taoreg.app.sources), and what PETSc would
-refuse or misread is said in one line; an options file of the README's (options/demo.opts)
-is found among the files shipped with taoreg when it is not in the current folder.
+the application prints its own option table (and PETSc's options with `-help petsc`).
+-version is answered without starting PETSc.  Before PETSc starts, the command line and
+every source of options it comes with are read as PETSc would read them
+(taoreg.app.sources), and what PETSc would refuse or misread is said in one line; an options
+file of the README's (options/demo.opts) is found among the files shipped with taoreg when
+it is not in the current folder.
 """
 import os
 import sys
