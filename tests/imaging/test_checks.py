@@ -1,6 +1,7 @@
 """Roles and inputs that cannot be silently wrong (issue 32): an automatic tissue where label 0
 is the body, loads named on the tissue or a fixed label, a moving image that does not cover
 the moving labels, single slices, and DICOM series folders; all on small arrays, no meshing."""
+import locale
 import os
 
 import numpy as np
@@ -102,7 +103,19 @@ def test_single_slices_and_2d_images_are_refused(tmp_path):
 
 
 def write_series(folder, array, uid, origin=(0.0, 0.0, 0.0)):
-    """A DICOM series as SimpleITK writes one: a file per slice, with the tags a reader needs."""
+    """A DICOM series as SimpleITK writes one: a file per slice, with the tags a reader needs.
+
+    GDCM's writer leaves the process's LC_CTYPE at "C" (seen with these tags): Python's
+    open() then decodes ASCII, and every later test of the worker that reads a UTF-8 file
+    failed.  The locale is put back."""
+    saved = locale.setlocale(locale.LC_ALL)
+    try:
+        return _write_series(folder, array, uid, origin)
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+
+
+def _write_series(folder, array, uid, origin):
     os.makedirs(folder, exist_ok=True)
     volume = sitk.GetImageFromArray(array.astype(np.int16))
     volume.SetSpacing((1.0, 1.0, 2.0))
