@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import taoreg
+from taoreg.errors import plain
 from taoreg.output import sha256
 from taoreg.parallel import world
 from taoreg.phantom.case import make_phantom
@@ -75,10 +76,15 @@ def test_mesh_route_returns_a_registration_and_writes_nothing(tmp_path, monkeypa
     assert any(" it " in l for l in lines) and not any("-taoreg" in l for l in lines)
     assert any(l.startswith("taoreg: stopped:") and "`" in l for l in lines)
     result.write("out")
-    assert sorted(os.listdir(tmp_path / "out")) == [".taoreg.lock", "result.h5", "result.xdmf", "summary.json"]
+    # no lock left behind, and the log of the run (issue 32)
+    assert sorted(os.listdir(tmp_path / "out")) == ["result.h5", "result.xdmf", "summary.json", "taoreg.log"]
+    log = (tmp_path / "out" / "taoreg.log").read_text()
+    assert log.startswith(f"# taoreg {taoreg.__version__}, written by the Python API") \
+        and log.endswith("".join(plain(line) + "\n" for line in lines))  # the log's lines, marks removed
     # the summary, renamed last, names the set it belongs to
-    files = json.loads((tmp_path / "out" / "summary.json").read_text())["files"]
-    assert files == {n: sha256(str(tmp_path / "out" / n)) for n in ("result.h5", "result.xdmf")}
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["files"] == {n: sha256(str(tmp_path / "out" / n)) for n in ("result.h5", "result.xdmf", "taoreg.log")}
+    assert summary["provenance"]["taoreg_version"] == taoreg.__version__
 
 
 def test_register_gives_register_images_one_inputs_object(monkeypatch):

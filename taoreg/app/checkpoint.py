@@ -70,18 +70,29 @@ def changed_settings(recorded, settings):
 
 def input_record(files):
     """Rank 0: {role: {"path": path, "sha256": its SHA-256}} of a run's input files, given as
-    (role, path) pairs (None paths left out); a file that cannot be read, or is not a regular
-    file (a FIFO, a device: reading it would not end), gets None (reading it later says why)."""
+    (role, path) pairs (None paths left out); a folder (a DICOM series) gets the SHA-256 of
+    the sorted list of its files' names and SHA-256 (folder_sha256); a file that cannot be
+    read, or is not a regular file (a FIFO, a device: reading it would not end), gets None
+    (reading it later says why)."""
     record = {}
     for role, path in files:
         if path is None:
             continue
         try:
-            digest = output.sha256(path) if stat.S_ISREG(os.stat(path).st_mode) else None
+            mode = os.stat(path).st_mode
+            digest = output.sha256(path) if stat.S_ISREG(mode) else folder_sha256(path) if stat.S_ISDIR(mode) else None
         except (OSError, ValueError):
             digest = None
         record[role] = {"path": str(path), "sha256": digest}
     return record
+
+
+def folder_sha256(folder):
+    """The SHA-256 of the lines 'NAME SHA-256' of a folder's regular files (not followed
+    through a link; sub-folders not entered), sorted by name."""
+    names = sorted(n for n in os.listdir(folder) if stat.S_ISREG(os.lstat(os.path.join(folder, n)).st_mode))
+    text = "".join(f"{n} {output.sha256(os.path.join(folder, n))}\n" for n in names)
+    return hashlib.sha256(text.encode("utf-8", "surrogateescape")).hexdigest()
 
 
 def changed_inputs(recorded, now):

@@ -26,6 +26,7 @@ from ..parallel import on_root, print0
 from . import checkpoint
 from .console import recorded
 from .options import printable
+from .provenance import run_provenance
 
 # The exit status of a registration whose map inverts elements (written, flagged invalid).
 NOT_PHYSICAL = 4
@@ -224,6 +225,7 @@ def run_forward(comm, opts):
         raise InputError("nothing to simulate: give -taoreg_pressure LABEL:kPa or -taoreg_nodal_forces FILE",
                          collective=True)
     check_output(comm, folder, checkpoints=False)
+    inputs = on_root(comm, checkpoint.input_record, [("moving mesh", path), ("nodal forces", nodal)])
     mesh = on_root(comm, read_mesh, path, key)
 
     def loads():
@@ -241,7 +243,7 @@ def run_forward(comm, opts):
         regions = ", ".join(label_text(l, names) for l in sim.E)
         print(printable(f"taoreg: {mesh.source}: {len(mesh.points)} nodes, {len(mesh.tets)} tetrahedra, "
                         f"regions {regions}; {sim.fixed_nodes} fixed nodes; {comm.size} rank(s)", None), flush=True)
-    sim.write(folder, console=recorded)
+    sim.write(folder, console=recorded, provenance=run_provenance(comm, opts, inputs))
     if not quiet and comm.rank == 0:
         umax = sim.summary()["max_displacement_mm"]
         print(f"taoreg: solved in {sim.solve_s:.2f} s ({sim.iterations} iterations); max |u| = {umax:.4g} mm")
@@ -252,7 +254,8 @@ def run_forward(comm, opts):
 
 def registration_inputs(comm, opts, files, results_bytes=None):
     """The settings and the output folder of a registration, and start(): once the folder
-    is claimed (check_output), the checkpoint hook and the state to resume from.
+    is claimed (check_output), the checkpoint hook, the state to resume from and the inputs'
+    record (checkpoint.input_record, rank 0).
 
     files: the run's input files as (role, path) pairs (path None: not given), whose SHA-256
     the checkpoint records and a restart compares (they are read in start, after the claim:
@@ -264,7 +267,7 @@ def registration_inputs(comm, opts, files, results_bytes=None):
     def start():
         inputs = on_root(comm, checkpoint.input_record, files)
         resume = on_root(comm, resumable, restart, settings, changes, inputs) if restart else None
-        return checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume
+        return checkpoint.saver(comm, folder, settings, inputs, results_bytes), resume, inputs
 
     return settings, folder, start
 
@@ -306,15 +309,16 @@ def run_mesh_registration(comm, opts):
         comm, opts, inputs, lambda state: RESULT_BYTES_SMALL + mesh_results_size(state.n_nodes, state.n_tets, vtu=vtu))
     opts.check_used()
     check_output(comm, folder, RESULT_BYTES_SMALL, restart=opts["restart"], quiet=opts["quiet"])
-    save, resume = start()
+    save, resume, recorded_inputs = start()
     mesh = on_root(comm, read_mesh, path, key)
     reference = on_root(comm, lambda: {int(l): read_surface(p) for l, p in files.items()})
     if not opts["quiet"]:
         print_notes(comm, mesh)
     res = register_mesh(mesh, reference, settings, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
-    res.write(folder, render=stop_render(opts, res), console=recorded, vtu=vtu)
-    log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf and summary.json "
+    res.write(folder, render=stop_render(opts, res), console=recorded, vtu=vtu,
+              provenance=run_provenance(comm, opts, recorded_inputs, (checkpoint.NAME,)))
+    log(f"taoreg: wrote {os.path.join(folder, 'result.h5')}, result.xdmf, options_used.opts and summary.json "
         f"in {time.perf_counter() - res.started:.1f} s")
     return res
 
@@ -349,11 +353,12 @@ def run_image_registration(comm, opts):
     if reference is None:
         raise InputError("-taoreg_moving_labels needs -taoreg_reference_labels", collective=True)
     check_output(comm, folder, images, restart=opts["restart"], quiet=opts["quiet"])
-    save, resume = start()
+    save, resume, recorded_inputs = start()
     res = register_images(given, settings, meshing, comm=comm, log=log, on_phase_end=save, resume=resume)
     hint_after_solver_failure(log, res)
+    provenance = run_provenance(comm, opts, recorded_inputs, (checkpoint.NAME,))
     written = comm.bcast(res.write(folder, report=report, render=stop_render(opts, res), console=recorded,
-                                   vtu=vtu), root=0)
+                                   vtu=vtu, provenance=provenance), root=0)
     log(f"taoreg: wrote {folder}/: {', '.join(n for n in written if n != 'summary.json')}, summary.json "
         f"({res.summary['time_s']:.1f} s in all)")
     return res

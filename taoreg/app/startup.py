@@ -15,6 +15,9 @@ from .syntax import StartupError, valid_key
 
 HELP_FLAGS = ("-help", "--help", "-h")
 VERSION_FLAGS = ("-version", "--version")
+# What the start read, for the run's provenance (taoreg.app.provenance): {lower-case name:
+# (name, value, where)} of every option of every source (where "": the command line)
+STARTED = {"options": None}
 
 
 def shipped_dirs():
@@ -67,7 +70,7 @@ def check_arguments(argv, environ=None):
     for i in range(1, len(argv) - 1):
         if argv[i].lower() == "-options_file" and argv[i + 1][:1] != "-":
             argv[i + 1] = resolve_options_file(argv[i + 1])
-    read_options(argv, environ)
+    STARTED["options"] = dict(read_options(argv, environ).names)
     return argv
 
 

@@ -54,20 +54,24 @@ class Simulation:
             **held,
         }
 
-    def write(self, folder, console=None):
+    def write(self, folder, console=None, provenance=None):
         """forward.h5, forward.xdmf (ParaView), taoreg.log (console(), the run's console so
-        far, if given) and summary.json into folder, staged.  Collective: rank 0 writes; an
-        error there is raised on every rank."""
-        return on_root(self.comm, self._write, folder, console)
+        far, if given) and summary.json into folder, staged; provenance: what the run records
+        of itself (taoreg.output.Provenance; default: the version).  Collective: rank 0 writes;
+        an error there is raised on every rank."""
+        return on_root(self.comm, self._write, folder, console, provenance)
 
-    def _write(self, folder, console):
+    def _write(self, folder, console, provenance):
         mesh = self.mesh
         with output.Staging(folder) as st:
             output.write_result(st.path("forward.h5"), st.path("forward.xdmf"), mesh.points, mesh.tets,
                                 point_data={"displacement": self.displacement, "force": self.forces},
                                 cell_data={"region": mesh.regions, "E": self.E_cells})
-            output.write_log(st, console)
-            output.write_json(st.path("summary.json"), self.summary())
+            summary = self.summary()
+            provenance = provenance or output.library_provenance()
+            provenance.write_into(st, summary, console)
+            summary["files"] = provenance.manifest(st)
+            output.write_json(st.path("summary.json"), summary)
 
 
 def simulate(mesh, forces, settings=None, *, comm=None, prescribed=None, **changes):

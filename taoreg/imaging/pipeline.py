@@ -19,7 +19,7 @@ from .. import grid
 from ..errors import Alert, InputError
 from ..inverse.dataterms import ImageData
 from ..inverse.image import Volume
-from ..inverse.register import console_log, register_mesh
+from ..inverse.register import kept_log, register_mesh
 from ..inverse.roles import largest_label
 from ..inverse.settings import RegistrationSettings
 from ..inverse.surfaces import surface_input
@@ -76,7 +76,7 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
                          f"taoreg.register takes the label images themselves", collective=True)
     settings, meshing = split_changes(settings or RegistrationSettings(), meshing or MeshingSettings(), changes)
     comm = world() if comm is None else comm
-    log = console_log(comm) if log is None else log
+    log, _ = kept_log(comm, log)  # register_mesh keeps its lines with these
     t = time.perf_counter()
     # the mesh, images and surfaces stay on rank 0; the other ranks only need the roles
     prepared = on_root(comm, read_inputs, inputs, settings, meshing)

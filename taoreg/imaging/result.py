@@ -78,15 +78,15 @@ class ImageRegistration(Registration):
     reference_surfaces: dict = None
     organs: tuple = ()
 
-    def write(self, folder, report=True, render=plain, console=None, vtu=False):
+    def write(self, folder, report=True, render=plain, console=None, vtu=False, provenance=None):
         """Write every result into folder (created if missing), all under temporary names and
         renamed together at the end; returns the names written.  report: also report.png;
-        console: as for Registration.write (taoreg.log); vtu: also result.vtu.
+        console, provenance: as for Registration.write (taoreg.log); vtu: also result.vtu.
 
         Collective: rank 0 writes; an error there is raised on every rank."""
-        return on_root(self.comm, self._write_images, folder, report, render, console, vtu)
+        return on_root(self.comm, self._write_images, folder, report, render, console, vtu, provenance)
 
-    def _write_images(self, folder, report, render, console, vtu):
+    def _write_images(self, folder, report, render, console, vtu, provenance):
         import SimpleITK as sitk
 
         from .io import write_image, write_transform
@@ -118,7 +118,7 @@ class ImageRegistration(Registration):
                 self._write_landmarks(st, landmarks)
             if report:
                 self._report_or_say_why(st.path("report.png"))
-            self.write_summary(st, render, t, console)
+            self.write_summary(st, render, t, console, provenance)
             written = sorted(os.listdir(st.tmp))
         return written
 

@@ -47,7 +47,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
     started = time.perf_counter()
     settings = (settings or RegistrationSettings()).replace(**changes)
     comm = world() if comm is None else comm
-    log = console_log(comm) if log is None else log
+    log, lines = kept_log(comm, log)
     reference_surfaces = on_root(comm, chosen_surfaces, reference_surfaces, settings.organs)
     s = build(comm, settings, mesh, reference_surfaces, images, landmark_pairs, log)
     log_start(log, comm, s, settings.label_names)
@@ -75,7 +75,9 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
                           lambda: optimizer(s, settings, log, on_phase_end, None))
     opt.destroy()
     s.timing["optimization_s"] = time.perf_counter() - t
-    return finish(comm, s, opt, x, stop, mesh, settings, log, started)
+    res = finish(comm, s, opt, x, stop, mesh, settings, log, started)
+    res.log_lines = lines
+    return res
 
 
 def resumed_walls(comm, settings, mesh, s, x, resume, log):
@@ -199,6 +201,23 @@ def console_log(comm):
         print0(comm, printable(plain(text), None), file=sys.stderr if isinstance(text, Alert) else sys.stdout)
 
     return log
+
+
+def kept_log(comm, log=None):
+    """(log, lines): log (default console_log) that also keeps each line, as printed, in the
+    list lines (the log of a result the library writes: taoreg.log); a log made here is
+    returned as it is, with its lines."""
+    if getattr(log, "lines", None) is not None:
+        return log, log.lines
+    shown = console_log(comm) if log is None else log
+    lines = []
+
+    def keep(text):
+        lines.append(printable(plain(text), None))
+        shown(text)
+
+    keep.lines = lines
+    return keep, lines
 
 
 def chosen_surfaces(reference_surfaces, organs):

@@ -25,7 +25,8 @@ class Registration:
     estimated, E_sd their standard deviations (kPa, a lower bound: see
     inverse.summary.E_uncertainty; NaN for one a refit held at E0; whether the data
     determine each: summary["determined"]); label_names: {label: name} (messages, reports, the
-    XDMF's region names); history: one record per optimizer iteration (phase, cycle, iteration,
+    XDMF's region names); log_lines: the lines the run logged (the library's taoreg.log);
+    history: one record per optimizer iteration (phase, cycle, iteration,
     objective in mm^2, RMS surface distances, E, ...); summary: everything above that is
     not an array, with the objective, the surface distances before and after, the solver's
     counts and times (what summary.json holds); stop_reason: why the optimization stopped,
@@ -45,6 +46,7 @@ class Registration:
     started: float = field(repr=False, default_factory=time.perf_counter)
     E_sd: dict = None
     label_names: dict = None
+    log_lines: list = field(repr=False, default=None)
 
     @property
     def converged(self):
@@ -60,24 +62,26 @@ class Registration:
         """True when a diverged solve ended the optimization (the best parameters are kept)."""
         return self.summary["solver_failure"]
 
-    def write(self, folder, render=plain, console=None, vtu=False):
-        """Write result.h5, result.xdmf (ParaView) and summary.json into folder (created if
-        missing), all under temporary names and renamed together at the end; returns the
-        names written.  console: a callable giving the run's console so far, written as
-        taoreg.log (the command line passes it); vtu: also result.vtu.
+    def write(self, folder, render=plain, console=None, vtu=False, provenance=None):
+        """Write result.h5, result.xdmf (ParaView), taoreg.log and summary.json into folder
+        (created if missing), all under temporary names and renamed together at the end;
+        returns the names written.  console: a callable giving the run's console so far,
+        written as taoreg.log (the command line passes it; default: the run's log_lines);
+        vtu: also result.vtu; provenance: taoreg.output.Provenance, what the run records of
+        itself (the command line's; default: the version, written by the Python API).
 
         Collective: rank 0 writes; an error there (a full disk, a folder that cannot be
         made) is raised on every rank.  render(text): how the parameter names in the stop
         reason are shown (the command line shows its option names)."""
-        return on_root(self.comm, self._write, folder, render, console, vtu)
+        return on_root(self.comm, self._write, folder, render, console, vtu, provenance)
 
-    def _write(self, folder, render, console, vtu):
+    def _write(self, folder, render, console, vtu, provenance):
         t = time.perf_counter()
         with output.Staging(folder) as st:
             self.write_into(st, render)
             if vtu:
                 self.write_vtu(st.path("result.vtu"))
-            self.write_summary(st, render, t, console)
+            self.write_summary(st, render, t, console, provenance)
             written = sorted(os.listdir(st.tmp))
         return written
 
@@ -104,16 +108,22 @@ class Registration:
                     point_data={"displacement": self.displacement, "force": self.forces},
                     cell_data={"region": [mesh.regions], "E": [self.E_cells]}).write(path, binary=True)
 
-    def write_summary(self, staging, render, started_output, console=None):
-        """taoreg.log (console(), if given) and summary.json, last, with the time of the
-        output and of the whole run (rank 0)."""
-        output.write_log(staging, console)
+    def write_summary(self, staging, render, started_output, console=None, provenance=None):
+        """The provenance's files, taoreg.log (console(), by default the log_lines) and
+        summary.json, last, with the time of the output and of the whole run (rank 0)."""
         s = self.summary
+        provenance = provenance or output.library_provenance()
+        provenance.write_into(staging, s, console or self.logged)
         s["stop_reason"] = render(self.stop_reason)
         s["timing"]["output_s"] = time.perf_counter() - started_output
         s["time_s"] = time.perf_counter() - self.started
-        s["files"] = staging.manifest()  # the set this summary belongs to, by SHA-256
+        s["files"] = provenance.manifest(staging)  # the set this summary belongs to, by SHA-256
         output.write_json(staging.path("summary.json"), s)
+
+
+    def logged(self):
+        """The lines the run logged, as a console's text ("" when none were kept)."""
+        return "".join(line + "\n" for line in self.log_lines or ())
 
 
 def history_arrays(history):

@@ -6,7 +6,8 @@ so a folder never holds a half-written result, and a run's files are committed a
 - staging: a run's files are staged in a folder inside the output folder and committed as
   one set through a journal, which the next run completes if the first was killed;
 - files: one file written atomically (temporary name, fsync, rename), SHA-256, JSON;
-- results: the result files (HDF5 and XDMF, STL, taoreg.log) and the room they need.
+- results: the result files (HDF5 and XDMF, STL, taoreg.log), what a run records of itself
+  with them (Provenance), and the room they need.
 
 Containment: nothing outside the output folder is read, written, moved or deleted because
 of what is inside it.  The entries taoreg looks for in the folder (the lock, the journal,
@@ -16,10 +17,12 @@ followed, never deleted: the user removes it).  Rank 0 writes; nothing here is c
 """
 from .claim import LOCK, Claim, claim, make_folder
 from .files import fsync, put_in_place, sha256, temporary_for, write_atomically, write_json
-from .results import ABOUT, LOG, UNITS, check_room, hdf5_bytes, megabytes, write_log, write_result, write_stl
+from .results import (ABOUT, CONSOLE, LOG, STL_HEADER, UNITS, Provenance, check_room, hdf5_bytes,
+                      library_provenance, megabytes, write_log, write_result, write_stl, write_texts)
 from .staging import JOURNAL, LAST, Staging, check_journal, roll_forward
 
 __all__ = ["LOCK", "Claim", "claim", "make_folder",
            "fsync", "put_in_place", "sha256", "temporary_for", "write_atomically", "write_json",
-           "ABOUT", "LOG", "UNITS", "check_room", "hdf5_bytes", "megabytes", "write_log", "write_result", "write_stl",
+           "ABOUT", "CONSOLE", "LOG", "STL_HEADER", "UNITS", "check_room", "hdf5_bytes", "megabytes", "write_log",
+           "write_result", "write_stl", "write_texts", "Provenance", "library_provenance",
            "JOURNAL", "LAST", "Staging", "check_journal", "roll_forward"]

@@ -10,11 +10,13 @@ writes; nothing here is collective.
 import json
 import os
 import shutil
+from dataclasses import dataclass, field
 from xml.sax.saxutils import escape
 
 import numpy as np
 
 from ..errors import InputError
+from .files import sha256
 from .staging import STAGING_NAME
 
 
@@ -162,21 +164,76 @@ def _write_xdmf(path, h5name, n_points, n_cells, point_data, cell_data, region_n
         fh.write("\n".join(lines) + "\n")
 
 
+# The 80 bytes that open a binary STL file: what its coordinates are.  SPACE=LPS is what 3D
+# Slicer looks for (it reads an STL without it as LPS too); a header may not begin "solid",
+# which marks an ASCII STL.
+STL_HEADER = b"taoreg surface SPACE=LPS, mm (ITK physical coordinates)".ljust(80)
+
+
 def write_stl(path, vertices, triangles):
-    """A triangle surface as binary STL (meshio; into a staging folder)."""
+    """A triangle surface as binary STL (meshio; into a staging folder), its header saying the
+    coordinates are LPS mm (STL_HEADER)."""
     import meshio
 
     meshio.Mesh(np.asarray(vertices, dtype=np.float64), [("triangle", np.asarray(triangles))]).write(
         path, file_format="stl", binary=True)
+    with open(path, "r+b") as fh:  # meshio's header names meshio only
+        fh.write(STL_HEADER)
 
 
 LOG = "taoreg.log"
+# The line after the head of taoreg.log (the provenance), before the console
+CONSOLE = "# console:\n"
 
 
-def write_log(staging, console):
-    """taoreg.log into a staging folder: console(), the run's console so far (nothing when
-    console is None)."""
-    if console is not None:
+def write_log(staging, console, head=""):
+    """taoreg.log into a staging folder: head (lines of "# ...": the provenance), then
+    console(), the run's console so far (nothing at all when both are empty)."""
+    text = console() if console is not None else ""
+    if head or text:
         with open(staging.path(LOG), "w", encoding="utf-8", errors="replace") as fh:
-            fh.write(console() or "")
+            fh.write((head + CONSOLE if head else "") + (text or ""))
 
+
+def write_texts(staging, files):
+    """Text files {name: text} into a staging folder (the provenance's options_used.opts)."""
+    for name, text in (files or {}).items():
+        with open(staging.path(name), "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """What a run records of itself with its results: record (summary.json's `provenance`:
+    the version, the command line, the options in effect and their sources, the inputs'
+    SHA-256), head (the lines "# ..." that open taoreg.log), files ({name: text} written with
+    the results: options_used.opts) and listed (files of the output folder written before
+    the results, checkpoint.h5, whose SHA-256 summary.json's `files` lists too)."""
+
+    record: dict
+    head: str = ""
+    files: dict = field(default_factory=dict)
+    listed: tuple = ()
+
+    def write_into(self, staging, summary, console=None):
+        """Rank 0: the files and taoreg.log (head, then console(): the run's console) into a
+        staging folder, the record into summary."""
+        write_texts(staging, self.files)
+        write_log(staging, console, self.head)
+        summary["provenance"] = self.record
+
+    def manifest(self, staging):
+        """{name: SHA-256} of the staged files and of the listed ones the output folder holds."""
+        found = {n: sha256(os.path.join(staging.folder, n)) for n in self.listed
+                 if os.path.isfile(os.path.join(staging.folder, n))}
+        return dict(sorted({**staging.manifest(), **found}.items()))
+
+
+def library_provenance():
+    """The Provenance of a result written by the Python API (result.write): the version; its
+    taoreg.log is the result's own log lines."""
+    from ..version import __version__
+
+    record = {"taoreg_version": __version__, "written_by": "the Python API (result.write)"}
+    return Provenance(record, f"# taoreg {__version__}, written by the Python API (result.write)\n")

@@ -24,10 +24,11 @@ def test_forward_run_writes_paraview_output(tmp_path, taoreg_cli):
     r = taoreg_cli(BASE + ["-taoreg_output", str(out)])
     assert r.returncode == 0, r.stderr
     assert "max |u|" in r.stdout and "WARNING" not in r.stderr
-    assert sorted(n for n in os.listdir(out) if not n.startswith(".")) == ["forward.h5", "forward.xdmf", "summary.json",
-                                                                          "taoreg.log"]
-    log = (out / "taoreg.log").read_text()
-    assert log and r.stdout.startswith(log)  # the console up to the writing of the results
+    assert sorted(os.listdir(out)) == ["forward.h5", "forward.xdmf", "options_used.opts", "summary.json", "taoreg.log"]
+    # the log: what was run (the provenance, lines "# ..."), then the console up to the writing of the results
+    head, console = (out / "taoreg.log").read_text().split("# console:\n")
+    assert head.startswith("# taoreg ") and f"-taoreg_output {out}  (command line)" in head
+    assert console and r.stdout.startswith(console)
     U = displacement(out)
     m = meshio.read(os.path.join(out, "forward.xdmf"))
     assert U.shape == (1280, 3) and np.abs(U).max() > 1e-3
