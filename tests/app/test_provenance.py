@@ -1,0 +1,67 @@
+"""What a run records of itself (issue 32): the versions, the command line, every option in
+effect with its source and each input's SHA-256 in summary.json and taoreg.log, and
+options_used.opts, which repeats the run given back alone."""
+import json
+import os
+
+import h5py
+import meshio
+import numpy as np
+
+from taoreg import __version__
+from taoreg.output import sha256
+from tests.helpers.cases import finished
+from tests.helpers.cli import run_taoreg
+from tests.helpers.meshes import ball_surface, cube_with_organ
+from tests.helpers.watch import untouched
+
+
+def test_a_run_records_what_it_ran_and_repeats_from_its_options_used_opts_alone(tmp_path):
+    case, out, elsewhere = tmp_path / "my case", tmp_path / "out", tmp_path / "elsewhere"
+    case.mkdir()
+    elsewhere.mkdir()
+    m, ball = cube_with_organ(), ball_surface((6.3, 5.8, 6.1), 2.9)
+    meshio.write(case / "cube.vtu", meshio.Mesh(m.points, [("tetra", m.tets)], cell_data={"region": [m.regions]}))
+    meshio.write(case / "ball.stl", meshio.Mesh(ball.vertices, [("triangle", ball.triangles)]))
+    (case / "run.opts").write_text("-taoreg_fix_outer_boundary\n-taoreg_distance_spacing 0.5  # finer maps\n"
+                                   "-tao_blmvm_recycle 0\n")
+    # relative paths, from a folder whose name has a space; options from a file, the command line, defaults
+    r = run_taoreg(["-taoreg_moving_mesh", "cube.vtu", "-taoreg_reference_surfaces", "2:ball.stl", "-options_file",
+                    "run.opts", "-taoreg_alternate_cycles", "2", "-taoreg_output", "../out"], cwd=case)
+    s = finished(r, out)
+    p = s["provenance"]
+    assert p["versions"]["taoreg"] == __version__ and p["working_folder"] == str(case) and p["ranks"] == 1
+    assert p["command_line"][-4:] == ["-taoreg_alternate_cycles", "2", "-taoreg_output", "../out"]
+    options = p["options"]
+    assert options["-taoreg_alternate_cycles"] == {"value": "2", "source": "command line"}
+    assert options["-taoreg_output"] == {"value": str(out), "source": "command line"}  # made absolute
+    assert options["-taoreg_distance_spacing"] == {"value": "0.5", "source": "options file run.opts, line 2"}
+    assert options["-taoreg_fix_outer_boundary"] == {"value": None, "source": "options file run.opts, line 1"}
+    assert options["-taoreg_rms_tol"] == {"value": "0.001", "source": "default"}
+    assert options["-taoreg_tissue_label"]["source"].startswith("default: the largest label")  # computed
+    assert "-taoreg_mesh_size" not in options  # not read by a mesh registration
+    assert p["petsc_options"] == {"-tao_blmvm_recycle": {"value": "0", "source": "options file run.opts, line 3"}}
+    assert p["inputs"] == {"moving mesh": {"path": "cube.vtu", "sha256": sha256(str(case / "cube.vtu"))},
+                           "reference surface 2": {"path": "ball.stl", "sha256": sha256(str(case / "ball.stl"))}}
+    head = (out / "taoreg.log").read_text().split("# console:\n")[0]
+    for line in (f"# taoreg {__version__} (petsc4py ", "#   -taoreg_distance_spacing 0.5  (options file run.opts, line 2)",
+                 "#   -tao_blmvm_recycle 0  (options file run.opts, line 3)",
+                 f"#   moving mesh: cube.vtu {sha256(str(case / 'cube.vtu'))}"):
+        assert line in head, head
+    # the checkpoint and options_used.opts are listed with the set, by SHA-256
+    assert {n: sha256(str(out / n)) for n in ("checkpoint.h5", "options_used.opts")}.items() <= s["files"].items()
+    with h5py.File(out / "result.h5") as h5:
+        U = h5["point_data/displacement"][:]
+    # again from elsewhere, given only its options_used.opts: the same run, the same results
+    with untouched(case, tmp_path, ignore={"out"}):
+        again = run_taoreg(["-options_file", str(out / "options_used.opts")], cwd=elsewhere)
+    s2 = finished(again, out)
+    assert abs(s2["objective"] - s["objective"]) <= 1e-10 * s["objective"]
+    with h5py.File(out / "result.h5") as h5:
+        assert np.abs(h5["point_data/displacement"][:] - U).max() <= 1e-10 * np.abs(U).max()
+    used = s2["provenance"]["options"]
+    assert {n: v["value"] for n, v in used.items()} == {n: v["value"] for n, v in options.items()}
+    assert all(v["source"].startswith(f"options file {out / 'options_used.opts'}, line ") for v in used.values()
+               if v["value"] is not None or not v["source"].startswith("default"))
+    assert not os.listdir(elsewhere)
+    assert json.loads((out / "summary.json").read_text())["provenance"]["working_folder"] == str(elsewhere)
