@@ -100,6 +100,29 @@ def test_mrk_json_round_trip_and_ras(tmp_path):
     np.testing.assert_array_equal(q, p + 1)
 
 
+def test_mrk_json_written_back_keeps_the_file_level_fields(tmp_path):
+    """Issue 32: the moved points go back into the input's document, each markup with its own
+    fields (name, display, locked, ...) and the points it held; only the positions (and the
+    coordinate system: LPS) change."""
+    display = {"color": [0.4, 1.0, 1.0], "glyphScale": 3.0}
+    doc = {"@schema": "https://example/markups-schema-v1.0.0.json#", "markups": [
+        {"type": "Fiducial", "name": "prostate", "coordinateSystem": "RAS", "locked": True, "labelFormat": "%N-%d",
+         "controlPoints": [{"id": "1", "label": "apex", "position": [1.0, 2.0, 3.0]}], "display": display},
+        {"type": "Fiducial", "name": "seeds", "coordinateUnits": "mm", "measurements": [],
+         "controlPoints": [{"id": "1", "label": "s1", "position": [0.0, 0.0, 0.0]},
+                           {"id": "2", "label": "s2", "position": [1.0, 1.0, 1.0]}]}]}
+    (tmp_path / "a.mrk.json").write_text(json.dumps(doc))
+    p, extra = read_landmarks(str(tmp_path / "a.mrk.json"))
+    write_landmarks(str(tmp_path / "b.mrk.json"), p + 1, extra=extra)
+    out = json.loads((tmp_path / "b.mrk.json").read_text())
+    assert out["@schema"] == doc["@schema"] and [m["name"] for m in out["markups"]] == ["prostate", "seeds"]
+    first, second = out["markups"]
+    assert first["locked"] is True and first["labelFormat"] == "%N-%d" and first["display"] == display
+    assert first["coordinateSystem"] == "LPS" and second["coordinateSystem"] == "LPS" and second["measurements"] == []
+    assert [[c["label"] for c in m["controlPoints"]] for m in out["markups"]] == [["apex"], ["s1", "s2"]]
+    np.testing.assert_array_equal(read_landmarks(str(tmp_path / "b.mrk.json"))[0], p + 1)
+
+
 def test_elastix_point_files(tmp_path):
     (tmp_path / "p.txt").write_text("point\n2\n1.5 2 3\n-4 5 6e1\n")
     p, extra = read_landmarks(str(tmp_path / "p.txt"))

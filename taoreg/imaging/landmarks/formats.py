@@ -49,7 +49,7 @@ def checked_points(points, extra):
         raise ValueError(f"landmarks must have shape (k, 3), got {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"{int((~np.all(np.isfinite(p), axis=1)).sum())} landmarks are not finite")
-    extra = [{} for _ in p] if extra is None else list(extra)
+    extra = [{} for _ in p] if extra is None else extra if isinstance(extra, list) else list(extra)
     if len(extra) != len(p):
         raise ValueError(f"{len(extra)} rows of other columns for {len(p)} landmarks")
     return p, extra
@@ -62,5 +62,6 @@ def write_landmarks(path, points, names=None, extra=None):
     if names is not None:
         if len(names) != len(p):
             raise ValueError(f"{len(names)} names for {len(p)} landmarks")
-        extra = [dict(row, name=str(n)) for row, n in zip(extra, names)]
+        extra = slicer.Rows((dict(row, name=str(n)) for row, n in zip(extra, names)),
+                            getattr(extra, "file_fields", None))
     FORMATS[landmark_format(path)][1](path, p, extra)

@@ -4,7 +4,9 @@
 Both may hold RAS or LPS coordinates (the file says which; an `.fcsv` that does not is
 RAS, Slicer's convention before 4.11); points are returned in LPS mm, and written in LPS
 with the coordinate system stated.  Every column or control-point field other than the
-position is kept as text (fcsv) or JSON value (mrk.json) and written back unchanged.
+position is kept as text (fcsv) or JSON value (mrk.json) and written back unchanged; so
+are a .mrk.json file's own fields and each markup's (`@schema`, its name, display,
+measurements, ...: Rows.file_fields), its points going back to the markups they came from.
 """
 import csv
 import json
@@ -22,6 +24,17 @@ FCSV_COLUMNS = ["id", "x", "y", "z", "ow", "ox", "oy", "oz", "vis", "sel", "lock
 # how Slicer names the coordinate systems (numbers in files of Slicer < 4.11)
 SYSTEMS = {"ras": "RAS", "0": "RAS", "lps": "LPS", "1": "LPS"}
 RAS_TO_LPS = np.array([-1.0, -1.0, 1.0])  # its own inverse
+
+
+class Rows(list):
+    """The other fields of a file's landmarks, one dict per landmark (a list), and in
+    file_fields the file's own fields (a .mrk.json's: {"document": its fields but `markups`,
+    "markups": [(a markup's fields but its control points, how many points it holds)]}),
+    which write_mrk_json writes back; None for a file without."""
+
+    def __init__(self, rows=(), file_fields=None):
+        super().__init__(rows)
+        self.file_fields = file_fields
 
 
 def _system(text, where):
@@ -125,7 +138,8 @@ def read_mrk_json(path):
     markups = doc.get("markups") if isinstance(doc, dict) else None
     if not isinstance(markups, list):
         raise InputError(f"{where}: no 'markups' list (is it a 3D Slicer markups file?)")
-    points, extra = [], []
+    points, extra = [], Rows(file_fields={"document": {k: v for k, v in doc.items() if k != "markups"},
+                                          "markups": []})
     for m, markup in enumerate(markups):
         here = f"{where}, markup {m + 1}"
         if not isinstance(markup, dict):
@@ -134,6 +148,7 @@ def read_mrk_json(path):
         control = markup.get("controlPoints") or []
         if not isinstance(control, list):
             raise InputError(f"{here}: 'controlPoints' is not a list")
+        extra.file_fields["markups"].append(({k: v for k, v in markup.items() if k != "controlPoints"}, len(control)))
         for c, cp in enumerate(control):
             if not isinstance(cp, dict):
                 raise InputError(f"{here}, control point {c + 1} is not a JSON object")
@@ -165,7 +180,8 @@ SCHEMA = ("https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadab
 
 def write_mrk_json(path, points, extra):
     """Points (k, 3, LPS) as a Slicer .mrk.json point list in LPS; extra: each point's other
-    fields (id, label, description, ...), kept as they are."""
+    fields (id, label, description, ...), kept as they are; with a read file's fields
+    (Rows.file_fields, for as many points), the file's and its markups' fields too."""
     control = []
     for k, (p, row) in enumerate(zip(points, extra)):
         cp = {"id": str(k + 1), "label": f"F-{k + 1}", "positionStatus": "defined"}
@@ -174,6 +190,12 @@ def write_mrk_json(path, points, extra):
         control.append(cp)
     doc = {"@schema": SCHEMA, "markups": [{"type": "Fiducial", "coordinateSystem": "LPS", "coordinateUnits": "mm",
                                            "controlPoints": control}]}
+    kept = getattr(extra, "file_fields", None)
+    if kept and sum(n for _, n in kept["markups"]) == len(control):
+        doc, start = dict(kept["document"], markups=[]), 0
+        for fields, n in kept["markups"]:
+            doc["markups"].append(dict(fields, coordinateSystem="LPS", controlPoints=control[start:start + n]))
+            start += n
 
     def write(tmp):
         with open(tmp, "w", encoding="utf-8") as fh:
