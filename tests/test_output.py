@@ -148,3 +148,18 @@ def test_an_error_names_a_staged_file_where_it_would_have_been(tmp_path, monkeyp
     assert message.startswith(f"cannot write image {tmp_path / 'displacement.nii.gz'}: ") and ".taoreg-" not in message
     assert os.listdir(tmp_path) == []
 
+
+
+def test_stl_surfaces_say_in_their_header_that_they_are_lps_mm(tmp_path):
+    """Issue 32: 3D Slicer reads SPACE=LPS (or RAS) in an STL header; the rest says the unit.
+    The file still reads back as binary STL (a header starting "solid" would mark ASCII)."""
+    import meshio
+    import numpy as np
+
+    vertices, triangles = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.5]]), [[0, 2, 1], [0, 1, 3], [0, 3, 2],
+                                                                                      [1, 2, 3]]
+    output.write_stl(str(tmp_path / "s.stl"), vertices, triangles)
+    header = (tmp_path / "s.stl").read_bytes()[:80]
+    assert b"SPACE=LPS" in header and b" mm " in header and not header.startswith(b"solid")
+    back = meshio.read(str(tmp_path / "s.stl"))
+    assert np.allclose(back.points[back.cells_dict["triangle"]], vertices[np.array(triangles)])
