@@ -338,7 +338,8 @@ def run_image_registration(comm, opts):
     given = RegistrationInputs(moving, reference, moving_image=moving_image, reference_image=reference_image,
                                landmarks=landmarks, reference_landmarks=truth, landmark_pairs=pairs,
                                moving_mesh=mesh, region_key=opts["region_key"] if mesh is not None else None,
-                               reference_surfaces=surfaces, outside_mesh=outside)
+                               reference_surfaces=surfaces, outside_mesh=outside,
+                               **({"csv_coordinates": opts["csv_coordinates"]} if landmarks or truth or pairs else {}))
     log = progress(comm, opts)
     inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),
               *((f"reference surface {l}", p) for l, p in sorted((surfaces or {}).items())),

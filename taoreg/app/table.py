@@ -5,7 +5,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
-from ..imaging.inputs import OUTSIDE_MESH
+from ..imaging.inputs import CSV_SYSTEMS, OUTSIDE_MESH, RegistrationInputs
 from ..imaging.result import ImageRegistration
 from ..inverse.determined import UNDETERMINED
 from ..inverse.image import IMAGE_METRICS
@@ -65,6 +65,10 @@ def taoreg_options():
     t.add(i, "moving_image", "path", "intensity image of the moving anatomy, to warp (optional)")
     t.add(i, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
+    t.add(i, "csv_coordinates", "choice", "coordinates of the CSV landmark files read (-taoreg_landmarks, "
+          "-taoreg_reference_landmarks, -taoreg_landmark_pairs) and of landmarks.csv: LPS (ITK's, as every other "
+          "file) or RAS (x and y negated; Slicer's .fcsv and .mrk.json say their own)", choices=CSV_SYSTEMS,
+          sets=(RegistrationInputs, "csv_coordinates"))
     t.add(i, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
           "to measure the registration's error at them (not used by the fit)")
     t.add(i, "reference_image", "path", "intensity image of the reference anatomy: with -taoreg_moving_image, "

@@ -8,7 +8,8 @@ live on rank 0: the other ranks may leave every input None (outside_mesh excepte
 every rank uses alike).  Nothing is read when the object is made: register_images reads and
 checks each input, naming it in its messages.
 
-Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH.
+Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH and
+CSV_SYSTEMS.
 """
 from dataclasses import dataclass
 
@@ -16,6 +17,8 @@ from ..errors import InputError
 
 # What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
 OUTSIDE_MESH = ("extend", "identity")
+# The coordinate systems of CSV landmark files (imaging.landmarks; the first is the default).
+CSV_SYSTEMS = ("LPS", "RAS")
 
 
 @dataclass(frozen=True)
@@ -62,8 +65,13 @@ class RegistrationInputs:
     """What the displacement fields hold beyond the deformed mesh, where there is no
     simulation (imaging.fields): "extend" (the nearest simulated voxel's displacement,
     continuous) or "identity" (zero displacement)."""
+    csv_coordinates: str = CSV_SYSTEMS[0]
+    """The coordinates of CSV landmark files, those read (landmarks, reference_landmarks,
+    landmark_pairs) and landmarks.csv written: "LPS" (ITK's physical coordinates, as every
+    other file) or "RAS" (x and y negated, 3D Slicer's view)."""
 
     def __post_init__(self):
-        if self.outside_mesh not in OUTSIDE_MESH:
-            raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {self.outside_mesh!r}",
-                             collective=True)
+        for name, value, allowed in (("outside_mesh", self.outside_mesh, OUTSIDE_MESH),
+                                     ("csv_coordinates", self.csv_coordinates, CSV_SYSTEMS)):
+            if value not in allowed:
+                raise InputError(f"`{name}` must be one of {', '.join(allowed)}, not {value!r}", collective=True)

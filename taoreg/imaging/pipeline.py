@@ -99,7 +99,8 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
                         images=prepared.images if prepared else None,
                         landmark_pairs=prepared.landmark_pairs if prepared else None)
     images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh) or ({}, None)
-    result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs), **images)
+    result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs),
+                               csv_coordinates=inputs.csv_coordinates, **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
     summary.update(bcast_on_root(comm, image_summary, result, where, q))
@@ -128,9 +129,10 @@ def read_inputs(inputs, settings, meshing):
     image = io.image_input(moving_image, "moving image") if moving_image is not None else None
     images = image_pair(image, inputs.reference_image, settings.image_smoothing,
                         (_image_name(moving_image, "moving"), _image_name(inputs.reference_image, "reference")))
-    pairs = landmark_pairs_input(inputs.landmark_pairs)
-    points, rows, fmt = landmarks_input(inputs.landmarks)
-    truth = reference_landmarks_input(inputs.reference_landmarks, points)
+    system = inputs.csv_coordinates
+    pairs = landmark_pairs_input(inputs.landmark_pairs, system)
+    points, rows, fmt = landmarks_input(inputs.landmarks, system)
+    truth = reference_landmarks_input(inputs.reference_landmarks, points, system)
     if moving_mesh is None:
         source = "the moving label image" if isinstance(moving_labels, sitk.Image) else f"moving labels image {moving_labels}"
         # the regions the mesh will have, so that a per-label setting naming none of them is
@@ -199,14 +201,15 @@ def _image_name(image, which):
         f"{which} image {os.fsdecode(image)}"
 
 
-def landmarks_input(points):
+def landmarks_input(points, system="LPS"):
     """(points (k, 3), rows of their other columns, format) from a landmark file (any of
-    landmarks.FORMATS) or an array (format "csv"); (None, None, None)."""
+    landmarks.FORMATS; a CSV file's coordinates in system, LPS or RAS) or an array (LPS,
+    format "csv"); (None, None, None)."""
     if points is None:
         return None, None, None
     if isinstance(points, (str, bytes)) or hasattr(points, "__fspath__"):
         path = os.fsdecode(points)
-        return (*landmarks.read_landmarks(path), landmarks.landmark_format(path))
+        return (*landmarks.read_landmarks(path, system), landmarks.landmark_format(path))
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return p, [{} for _ in p], "csv"
 
@@ -239,7 +242,7 @@ def volume(image, smoothing_mm=0.0, what="the image"):
     return Volume(sitk.GetArrayViewFromImage(img).transpose(2, 1, 0), origin, A)
 
 
-def landmark_pairs_input(pairs):
+def landmark_pairs_input(pairs, system="LPS"):
     """(moving, reference) points (k, 3) each of a pair of landmark files or arrays, checked
     to pair (the same count); None."""
     if pairs is None:
@@ -247,20 +250,20 @@ def landmark_pairs_input(pairs):
     if len(pairs) != 2:
         raise InputError("`landmark_pairs` takes two landmark files, the moving and the reference points: "
                          "MOVING,REFERENCE")
-    moving, reference = (landmarks_input(p)[0] for p in pairs)
+    moving, reference = (landmarks_input(p, system)[0] for p in pairs)
     if len(moving) != len(reference):
         raise InputError(f"landmark pairs: {pairs[0]} has {len(moving)} points but {pairs[1]} has {len(reference)}: "
                          f"they pair in order")
     return moving, reference
 
 
-def reference_landmarks_input(truth, points):
+def reference_landmarks_input(truth, points, system="LPS"):
     """The reference landmarks, checked against the moving ones (same count); None."""
     if truth is None:
         return None
     if points is None:
         raise InputError("`reference_landmarks` needs `landmarks` (the same points in the moving image)")
-    p, _, _ = landmarks_input(truth)
+    p, _, _ = landmarks_input(truth, system)
     if len(p) != len(points):
         where = f"landmark file {truth}" if isinstance(truth, (str, bytes)) or hasattr(truth, "__fspath__") \
             else "`reference_landmarks`"

@@ -52,6 +52,7 @@ class ImageRegistration(Registration):
     landmark_rows: their other columns, landmark_format: the input file's format (see
     imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh,
     landmarks_reference: the same points in the reference (evaluation only) or None;
+    csv_coordinates: those of landmarks.csv, LPS (as every other file) or RAS;
     moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
     moving labels on the reference grid (the "before" of the metrics); organs: the matched
     labels; label_names: {label: name} for the report.  summary adds, per
@@ -77,6 +78,7 @@ class ImageRegistration(Registration):
     moving_on_reference: object = None
     reference_surfaces: dict = None
     organs: tuple = ()
+    csv_coordinates: str = "LPS"
 
     def write(self, folder, report=True, render=plain, console=None, vtu=False, provenance=None):
         """Write every result into folder (created if missing), all under temporary names and
@@ -147,7 +149,7 @@ class ImageRegistration(Registration):
         inside = self.landmarks_inside if self.landmarks_inside is not None else [True] * k
         moving = self.landmarks_moving if self.landmarks_moving is not None else self.landmarks
         landmarks.write_moved(st.path("landmarks.csv"), moving, self.landmarks, rows, inside,
-                              reference=self.landmarks_reference)
+                              reference=self.landmarks_reference, system=self.csv_coordinates)
         if self.landmark_format != "csv":
             ext = landmarks.FORMATS[self.landmark_format][2]
             landmarks.write_landmarks(st.path("landmarks" + ext), self.landmarks, extra=rows)

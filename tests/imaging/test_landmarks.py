@@ -123,6 +123,38 @@ def test_mrk_json_written_back_keeps_the_file_level_fields(tmp_path):
     np.testing.assert_array_equal(read_landmarks(str(tmp_path / "b.mrk.json"))[0], p + 1)
 
 
+def test_csv_landmarks_in_ras_read_and_written_with_x_and_y_negated(tmp_path):
+    """Issue 32: -taoreg_csv_coordinates RAS (RegistrationInputs.csv_coordinates, the one
+    declaration of its default): the CSV files read, and landmarks.csv written, in RAS."""
+    from taoreg.app.table import OPTIONS
+    from taoreg.errors import InputError as Refused
+    from taoreg.imaging.inputs import RegistrationInputs
+    from taoreg.imaging.pipeline import landmark_pairs_input, landmarks_input, reference_landmarks_input
+
+    assert OPTIONS["csv_coordinates"].default == RegistrationInputs("m", "r").csv_coordinates == "LPS"
+    assert OPTIONS["csv_coordinates"].choices == ("LPS", "RAS")
+    with pytest.raises(Refused, match="^csv_coordinates must be one of LPS, RAS, not 'ras'$"):
+        RegistrationInputs("m", "r", csv_coordinates="ras")
+    (tmp_path / "m.csv").write_text("name,x,y,z\na,1,2,3\nb,-4,5,6.5\n")
+    (tmp_path / "r.csv").write_text("x,y,z\n1,2,4\n-4,5,7.5\n")
+    lps = np.array([[-1.0, -2, 3], [4, -5, 6.5]])
+    points, rows, fmt = landmarks_input(str(tmp_path / "m.csv"), "RAS")
+    np.testing.assert_array_equal(points, lps)
+    assert rows == [{"name": "a"}, {"name": "b"}] and fmt == "csv"
+    np.testing.assert_array_equal(landmarks_input(str(tmp_path / "m.csv"))[0], -lps * [1, 1, -1])  # LPS: as written
+    truth = reference_landmarks_input(str(tmp_path / "r.csv"), points, "RAS")
+    np.testing.assert_array_equal(landmark_pairs_input((str(tmp_path / "m.csv"), str(tmp_path / "r.csv")), "RAS")[1],
+                                  truth)
+    # landmarks.csv in RAS: the moved and moving points and u with x and y negated; errors alike
+    write_moved(str(tmp_path / "moved.csv"), points, points + [1, 0, 0], rows, [True, True], truth, system="RAS")
+    back, cols = read_landmarks(str(tmp_path / "moved.csv"), "RAS")
+    np.testing.assert_allclose(back, points + [1, 0, 0])
+    assert [float(c["dx"]) for c in cols] == [-1.0, -1.0] and [float(c["moving_x"]) for c in cols] == [1.0, -4.0]
+    assert [float(c["error_mm"]) for c in cols] == pytest.approx([np.sqrt(2), np.sqrt(2)])
+    write_landmarks(str(tmp_path / "w.csv"), points, csv_system="RAS")
+    np.testing.assert_array_equal(read_landmarks(str(tmp_path / "w.csv"), "RAS")[0], points)
+
+
 def test_elastix_point_files(tmp_path):
     (tmp_path / "p.txt").write_text("point\n2\n1.5 2 3\n-4 5 6e1\n")
     p, extra = read_landmarks(str(tmp_path / "p.txt"))

@@ -32,13 +32,15 @@ def landmark_format(path):
     raise InputError(f"landmark file {path}: unknown extension (taoreg reads {', '.join(EXTENSIONS)})")
 
 
-def read_landmarks(path):
+def read_landmarks(path, csv_system="LPS"):
     """(points (k, 3) LPS mm, extra): the landmarks of a file in any of FORMATS; extra has,
-    per landmark, a dict of its other columns or fields."""
+    per landmark, a dict of its other columns or fields.  csv_system: the coordinates of a
+    CSV file, "LPS" or "RAS" (x and y negated; the other formats say theirs)."""
     fmt = landmark_format(path)
     if not os.path.isfile(path):
         raise InputError(f"landmark file {path} does not exist")
-    return FORMATS[fmt][0](path)
+    points, extra = FORMATS[fmt][0](path)
+    return (points * slicer.RAS_TO_LPS if fmt == "csv" and csv_system == "RAS" else points), extra
 
 
 def checked_points(points, extra):
@@ -55,10 +57,13 @@ def checked_points(points, extra):
     return p, extra
 
 
-def write_landmarks(path, points, names=None, extra=None):
-    """Write landmarks (k, 3) in the format of path's extension, atomically, with their
-    other columns (extra) and, for CSV, a `name` column from names."""
+def write_landmarks(path, points, names=None, extra=None, csv_system="LPS"):
+    """Write landmarks (k, 3, LPS mm) in the format of path's extension, atomically, with
+    their other columns (extra) and, for CSV, a `name` column from names; a CSV file in
+    csv_system's coordinates ("RAS": x and y negated)."""
     p, extra = checked_points(points, extra)
+    if csv_system == "RAS" and landmark_format(path) == "csv":
+        p = p * slicer.RAS_TO_LPS
     if names is not None:
         if len(names) != len(p):
             raise ValueError(f"{len(names)} names for {len(p)} landmarks")
