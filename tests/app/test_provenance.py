@@ -7,6 +7,7 @@ import os
 import h5py
 import meshio
 import numpy as np
+import pytest
 
 from taoreg import __version__
 from taoreg.output import sha256
@@ -65,3 +66,35 @@ def test_a_run_records_what_it_ran_and_repeats_from_its_options_used_opts_alone(
                if v["value"] is not None or not v["source"].startswith("default"))
     assert not os.listdir(elsewhere)
     assert json.loads((out / "summary.json").read_text())["provenance"]["working_folder"] == str(elsewhere)
+
+
+@pytest.mark.mpi
+def test_the_record_holds_the_options_any_rank_read_and_rank_0_writes_it(monkeypatch):
+    """Collective: an option read on one rank only is in the record (rank 0 alone reads the
+    inputs' options); rank 0 has the Provenance, the other ranks None."""
+    from petsc4py import PETSc
+
+    from taoreg.app import provenance, startup
+    from taoreg.app.options import AppOptions
+    from taoreg.app.table import OPTIONS, PREFIX
+
+    comm, db = PETSc.COMM_WORLD.tompi4py(), PETSc.Options()
+    db.setValue("taoreg_margin", "5")
+    monkeypatch.setitem(startup.STARTED, "options", {"taoreg_margin": ("taoreg_margin", "5", "options file a.opts, line 1"),
+                                                     "tao_max_it": ("tao_max_it", "7", "")})
+    try:
+        o = AppOptions(OPTIONS, PREFIX, db)
+        o["margin" if comm.rank == 0 else "mesh_size"]
+        p = provenance.run_provenance(comm, o, {"moving labels": {"path": "m.nii.gz", "sha256": "ab"}})
+    finally:
+        db.delValue("taoreg_margin")
+    if comm.rank != 0:
+        assert p is None
+        return
+    options = p.record["options"]
+    assert options["-taoreg_margin"] == {"value": "5", "source": "options file a.opts, line 1"}
+    assert ("-taoreg_mesh_size" in options) == (comm.size > 1)
+    assert p.record["petsc_options"] == {"-tao_max_it": {"value": "7", "source": "command line"}}
+    text = p.files[provenance.OPTIONS_USED]
+    assert "\n-taoreg_margin 5  # options file a.opts, line 1\n" in text and "\n-tao_max_it 7  # command line\n" in text
+    assert "#   moving labels: m.nii.gz ab\n" in p.head and p.record["ranks"] == comm.size
