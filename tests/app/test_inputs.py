@@ -110,7 +110,11 @@ def test_control_characters_are_shown_escaped_on_the_console_and_in_the_log(tmp_
     lines = [l for l in r.stdout.splitlines() if l.startswith("taoreg:")]
     assert len(lines) == len(r.stdout.splitlines())  # no line cut in two by a name
     assert sum("pro\\x1bst\\na\\rte" in l for l in lines) > 5
-    assert log.splitlines() == r.stdout.splitlines()[:-1]  # all but the last, which says it was written
+    # after its head (the provenance, the label names escaped there too), all but the last line of the
+    # console, which says it was written
+    head, console = log.split("# console:\n")
+    assert "#   -taoreg_label_names 2:pro\\x1bst\\na\\rte  (command line)\n" in head
+    assert console.splitlines() == r.stdout.splitlines()[:-1]
 
 
 def image_case(folder):
