@@ -98,3 +98,22 @@ def test_the_record_holds_the_options_any_rank_read_and_rank_0_writes_it(monkeyp
     text = p.files[provenance.OPTIONS_USED]
     assert "\n-taoreg_margin 5  # options file a.opts, line 1\n" in text and "\n-tao_max_it 7  # command line\n" in text
     assert "#   moving labels: m.nii.gz ab\n" in p.head and p.record["ranks"] == comm.size
+
+
+def test_a_folder_input_is_hashed_as_the_sorted_list_of_its_files(tmp_path):
+    """A DICOM series folder: the SHA-256 of its files' 'NAME SHA-256' lines, sorted by name
+    (a sub-folder and a link are not entered), so that a changed slice changes it."""
+    import hashlib
+
+    from taoreg.app.checkpoint import input_record
+
+    series = tmp_path / "dcm"
+    (series / "sub").mkdir(parents=True)
+    for name, data in (("IM2.dcm", b"two"), ("IM1.dcm", b"one")):
+        (series / name).write_bytes(data)
+    os.symlink(series / "IM1.dcm", series / "link.dcm")
+    lines = "".join(f"{n} {hashlib.sha256(d).hexdigest()}\n" for n, d in (("IM1.dcm", b"one"), ("IM2.dcm", b"two")))
+    record = input_record([("moving image", str(series)), ("landmarks", None)])
+    assert record == {"moving image": {"path": str(series), "sha256": hashlib.sha256(lines.encode()).hexdigest()}}
+    (series / "IM2.dcm").write_bytes(b"changed")
+    assert input_record([("moving image", str(series))])["moving image"]["sha256"] != record["moving image"]["sha256"]
