@@ -3,7 +3,8 @@ or of label images.  Each mode reads its options into settings, checks that ever
 given is used, claims the output folder before any work (check_output: it is held to the
 end, and a run that writes no results leaves nothing there), calls the library, writes the
 results and prints where they are.  A registration records the SHA-256 of each of its input
-files in its checkpoints (registration_inputs), and a restart on other inputs is refused.
+files in its checkpoints (registration_inputs), and a restart on other inputs is refused;
+every mode writes with its results what was run (taoreg.app.provenance).
 """
 import os
 import shutil

@@ -82,6 +82,8 @@ def options_in_effect(comm, opts):
         if key.lower() in given:
             _, value, where = given[key.lower()]
             out.append(("-" + key, absolute(name, opt.kind, value), source(where), True))
+        elif opts.db.hasName(key):  # set in the database by a caller, not by a source the start read
+            out.append(("-" + key, absolute(name, opt.kind, opts.db.getString(key, "") or None), "given", True))
         else:
             value = value_text(opt.default)
             computed = f"default: {opt.default_text}" if value is None and opt.default_text else "default"
