@@ -5,7 +5,7 @@ An option that sets a field of a settings dataclass takes its default from that 
 its inputs, its outputs and its console.
 """
 from ..fem.forward import MATERIALS, PARTITIONS, ModelSettings
-from ..imaging.inputs import INTERPOLATORS, OUTSIDE_MESH, RegistrationInputs
+from ..imaging.inputs import CSV_SYSTEMS, INTERPOLATORS, OUTSIDE_MESH, RegistrationInputs
 from ..imaging.result import IMAGE_FORMATS, ImageRegistration
 from ..inverse.determined import UNDETERMINED
 from ..inverse.image import IMAGE_METRICS
@@ -49,6 +49,10 @@ def taoreg_options():
           "series, the one to read (a folder of one series needs none)", sets=(RegistrationInputs, "dicom_series"))
     t.add(s, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
+    t.add(s, "csv_coordinates", "choice", "coordinates of the CSV landmark files read (-taoreg_landmarks, "
+          "-taoreg_reference_landmarks, -taoreg_landmark_pairs) and of landmarks.csv: LPS (ITK's, as every other "
+          "file) or RAS (x and y negated; Slicer's .fcsv and .mrk.json say their own)", choices=CSV_SYSTEMS,
+          sets=(RegistrationInputs, "csv_coordinates"))
     t.add(s, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
           "to measure the registration's error at them (not used by the fit)")
 

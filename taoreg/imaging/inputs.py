@@ -9,7 +9,7 @@ every rank uses alike).  Nothing is read when the object is made: register_image
 checks each input, naming it in its messages.
 
 Nothing here imports SimpleITK: the command line's option table reads OUTSIDE_MESH and
-INTERPOLATORS.
+INTERPOLATORS and CSV_SYSTEMS.
 """
 from dataclasses import dataclass
 
@@ -19,6 +19,8 @@ from ..errors import InputError
 OUTSIDE_MESH = ("extend", "identity")
 # How images are resampled through a map (imaging.fields.warp): linear, nearest neighbour, cubic B-spline.
 INTERPOLATORS = ("linear", "nearest", "bspline")
+# The coordinate systems of CSV landmark files (imaging.landmarks; the first is the default).
+CSV_SYSTEMS = ("LPS", "RAS")
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,10 @@ class RegistrationInputs:
     default_value: float = None
     """The value of the warped image's voxels that the map takes outside the moving image
     (None: the moving image's minimum, the background of a CT in HU as of an MR image)."""
+    csv_coordinates: str = CSV_SYSTEMS[0]
+    """The coordinates of CSV landmark files, those read (landmarks, reference_landmarks,
+    landmark_pairs) and landmarks.csv written: "LPS" (ITK's physical coordinates, as every
+    other file) or "RAS" (x and y negated, 3D Slicer's view)."""
 
     def __post_init__(self):
         uids = (self.dicom_series,) if isinstance(self.dicom_series, str) else self.dicom_series
@@ -79,6 +85,7 @@ class RegistrationInputs:
             raise InputError(f"`dicom_series` must be Series Instance UIDs (strings), not {self.dicom_series!r}",
                              collective=True)
         object.__setattr__(self, "dicom_series", tuple(uids))
-        if self.outside_mesh not in OUTSIDE_MESH:
-            raise InputError(f"`outside_mesh` must be one of {', '.join(OUTSIDE_MESH)}, not {self.outside_mesh!r}",
-                             collective=True)
+        for name, value, allowed in (("outside_mesh", self.outside_mesh, OUTSIDE_MESH),
+                                     ("csv_coordinates", self.csv_coordinates, CSV_SYSTEMS)):
+            if value not in allowed:
+                raise InputError(f"`{name}` must be one of {', '.join(allowed)}, not {value!r}", collective=True)

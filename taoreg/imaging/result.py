@@ -54,6 +54,7 @@ class ImageRegistration(Registration):
     landmark_rows: their other columns, landmark_format: the input file's format (see
     imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh,
     landmarks_reference: the same points in the reference (evaluation only) or None;
+    csv_coordinates: those of landmarks.csv, LPS (as every other file) or RAS;
     moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
     moving labels on the reference grid (the "before" of the metrics); organs: the matched
     labels; label_names: {label: name} for the report.  summary adds, per
@@ -79,20 +80,23 @@ class ImageRegistration(Registration):
     moving_on_reference: object = None
     reference_surfaces: dict = None
     organs: tuple = ()
+    csv_coordinates: str = "LPS"
 
-    def write(self, folder, report=True, render=plain, console=None, vtu=False, image_format=IMAGE_FORMATS[0]):
+    def write(self, folder, report=True, render=plain, console=None, vtu=False, image_format=IMAGE_FORMATS[0],
+              provenance=None):
         """Write every result into folder (created if missing), all under temporary names and
         renamed together at the end; returns the names written.  report: also report.png;
-        console: as for Registration.write (taoreg.log); vtu: also result.vtu; image_format:
-        the images' (one of IMAGE_FORMATS: displacement.nii.gz, .nrrd or .mha, ...).
+        console, provenance: as for Registration.write (taoreg.log); vtu: also result.vtu;
+        image_format: the images' (one of IMAGE_FORMATS: displacement.nii.gz, .nrrd or .mha, ...).
 
         Collective: rank 0 writes; an error there is raised on every rank."""
         if image_format not in IMAGE_FORMATS:
             raise InputError(f"`image_format` must be one of {', '.join(IMAGE_FORMATS)}, not {image_format!r}",
                              collective=True)
-        return on_root(self.comm, self._write_images, folder, report, render, console, vtu, image_format)
+        return on_root(self.comm, self._write_images, folder, report, render, console, vtu, image_format,
+                       provenance)
 
-    def _write_images(self, folder, report, render, console, vtu, image_format):
+    def _write_images(self, folder, report, render, console, vtu, image_format, provenance):
         import SimpleITK as sitk
 
         from .io import write_image, write_transform
@@ -128,7 +132,7 @@ class ImageRegistration(Registration):
                 self._write_landmarks(st, landmarks)
             if report:
                 self._report_or_say_why(st.path("report.png"))
-            self.write_summary(st, render, t, console)
+            self.write_summary(st, render, t, console, provenance)
             written = sorted(os.listdir(st.tmp))
         return written
 
@@ -157,7 +161,7 @@ class ImageRegistration(Registration):
         inside = self.landmarks_inside if self.landmarks_inside is not None else [True] * k
         moving = self.landmarks_moving if self.landmarks_moving is not None else self.landmarks
         landmarks.write_moved(st.path("landmarks.csv"), moving, self.landmarks, rows, inside,
-                              reference=self.landmarks_reference)
+                              reference=self.landmarks_reference, system=self.csv_coordinates)
         if self.landmark_format != "csv":
             ext = landmarks.FORMATS[self.landmark_format][2]
             landmarks.write_landmarks(st.path("landmarks" + ext), self.landmarks, extra=rows)

@@ -32,13 +32,15 @@ def landmark_format(path):
     raise InputError(f"landmark file {path}: unknown extension (taoreg reads {', '.join(EXTENSIONS)})")
 
 
-def read_landmarks(path):
+def read_landmarks(path, csv_system="LPS"):
     """(points (k, 3) LPS mm, extra): the landmarks of a file in any of FORMATS; extra has,
-    per landmark, a dict of its other columns or fields."""
+    per landmark, a dict of its other columns or fields.  csv_system: the coordinates of a
+    CSV file, "LPS" or "RAS" (x and y negated; the other formats say theirs)."""
     fmt = landmark_format(path)
     if not os.path.isfile(path):
         raise InputError(f"landmark file {path} does not exist")
-    return FORMATS[fmt][0](path)
+    points, extra = FORMATS[fmt][0](path)
+    return (points * slicer.RAS_TO_LPS if fmt == "csv" and csv_system == "RAS" else points), extra
 
 
 def checked_points(points, extra):
@@ -49,18 +51,22 @@ def checked_points(points, extra):
         raise ValueError(f"landmarks must have shape (k, 3), got {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"{int((~np.all(np.isfinite(p), axis=1)).sum())} landmarks are not finite")
-    extra = [{} for _ in p] if extra is None else list(extra)
+    extra = [{} for _ in p] if extra is None else extra if isinstance(extra, list) else list(extra)
     if len(extra) != len(p):
         raise ValueError(f"{len(extra)} rows of other columns for {len(p)} landmarks")
     return p, extra
 
 
-def write_landmarks(path, points, names=None, extra=None):
-    """Write landmarks (k, 3) in the format of path's extension, atomically, with their
-    other columns (extra) and, for CSV, a `name` column from names."""
+def write_landmarks(path, points, names=None, extra=None, csv_system="LPS"):
+    """Write landmarks (k, 3, LPS mm) in the format of path's extension, atomically, with
+    their other columns (extra) and, for CSV, a `name` column from names; a CSV file in
+    csv_system's coordinates ("RAS": x and y negated)."""
     p, extra = checked_points(points, extra)
+    if csv_system == "RAS" and landmark_format(path) == "csv":
+        p = p * slicer.RAS_TO_LPS
     if names is not None:
         if len(names) != len(p):
             raise ValueError(f"{len(names)} names for {len(p)} landmarks")
-        extra = [dict(row, name=str(n)) for row, n in zip(extra, names)]
+        extra = slicer.Rows((dict(row, name=str(n)) for row, n in zip(extra, names)),
+                            getattr(extra, "file_fields", None))
     FORMATS[landmark_format(path)][1](path, p, extra)
