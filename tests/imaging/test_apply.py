@@ -88,7 +88,7 @@ def test_apply_on_two_ranks_gives_the_registrations_own_outputs_again(case, tmp_
                     "-taoreg_warped_image", "warped_image.mha", "-taoreg_apply_landmarks", str(root / "points.csv")],
                    ranks=2)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert sorted(os.listdir(tmp_path)) == [".taoreg.lock", "landmarks.csv", "warped_image.mha", "warped_labels.mha"]
+    assert sorted(os.listdir(tmp_path)) == ["landmarks.csv", "warped_image.mha", "warped_labels.mha"]  # no lock left
     _same_image(tmp_path / "warped_labels.mha", out / "warped_labels.mha")
     _same_image(tmp_path / "warped_image.mha", out / "warped_image.mha")
     moved, rows = _points(tmp_path / "landmarks.csv")
