@@ -1,4 +1,5 @@
-"""The comparison's tests share one tiny phantom case (made once per test package and worker)."""
+"""The comparison's tests share one tiny phantom case (made once per session, whichever workers
+run the files)."""
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -6,14 +7,14 @@ import SimpleITK as sitk
 from taoreg import compare
 from taoreg.parallel import world
 from taoreg.phantom.case import make_phantom
+from tests.helpers.once import made_once
 
 
 @pytest.fixture(scope="package")
 def case(tmp_path_factory):
-    folder = str(tmp_path_factory.mktemp("case"))
-    make_phantom(world(), folder, seed=0, scale=0.5, spacing=(1.5, 1.5, 2.0), h=3.0, n_landmarks=2,
-                 log=lambda s: None)
-    c = compare.load_case(folder)
+    folder = made_once(tmp_path_factory, "compare-case", lambda f: make_phantom(
+        world(), str(f), seed=0, scale=0.5, spacing=(1.5, 1.5, 2.0), h=3.0, n_landmarks=2, log=lambda s: None))
+    c = compare.load_case(str(folder))
     # landmarks exactly at reference voxel centres inside the prostate, where the true field is
     # known without interpolation: their moving positions are y + D_true(y)
     labels = sitk.GetArrayFromImage(c["reference_labels"])
