@@ -120,7 +120,6 @@ class Registration:
         s["files"] = provenance.manifest(staging)  # the set this summary belongs to, by SHA-256
         output.write_json(staging.path("summary.json"), s)
 
-
     def logged(self):
         """The lines the run logged, as a console's text ("" when none were kept)."""
         return "".join(line + "\n" for line in self.log_lines or ())

@@ -202,7 +202,6 @@ def write_texts(staging, files):
             fh.write(text)
 
 
-
 @dataclass(frozen=True)
 class Provenance:
     """What a run records of itself with its results: record (summary.json's `provenance`:
