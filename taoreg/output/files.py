@@ -14,11 +14,33 @@ from ..errors import InputError
 
 
 def sha256(path):
-    h = hashlib.sha256()
     with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
+        return _digest(fh)
+
+
+def _digest(fh):
+    h = hashlib.sha256()
+    for block in iter(lambda: fh.read(1 << 20), b""):
+        h.update(block)
     return h.hexdigest()
+
+
+def regular_sha256(path):
+    """The SHA-256 of path when it is a regular file with one name; None when it is anything
+    else (absent, a symbolic link, a hard link, a folder, a FIFO): examined with lstat, opened
+    with O_NOFOLLOW and examined again on the descriptor, so that nothing a name planted in
+    the output folder leads to outside it is read."""
+    def plain(st):
+        return stat.S_ISREG(st.st_mode) and st.st_nlink == 1
+
+    try:
+        if not plain(os.lstat(path)):
+            return None
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as fh:
+        return _digest(fh) if plain(os.fstat(fd)) else None
 
 
 def fsync(path):

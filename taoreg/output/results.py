@@ -16,7 +16,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from ..errors import InputError
-from .files import sha256
+from .files import regular_sha256
 from .staging import STAGING_NAME
 
 
@@ -223,10 +223,10 @@ class Provenance:
         summary["provenance"] = self.record
 
     def manifest(self, staging):
-        """{name: SHA-256} of the staged files and of the listed ones the output folder holds."""
-        found = {n: sha256(os.path.join(staging.folder, n)) for n in self.listed
-                 if os.path.isfile(os.path.join(staging.folder, n))}
-        return dict(sorted({**staging.manifest(), **found}.items()))
+        """{name: SHA-256} of the staged files and of the listed ones the output folder holds
+        as regular files with one name (a symbolic or hard link planted there is not read)."""
+        found = {n: regular_sha256(os.path.join(staging.folder, n)) for n in self.listed}
+        return dict(sorted({**staging.manifest(), **{n: h for n, h in found.items() if h}}.items()))
 
 
 def library_provenance():

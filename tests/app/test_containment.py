@@ -235,3 +235,20 @@ def test_stale_checkpoint_temporaries_are_removed_at_the_start_of_a_run(place, t
         modes.check_output(world(), str(out))
         output.claim(str(out))[0].release(keep=True)
     assert sorted(os.listdir(out)) == [".checkpoint.h5.l1nk0000.tmp", output.LOCK, "my.checkpoint.h5.tmp"]
+
+
+@pytest.mark.parametrize("planted", ["symlink", "hard link"])
+def test_a_checkpoint_planted_as_a_link_is_not_read_into_the_summarys_files(place, tmp_path, planted):
+    """summary.json's `files` lists checkpoint.h5 by SHA-256 only when it is a regular file with
+    one name: a link to a user's file outside is not read (os.path.isfile followed it)."""
+    out, outside = place
+    (os.symlink if planted == "symlink" else os.link)(os.path.join(outside, "id_rsa"), out / "checkpoint.h5")
+    (out / "listed.h5").write_bytes(b"a checkpoint")
+    record = output.Provenance({}, listed=("checkpoint.h5", "listed.h5", "missing.h5"))
+    with untouched(outside, tmp_path, ignore={"out"}):
+        st = output.Staging(str(out))
+        try:
+            files = record.manifest(st)
+        finally:
+            st.abort()
+    assert files == {"listed.h5": output.sha256(str(out / "listed.h5"))}
