@@ -54,7 +54,8 @@ def test_a_commit_killed_between_its_renames_is_completed_by_the_next_staging(tm
     output.Staging(folder).abort()  # any next write into the folder rolls the commit forward
     for name in ("a.txt", "b.txt", "summary.json"):
         assert open(os.path.join(folder, name)).read() == "new " + name
-    assert sorted(os.listdir(folder)) == [".taoreg.lock", "a.txt", "b.txt", "summary.json"]
+    # and, a set having gone in, removes the lock the dead run left
+    assert sorted(os.listdir(folder)) == ["a.txt", "b.txt", "summary.json"]
 
 
 def test_the_summary_is_committed_last_and_lists_its_set(tmp_path):

@@ -6,10 +6,11 @@ exclusive lock on it (flock on `.taoreg.lock`), so that a second run into the sa
 is refused with one line instead of deleting the first one's staging folder.  The command
 line claims the folder before any work (taoreg.app.modes.check_output) and holds it to the
 process's end; a library caller's Staging claims it while it writes.  A claim knows what it
-made: a claim released removes the lock file it created (a finished run leaves its results
-and no lock), and without a committed set (a run refused for bad input, a failed write)
-the folders it made too, when they are empty, so that such a run leaves nothing behind.  At the process's end, every claim still held is
-released that way (atexit).
+made: a claim released removes the lock file it created, and without a committed set (a run
+refused for bad input, a failed write) the folders it made too, when they are empty, so that
+such a run leaves nothing behind; with a committed set it removes the lock whoever made it
+(a killed run, an earlier taoreg), so that a finished run leaves its results and no lock.
+At the process's end, every claim still held is released that way (atexit).
 
 The lock is examined with lstat and opened with O_NOFOLLOW (and O_CREAT|O_EXCL when it is
 made): it must be a regular file with one name; anything else is refused in one line naming
@@ -145,14 +146,17 @@ class Claim:
         raise InputError(f"cannot lock the output folder {self.folder}: its {LOCK} keeps changing")
 
     def release(self, keep=None):
-        """Unlock, and remove the lock file the claim made (a finished run leaves none behind);
-        unless the folder got a committed set, also the folders it made, where empty.  keep
-        True keeps both (as a killed run would leave them), False removes both."""
+        """Unlock, and remove the lock file when the claim made it or the folder got a committed
+        set (a finished run leaves none behind, whoever made the lock: a killed run, an earlier
+        taoreg; a refused run leaves a lock it found); unless the folder got a committed set,
+        also the folders it made, where empty.  keep True keeps both (as a killed run would
+        leave them), False removes both.  The lock is removed only while it is the file this
+        claim holds locked (the same inode)."""
         if self.fd is None:
             return
-        drop_lock = keep is not True
+        drop_lock = keep is not True and (self.made_lock or self.committed)
         keep = self.committed if keep is None else keep
-        if drop_lock and self.made_lock:
+        if drop_lock:
             lock = os.path.join(self.path, LOCK)
             try:
                 st, now = os.fstat(self.fd), os.lstat(lock)

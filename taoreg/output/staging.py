@@ -108,10 +108,11 @@ def check_journal(folder):
 
 def roll_forward(folder):
     """Complete a commit that a killed run left half done (its journal is there), once
-    check_journal found every entry of it in order; the caller holds the folder."""
+    check_journal found every entry of it in order; the caller holds the folder.  True when
+    it completed one (the folder holds a committed set)."""
     plan = check_journal(folder)
     if plan is None:
-        return
+        return False
     tmp, moves = plan
     journal = os.path.join(folder, JOURNAL)
     try:
@@ -121,6 +122,7 @@ def roll_forward(folder):
             shutil.rmtree(tmp)  # a real folder (check_journal); rmtree follows no symlink in it
         fsync(folder)
         os.remove(journal)
+        return True
     except OSError as exc:
         raise InputError(f"cannot complete the commit that {journal} records: {exc.strerror or exc}"
                          f"{f' ({exc.filename})' if exc.filename else ''}") from None
@@ -162,7 +164,8 @@ class Staging:
         self.claim, self._release = claim(folder)
         self.journaled = False
         try:
-            roll_forward(self.folder)
+            if roll_forward(self.folder):
+                self.claim.committed = True  # a set went in: the run that ends now removes the lock
             remove_stale_staging(self.folder)  # left by a run killed while writing (we hold the lock)
             self.tmp = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.folder)
         except OSError as exc:

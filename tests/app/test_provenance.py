@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from taoreg import __version__
-from taoreg.output import sha256
+from taoreg.output import LOCK, sha256
 from tests.helpers.cases import finished
 from tests.helpers.cli import run_taoreg
 from tests.helpers.meshes import ball_surface, cube_with_organ
@@ -53,10 +53,14 @@ def test_a_run_records_what_it_ran_and_repeats_from_its_options_used_opts_alone(
     assert {n: sha256(str(out / n)) for n in ("checkpoint.h5", "options_used.opts")}.items() <= s["files"].items()
     with h5py.File(out / "result.h5") as h5:
         U = h5["point_data/displacement"][:]
-    # again from elsewhere, given only its options_used.opts: the same run, the same results
+    # again from elsewhere, given only its options_used.opts: the same run, the same results; and
+    # the lock a killed run (or taoreg before issue 32) left is removed by the run that finishes
+    assert not (out / LOCK).exists()
+    (out / LOCK).write_text("123\n")
     with untouched(case, tmp_path, ignore={"out"}):
         again = run_taoreg(["-options_file", str(out / "options_used.opts")], cwd=elsewhere)
     s2 = finished(again, out)
+    assert not (out / LOCK).exists()
     assert abs(s2["objective"] - s["objective"]) <= 1e-10 * s["objective"]
     with h5py.File(out / "result.h5") as h5:
         assert np.abs(h5["point_data/displacement"][:] - U).max() <= 1e-10 * np.abs(U).max()
