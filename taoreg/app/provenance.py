@@ -10,6 +10,8 @@ holds every -taoreg_ option the run read (a default that is computed from the da
 tissue label's, stays unwritten: the same data compute it again) and every PETSc option
 given, each with its source as a comment, with relative paths made absolute.  A value an
 options file cannot hold (a '#' or a double quote in it) is written commented out, saying so.
+Every value written reads back as the value the run had (a default path made absolute; an
+empty list of names, which no value says, left out).
 
 Collective: the options read are gathered from every rank (rank 0 alone reads some); the
 inputs' record is rank 0's.
@@ -35,8 +37,10 @@ def source(where):
     return "command line" if where == "" else where
 
 
-def value_text(value):
-    """A default as an option's value ('10.0,3:30.0', '1', 'none'); None for no value."""
+def value_text(value, kind=None):
+    """A default as an option's value ('10.0,3:30.0', '1', 'none'), one that the option of
+    this kind reads back as the same value; None for no value (an empty list is 'none' for
+    labels only: as strings it would read back as the name 'none')."""
     if value is None:
         return None
     if isinstance(value, bool):
@@ -48,7 +52,7 @@ def value_text(value):
             return None
         return ",".join(value_text(v) if k is None else f"{k}:{value_text(v)}" for k, v in value.items())
     if isinstance(value, tuple):
-        return ",".join(value_text(v) for v in value) if value else "none"
+        return ",".join(value_text(v) for v in value) if value else "none" if kind == "labels" else None
     return str(value)
 
 
@@ -85,7 +89,7 @@ def options_in_effect(comm, opts):
         elif opts.db.hasName(key):  # set in the database by a caller, not by a source the start read
             out.append(("-" + key, absolute(name, opt.kind, opts.db.getString(key, "") or None), "given", True))
         else:
-            value = value_text(opt.default)
+            value = absolute(name, opt.kind, value_text(opt.default, opt.kind))  # "out" too
             computed = f"default: {opt.default_text}" if value is None and opt.default_text else "default"
             out.append(("-" + key, value, computed, False))
     for lower, (name, value, where) in given.items():
@@ -112,7 +116,7 @@ def options_file(options, argv, when):
              f"# The command line was: {printable(shlex.join(argv), None)}"]
     for name, value, where, given in options:
         if value is None and not given:
-            continue  # a default computed from the data
+            continue  # a default computed from the data, or one no value says (an empty list of names)
         line = name if value is None else f'{name} "{value}"' if any(c.isspace() for c in value) else f"{name} {value}"
         note = printable(where, None).replace("#", "")
         if value is not None and ("#" in value or '"' in value or not value.isprintable()):

@@ -26,28 +26,32 @@ def test_a_run_records_what_it_ran_and_repeats_from_its_options_used_opts_alone(
     meshio.write(case / "ball.stl", meshio.Mesh(ball.vertices, [("triangle", ball.triangles)]))
     (case / "run.opts").write_text("-taoreg_fix_outer_boundary\n-taoreg_distance_spacing 0.5  # finer maps\n"
                                    "-tao_blmvm_recycle 0\n")
-    # relative paths, from a folder whose name has a space; options from a file, the command line, defaults
-    r = run_taoreg(["-taoreg_moving_mesh", "cube.vtu", "-taoreg_reference_surfaces", "2:ball.stl", "-options_file",
-                    "run.opts", "-taoreg_alternate_cycles", "2", "-taoreg_output", "../out"], cwd=case)
+    # relative paths, through a folder whose name has a space; options from a file, the command line,
+    # defaults (the output folder's too: ./out)
+    r = run_taoreg(["-taoreg_moving_mesh", "my case/cube.vtu", "-taoreg_reference_surfaces", "2:my case/ball.stl",
+                    "-options_file", "my case/run.opts", "-taoreg_alternate_cycles", "2"], cwd=tmp_path)
     s = finished(r, out)
     p = s["provenance"]
-    assert p["versions"]["taoreg"] == __version__ and p["working_folder"] == str(case) and p["ranks"] == 1
-    assert p["command_line"][-4:] == ["-taoreg_alternate_cycles", "2", "-taoreg_output", "../out"]
-    options = p["options"]
+    assert p["versions"]["taoreg"] == __version__ and p["working_folder"] == str(tmp_path) and p["ranks"] == 1
+    assert p["command_line"][-4:] == ["-options_file", "my case/run.opts", "-taoreg_alternate_cycles", "2"]
+    options, opts = p["options"], "options file my case/run.opts"
     assert options["-taoreg_alternate_cycles"] == {"value": "2", "source": "command line"}
-    assert options["-taoreg_output"] == {"value": str(out), "source": "command line"}  # made absolute
-    assert options["-taoreg_distance_spacing"] == {"value": "0.5", "source": "options file run.opts, line 2"}
-    assert options["-taoreg_fix_outer_boundary"] == {"value": None, "source": "options file run.opts, line 1"}
+    assert options["-taoreg_moving_mesh"] == {"value": str(case / "cube.vtu"), "source": "command line"}  # absolute
+    assert options["-taoreg_output"] == {"value": str(out), "source": "default"}  # the default made absolute too
+    assert f"\n-taoreg_output {out}  # default\n" in (out / "options_used.opts").read_text()
+    assert options["-taoreg_distance_spacing"] == {"value": "0.5", "source": f"{opts}, line 2"}
+    assert options["-taoreg_fix_outer_boundary"] == {"value": None, "source": f"{opts}, line 1"}
     assert options["-taoreg_rms_tol"] == {"value": "0.001", "source": "default"}
     assert options["-taoreg_tissue_label"]["source"].startswith("default: the largest label")  # computed
     assert "-taoreg_mesh_size" not in options  # not read by a mesh registration
-    assert p["petsc_options"] == {"-tao_blmvm_recycle": {"value": "0", "source": "options file run.opts, line 3"}}
-    assert p["inputs"] == {"moving mesh": {"path": "cube.vtu", "sha256": sha256(str(case / "cube.vtu"))},
-                           "reference surface 2": {"path": "ball.stl", "sha256": sha256(str(case / "ball.stl"))}}
+    assert p["petsc_options"] == {"-tao_blmvm_recycle": {"value": "0", "source": f"{opts}, line 3"}}
+    assert p["inputs"] == {"moving mesh": {"path": "my case/cube.vtu", "sha256": sha256(str(case / "cube.vtu"))},
+                           "reference surface 2": {"path": "my case/ball.stl",
+                                                   "sha256": sha256(str(case / "ball.stl"))}}
     head = (out / "taoreg.log").read_text().split("# console:\n")[0]
-    for line in (f"# taoreg {__version__} (petsc4py ", "#   -taoreg_distance_spacing 0.5  (options file run.opts, line 2)",
-                 "#   -tao_blmvm_recycle 0  (options file run.opts, line 3)",
-                 f"#   moving mesh: cube.vtu {sha256(str(case / 'cube.vtu'))}"):
+    for line in (f"# taoreg {__version__} (petsc4py ", f"#   -taoreg_distance_spacing 0.5  ({opts}, line 2)",
+                 f"#   -tao_blmvm_recycle 0  ({opts}, line 3)",
+                 f"#   moving mesh: my case/cube.vtu {sha256(str(case / 'cube.vtu'))}"):
         assert line in head, head
     # the checkpoint and options_used.opts are listed with the set, by SHA-256
     assert {n: sha256(str(out / n)) for n in ("checkpoint.h5", "options_used.opts")}.items() <= s["files"].items()
@@ -121,3 +125,42 @@ def test_a_folder_input_is_hashed_as_the_sorted_list_of_its_files(tmp_path):
     assert record == {"moving image": {"path": str(series), "sha256": hashlib.sha256(lines.encode()).hexdigest()}}
     (series / "IM2.dcm").write_bytes(b"changed")
     assert input_record([("moving image", str(series))])["moving image"]["sha256"] != record["moving image"]["sha256"]
+
+
+def test_every_default_written_into_options_used_opts_reads_back_as_itself(monkeypatch, tmp_path):
+    """Table-driven: every option of the table, read by a run and given by nobody, written
+    into options_used.opts and read back (as the start reads an options file) is its default
+    again, a path's made absolute (not `-taoreg_output out`, which repeated from another
+    folder wrote there; not `-taoreg_dicom_series none`, read back as the UID 'none')."""
+    from taoreg.app import provenance, startup
+    from taoreg.app.options import AppOptions
+    from taoreg.app.sources import OptionsReader
+    from taoreg.app.table import OPTIONS, PREFIX
+
+    class Database:  # the options database's two calls AppOptions makes, over {name: value}
+        def __init__(self, names):
+            self.names = names
+
+        def hasName(self, key):  # noqa: N802 - PETSc's
+            return key.lower() in self.names
+
+        def getString(self, key, default):  # noqa: N802
+            return self.names[key.lower()][1]
+
+    class OneRank:
+        def allgather(self, x):
+            return [x]
+
+    monkeypatch.setitem(startup.STARTED, "options", {})  # nothing given
+    monkeypatch.chdir(tmp_path)
+    run = AppOptions(OPTIONS, PREFIX, Database({}))
+    run.read.update(OPTIONS)
+    text = provenance.options_file(provenance.options_in_effect(OneRank(), run), ["taoreg"], "now")
+    assert f"\n-{PREFIX}output {tmp_path / 'out'}  # default\n" in text
+    reader = OptionsReader({})
+    reader.lines(text, provenance.OPTIONS_USED)
+    assert reader.names and all(where.startswith("options file") for _, _, where in reader.names.values())
+    back = AppOptions(OPTIONS, PREFIX, Database(reader.names))
+    for name, opt in OPTIONS.items():
+        default = os.path.abspath(opt.default) if opt.kind == "path" and opt.default else opt.default
+        assert back[name] == default, (name, reader.names.get(PREFIX + name.lower()))
