@@ -33,7 +33,7 @@ from . import fields as maps
 from . import checks, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
 from .inputs import RegistrationInputs
-from .result import ImageRegistration
+from .result import IMAGE_FORMATS, OUTSIDE_SAYS, ImageRegistration
 
 
 @dataclass
@@ -105,7 +105,7 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
     images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh,
                             inputs.default_value) or ({}, None)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs),
-                               csv_coordinates=inputs.csv_coordinates, **images)
+                               csv_coordinates=inputs.csv_coordinates, outside_mesh=inputs.outside_mesh, **images)
     summary = result.summary
     summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
     summary.update(bcast_on_root(comm, image_summary, result, where, q))
@@ -319,13 +319,6 @@ def resample(prepared, U, outside, default_value=None):
     return out, where
 
 
-OUTSIDE_SAYS = {
-    "extend": "extended: a voxel outside the deformed mesh takes the displacement of the nearest voxel inside "
-              "(field_mask.nii.gz: 1 where the simulation reaches)",
-    "identity": "identity (zero displacement) for voxels outside the deformed mesh (field_mask.nii.gz: 1 where the "
-                "simulation reaches)"}
-
-
 def image_summary(result, where, mesh_quality):
     """Rank 0: the summary's entries of the images: per-organ overlaps, the map's quality."""
     s = result.summary
@@ -334,7 +327,7 @@ def image_summary(result, where, mesh_quality):
                organ_labels=list(result.organs),
                map=dict(min_jacobian=s["min_jacobian"], inverted_elements=s["inverted_elements"],
                         reference_voxels_inside_mesh=where["inside"],
-                        outside_mesh=OUTSIDE_SAYS[where["outside"]]),
+                        outside_mesh=OUTSIDE_SAYS[where["outside"]].format(format=IMAGE_FORMATS[0])),
                mesh_quality=mesh_quality)
     if "fill" in where:
         out["map"]["warped_image_default_value"] = where["fill"]

@@ -28,10 +28,17 @@ NOTES = {
     "displacement": "taoreg D(y), mm, LPS: reference point y -> moving point y + D(y)",
     "inverse_displacement": "taoreg u(x), mm, LPS: moving point x -> reference point x + u(x)",
     "field_mask": "taoreg: 1 where the FE simulation reaches, 0 beyond (extended or zero)",
-    "jacobian": "taoreg det(I + grad D) of displacement.nii.gz (1: volume kept, <= 0: folded)",
+    "jacobian": "taoreg det(I + grad D) of displacement.{format} (1: volume kept, <= 0: folded)",
     "warped_labels": "taoreg: moving labels on the reference grid (nearest), through D",
     "warped_image": "taoreg: moving image on the reference grid (linear), through D",
 }
+# summary.json's map.outside_mesh: what the fields hold beyond the mesh (the images' format
+# filled in when written).
+OUTSIDE_SAYS = {
+    "extend": "extended: a voxel outside the deformed mesh takes the displacement of the nearest voxel inside "
+              "(field_mask.{format}: 1 where the simulation reaches)",
+    "identity": "identity (zero displacement) for voxels outside the deformed mesh (field_mask.{format}: 1 where the "
+                "simulation reaches)"}
 
 
 def surface_stem(label, names):
@@ -54,7 +61,8 @@ class ImageRegistration(Registration):
     landmark_rows: their other columns, landmark_format: the input file's format (see
     imaging.landmarks.FORMATS), landmarks_inside: (k,) False for points outside the mesh,
     landmarks_reference: the same points in the reference (evaluation only) or None;
-    csv_coordinates: those of landmarks.csv, LPS (as every other file) or RAS;
+    csv_coordinates: those of landmarks.csv, LPS (as every other file) or RAS; outside_mesh:
+    what the fields hold beyond the mesh (summary.json's map.outside_mesh says it);
     moving_labels, reference_labels, moving_image: the inputs; moving_on_reference: the
     moving labels on the reference grid (the "before" of the metrics); organs: the matched
     labels; label_names: {label: name} for the report.  summary adds, per
@@ -81,6 +89,7 @@ class ImageRegistration(Registration):
     reference_surfaces: dict = None
     organs: tuple = ()
     csv_coordinates: str = "LPS"
+    outside_mesh: str = "extend"
 
     def write(self, folder, report=True, render=plain, console=None, vtu=False, image_format=IMAGE_FORMATS[0],
               provenance=None):
@@ -108,7 +117,10 @@ class ImageRegistration(Registration):
         mesh = self.mesh
 
         def image(img, stem, notes=None):
-            write_image(img, st.path(f"{stem}.{image_format}"), notes=notes or NOTES[stem])
+            write_image(img, st.path(f"{stem}.{image_format}"), notes=(notes or NOTES[stem]).format(format=image_format))
+
+        if isinstance(self.summary.get("map"), dict) and self.outside_mesh in OUTSIDE_SAYS:
+            self.summary["map"]["outside_mesh"] = OUTSIDE_SAYS[self.outside_mesh].format(format=image_format)
 
         with output.Staging(folder) as st:
             self.write_into(st, render)

@@ -1,6 +1,7 @@
 """-taoreg_mode apply, the results' formats and fill value, and TransformParameters.txt, on a
 tiny registration (one organ, 20 x 18 x 10 voxels, three optimizer iterations: ~3 s)."""
 import csv
+import json
 import os
 import re
 
@@ -78,6 +79,9 @@ def test_result_images_in_the_format_asked_for_filled_with_the_moving_minimum(ca
     assert (warped == lowest).mean() > 0.2  # the voxels the map takes beyond the (cropped) moving image
     s = (out / "summary.json").read_text()
     assert '"warped_image_default_value": -392.0' in s
+    # what the notes and the summary name follows the format (they said displacement.nii.gz, field_mask.nii.gz)
+    assert "of displacement.mha " in sitk.ReadImage(str(out / "jacobian.mha")).GetMetaData("ITK_FileNotes")
+    assert "(field_mask.mha: 1 where" in json.loads(s)["map"]["outside_mesh"]
 
 
 def test_apply_on_two_ranks_gives_the_registrations_own_outputs_again(case, tmp_path):
