@@ -1,10 +1,11 @@
 """What `python -m taoreg` runs: a forward simulation, a registration of a mesh to surfaces
-or of label images, or a result applied to other data (taoreg.app.apply).  Each mode reads its options into settings, checks that every option
-given is used, claims the output folder before any work (check_output: it is held to the
-end, and a run that writes no results leaves nothing there), calls the library, writes the
-results and prints where they are.  A registration records the SHA-256 of each of its input
-files in its checkpoints (registration_inputs), and a restart on other inputs is refused;
-every mode writes with its results what was run (taoreg.app.provenance).
+or of label images, or a result applied to other data (taoreg.app.apply).  Each mode reads
+its options into settings, checks that every option given is used, claims the output
+folder before any work (check_output: it is held to the end, and a run that writes no
+results leaves nothing there), calls the library, writes the results and prints where
+they are.  A registration records the SHA-256 of each of its input files in its
+checkpoints (registration_inputs), and a restart on other inputs is refused; every mode
+writes with its results what was run (taoreg.app.provenance).
 """
 import os
 import shutil
@@ -346,7 +347,8 @@ def run_image_registration(comm, opts):
                                landmarks=landmarks, reference_landmarks=truth, landmark_pairs=pairs,
                                moving_mesh=mesh, region_key=opts["region_key"] if mesh is not None else None,
                                reference_surfaces=surfaces, outside_mesh=outside,
-                               default_value=opts["default_value"], dicom_series=opts["dicom_series"],
+                               dicom_series=opts["dicom_series"],
+                               **({"default_value": opts["default_value"]} if moving_image is not None else {}),
                                **({"csv_coordinates": opts["csv_coordinates"]} if landmarks or truth or pairs else {}))
     log = progress(comm, opts)
     inputs = [("moving labels", moving), ("reference labels", reference), ("moving mesh", mesh),

@@ -136,6 +136,28 @@ def test_the_apply_modes_refusals(case, tmp_path):
             A.read_map(str(out / inverse))
 
 
+def test_a_default_value_without_a_moving_image_is_refused_as_unused(case, tmp_path):
+    """A registration without a moving image read -taoreg_default_value and did nothing with it."""
+    from petsc4py import PETSc
+
+    from taoreg.app.modes import run_image_registration
+    from taoreg.app.options import AppOptions
+    from taoreg.app.table import OPTIONS, PREFIX
+
+    root, _ = case
+    db = PETSc.Options()
+    given = {"moving_labels": root / "moving_labels.nii.gz", "reference_labels": tmp_path / "none.nii.gz",
+             "default_value": "-1000", "output": tmp_path / "out"}
+    for name, value in given.items():
+        db.setValue(PREFIX + name, str(value))
+    try:
+        with pytest.raises(InputError, match="^option -taoreg_default_value was given but is not used by this run"):
+            run_image_registration(PETSc.COMM_WORLD.tompi4py(), AppOptions(OPTIONS, PREFIX, db))
+    finally:
+        for name in given:
+            db.delValue(PREFIX + name)
+
+
 def transformix_parameters(path):
     """An elastix parameter file as transformix reads it: (Name value ...) lines, // comments."""
     params = {}
