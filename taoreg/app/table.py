@@ -50,8 +50,9 @@ def taoreg_options():
     t.add(s, "landmarks", "path", "points in the moving image (mm) to carry over: .csv (header x,y,z), "
           "Slicer .fcsv or .mrk.json, elastix .txt/.pts")
     t.add(s, "csv_coordinates", "choice", "coordinates of the CSV landmark files read (-taoreg_landmarks, "
-          "-taoreg_reference_landmarks, -taoreg_landmark_pairs) and of landmarks.csv: LPS (ITK's, as every other "
-          "file) or RAS (x and y negated; Slicer's .fcsv and .mrk.json say their own)", choices=CSV_SYSTEMS,
+          "-taoreg_reference_landmarks, -taoreg_landmark_pairs, -taoreg_apply_landmarks) and written (landmarks.csv, "
+          "apply's -taoreg_moved_landmarks): LPS (ITK's, as every other file) or RAS (x and y negated; Slicer's "
+          ".fcsv and .mrk.json say their own)", choices=CSV_SYSTEMS,
           sets=(RegistrationInputs, "csv_coordinates"))
     t.add(s, "reference_landmarks", "path", "the same landmarks in the reference image, in the same order, "
           "to measure the registration's error at them (not used by the fit)")
@@ -207,8 +208,8 @@ def taoreg_options():
     t.add(s, "image_format", "choice", "format of the result images (displacement, warped_labels, ...): NIfTI, "
           "NRRD or MetaImage", choices=IMAGE_FORMATS, sets=(ImageRegistration.write, "image_format"))
     t.add(s, "default_value", "real", "the value of the warped image's voxels that the map takes outside the "
-          "image (register: warped_image; apply: -taoreg_apply_image, -taoreg_apply_labels)",
-          default_text="the image's minimum; 0 for a label map", sets=(RegistrationInputs, "default_value"))
+          "image (register: warped_image; apply: -taoreg_apply_image; a label map always gets 0)",
+          default_text="the image's minimum", sets=(RegistrationInputs, "default_value"))
     t.add(s, "report", "bool", "write report.png (slices before and after, convergence)",
           sets=(ImageRegistration.write, "report"))
     t.add(s, "vtu", "bool", "also write result.vtu: the mesh and its fields in one VTK file",
@@ -227,8 +228,8 @@ def taoreg_options():
           "warped_labels.nii.gz")
     t.add(s, "moved_landmarks", "string", "file name of the carried points: .csv gets the table of a "
           "registration's landmarks.csv, .fcsv/.mrk.json/.txt the moved points in that format", "landmarks.csv")
-    t.add(s, "interpolator", "choice", "how images are resampled: linear, nearest neighbour or cubic B-spline",
-          choices=INTERPOLATORS, default_text="linear for an image, nearest for a label map")
+    t.add(s, "interpolator", "choice", "how -taoreg_apply_image is resampled: linear, nearest neighbour or cubic "
+          "B-spline (a label map always nearest)", INTERPOLATORS[0], INTERPOLATORS)
 
     s = "forward"  # -taoreg_mode forward: one simulation
     t.add(s, "pressure", "labelmap", "forward: pressure in kPa on the boundary of a region, pushing it outwards "

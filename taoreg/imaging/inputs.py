@@ -17,7 +17,8 @@ from ..errors import InputError
 
 # What the displacement fields hold beyond the mesh (imaging.fields; the first is the default).
 OUTSIDE_MESH = ("extend", "identity")
-# How images are resampled through a map (imaging.fields.warp): linear, nearest neighbour, cubic B-spline.
+# How images are resampled through a map (imaging.fields.warp): linear, nearest neighbour, cubic B-spline
+# (the first is an intensity image's default; label maps are always nearest).
 INTERPOLATORS = ("linear", "nearest", "bspline")
 # The coordinate systems of CSV landmark files (imaging.landmarks; the first is the default).
 CSV_SYSTEMS = ("LPS", "RAS")

@@ -4,6 +4,7 @@ import csv
 import json
 import os
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -11,7 +12,9 @@ import SimpleITK as sitk
 
 from taoreg.errors import InputError
 from taoreg.imaging import apply as A
+from taoreg.output import sha256
 from tests.helpers.cli import run_taoreg
+from tests.imaging.test_checks import UIDS, write_series
 
 SPACING = (2.0, 2.0, 3.0)
 
@@ -92,7 +95,20 @@ def test_apply_on_two_ranks_gives_the_registrations_own_outputs_again(case, tmp_
                     "-taoreg_warped_image", "warped_image.mha", "-taoreg_apply_landmarks", str(root / "points.csv")],
                    ranks=2)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert sorted(os.listdir(tmp_path)) == ["landmarks.csv", "warped_image.mha", "warped_labels.mha"]  # no lock left
+    assert sorted(os.listdir(tmp_path)) == ["apply.json", "landmarks.csv", "warped_image.mha",
+                                            "warped_labels.mha"]  # no lock left
+    record = json.loads((tmp_path / "apply.json").read_text())  # what was run, as the other modes record it
+    p = record["provenance"]
+    assert p["ranks"] == 2 and {"taoreg", "PETSc", "numpy"} <= set(p["versions"]) and "apply" in p["command_line"]
+    assert p["options"]["-taoreg_transform"] == {"value": str(out), "source": "command line"}
+    assert p["options"]["-taoreg_interpolator"] == {"value": "linear", "source": "default"}
+    assert p["inputs"]["transform"] == {"path": str(out / "displacement.mha"), "sha256": sha256(out / "displacement.mha")}
+    assert p["inputs"]["label map"]["sha256"] == sha256(root / "moving_labels.nii.gz") and "options_file" not in p
+    assert record["files"] == {n: sha256(tmp_path / n) for n in ("landmarks.csv", "warped_image.mha",
+                                                                  "warped_labels.mha")}
+    assert record["outputs"]["warped_image.mha"]["interpolator"] == "linear"
+    assert record["outputs"]["warped_image.mha"]["default_value"] == -392.0
+    assert record["outputs"]["warped_labels.mha"]["interpolator"] == "nearest"
     _same_image(tmp_path / "warped_labels.mha", out / "warped_labels.mha")
     _same_image(tmp_path / "warped_image.mha", out / "warped_image.mha")
     moved, rows = _points(tmp_path / "landmarks.csv")
@@ -104,7 +120,8 @@ def test_apply_on_two_ranks_gives_the_registrations_own_outputs_again(case, tmp_
 def test_apply_with_bspline_a_default_value_and_other_formats(case, tmp_path):
     root, out = case
     rmap = A.read_map(str(out / "transform.h5"))
-    got = A.warp_image(rmap, str(root / "moving_image.nii.gz"), "bspline", 7)
+    got, fill = A.warp_image(rmap, str(root / "moving_image.nii.gz"), "bspline", 7)
+    assert fill == 7.0
     field = sitk.ReadImage(str(out / "displacement.mha"))
     moving = sitk.ReadImage(str(root / "moving_image.nii.gz"))
     want = sitk.Resample(moving, field, sitk.DisplacementFieldTransform(sitk.Image(field)), sitk.sitkBSpline, 7.0,
@@ -134,6 +151,66 @@ def test_the_apply_modes_refusals(case, tmp_path):
     for inverse in ("inverse_displacement.mha", "inverse_transform.h5"):  # it maps moving -> reference
         with pytest.raises(InputError, match="inverse field u"):
             A.read_map(str(out / inverse))
+
+
+def test_apply_into_the_result_folder_a_dicom_image_ras_points_and_labels_always_nearest(case, tmp_path):
+    """In the registration's own folder (its summary.json, taoreg.log, options_used.opts kept):
+    a DICOM folder of two series (-taoreg_dicom_series was refused as unused), a RAS CSV
+    (-taoreg_csv_coordinates was refused; the points were read and written LPS), and a label
+    map resampled nearest with 0 outside whatever the image's interpolator and default value
+    (bspline gave non-integer labels, -1000 filled the label map)."""
+    root, out = case
+    reg = shutil.copytree(out, tmp_path / "reg")
+    kept = {n: (reg / n).read_bytes() for n in ("summary.json", "taoreg.log", "options_used.opts")}
+    values = _array(root / "moving_image.nii.gz")
+    dicom = write_series(tmp_path / "dcm", values, UIDS[0], origin=(-10.0, 5.0, 2.0))
+    write_series(tmp_path / "dcm", values + 7, UIDS[1], origin=(-10.0, 5.0, 2.0))
+    ras = np.array([[-9, -22, 15], [-14, -20, 14], [-30, -30, 20]])  # points.csv's, x and y negated
+    (tmp_path / "ras.csv").write_text("x,y,z,name\n" + "".join(f"{x},{y},{z},{n}\n" for (x, y, z), n in
+                                                              zip(ras, "abc")))
+    r = run_taoreg(["-taoreg_mode", "apply", "-taoreg_transform", str(reg), "-taoreg_output", str(reg),
+                    "-taoreg_apply_labels", str(root / "moving_labels.nii.gz"), "-taoreg_warped_labels", "ctv.mha",
+                    "-taoreg_apply_image", dicom, "-taoreg_dicom_series", UIDS[1], "-taoreg_warped_image", "ct.nrrd",
+                    "-taoreg_interpolator", "bspline", "-taoreg_default_value", "-1000", "-taoreg_apply_landmarks",
+                    str(tmp_path / "ras.csv"), "-taoreg_csv_coordinates", "RAS", "-taoreg_moved_landmarks", "ras.csv"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert {n: (reg / n).read_bytes() for n in kept} == kept
+    _same_image(reg / "ctv.mha", out / "warped_labels.mha")
+    want, fill = A.warp_image(A.read_map(str(out)), dicom, "bspline", -1000, series=(UIDS[1],))
+    assert fill == -1000.0 and np.array_equal(_array(reg / "ct.nrrd"), sitk.GetArrayFromImage(want))
+    moved, _ = _points(reg / "ras.csv")
+    assert np.abs(moved * [-1, -1, 1] - _points(out / "landmarks.csv")[0]).max() < 1e-6
+    record = json.loads((reg / "apply.json").read_text())
+    assert record["outputs"]["ras.csv"]["csv_coordinates"] == "RAS"
+    assert record["outputs"]["ctv.mha"] == {"from": str(root / "moving_labels.nii.gz"), "kind": "label map",
+                                            "interpolator": "nearest", "default_value": 0.0}
+
+
+def test_the_field_read_is_the_one_summary_json_lists_and_a_registrations_files_stay(case, tmp_path):
+    """A result folder written again in another image format keeps the older displacement.*:
+    read_map took displacement.nii.gz first; it takes the one summary.json lists, and refuses
+    to guess without it.  An apply into a result folder never replaces the registration's
+    files; an earlier apply's may be."""
+    from taoreg.app.apply import refuse_replacing
+
+    root, out = case
+    reg = shutil.copytree(out, tmp_path / "reg")
+    stale = sitk.Image(sitk.ReadImage(str(out / "displacement.mha")))
+    stale = sitk.Compose(*[sitk.Image(stale.GetSize(), sitk.sitkFloat64)] * 3)
+    stale.CopyInformation(sitk.ReadImage(str(out / "displacement.mha")))
+    sitk.WriteImage(stale, str(reg / "displacement.nii.gz"))
+    field = sitk.GetArrayFromImage(A.read_map(str(reg)).field)
+    assert np.array_equal(field, _array(out / "displacement.mha")) and np.abs(field).max() > 0.1
+    for name in ("summary.json", "taoreg.log", "options_used.opts", "warped_labels.mha"):
+        with pytest.raises(InputError, match=f"{name} there is the registration's"):
+            refuse_replacing(str(reg), str(tmp_path / "reg"), ["ctv.mha", name])
+    (reg / "ctv.mha").write_text("an earlier apply's")
+    refuse_replacing(str(out), str(reg), ["ctv.mha", "apply.json"])
+    os.remove(reg / "summary.json")
+    with pytest.raises(InputError, match="holds displacement.nii.gz and displacement.mha, and no summary.json"):
+        A.read_map(str(reg))
+    with pytest.raises(InputError, match="ctv.mha there is the registration's"):  # no list: nothing there replaced
+        refuse_replacing(str(reg), str(reg), ["ctv.mha"])
 
 
 def test_a_default_value_without_a_moving_image_is_refused_as_unused(case, tmp_path):
