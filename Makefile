@@ -14,9 +14,11 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 MPIRUN  := mpirun --oversubscribe -n 2
 PYTEST  := $(PY) -m pytest -q -p no:cacheprovider
-# The serial suite runs in this many pytest workers (one per core of the CI machines), a test
-# file per worker at a time so that its module fixtures are made once.
-TEST_WORKERS ?= 2
+# The serial suite runs in this many pytest workers, a test file per worker at a time so that
+# its module fixtures are made once.  Three on the CI machines' 2 cores: many tests wait on a
+# child taoreg or mpirun starting up, and the suite took 248 s in 3 workers against 259 s in 2
+# (one BLAS thread each, the same machine, one after the other).
+TEST_WORKERS ?= 3
 
 DEB_PACKAGES := python3-petsc4py python3-mpi4py openmpi-bin python3-numpy python3-scipy \
   python3-h5py python3-meshio python3-matplotlib python3-pytest python3-skimage \

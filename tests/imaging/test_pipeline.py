@@ -203,7 +203,8 @@ def test_identical_images_stop_at_once(phantom, tmp_path):
     points.append({"id": "far", "label": "far", "position": [9999.0] * 3})
     doc = {"markups": [{"type": "Fiducial", "coordinateSystem": "RAS", "controlPoints": points}]}
     (tmp_path / "marks.mrk.json").write_text(json.dumps(doc))
-    args = base(phantom, out) + ["-taoreg_report", "0", "-taoreg_landmarks", str(tmp_path / "marks.mrk.json")]
+    args = base(phantom, out) + ["-taoreg_report", "0", "-taoreg_landmarks", str(tmp_path / "marks.mrk.json"),
+                                 "-taoreg_mesh_size", "5"]
     args[args.index("-taoreg_reference_labels") + 1] = str(phantom / "moving_labels.nii.gz")
     r = run_taoreg(args)
     assert r.returncode == 0, r.stderr[-2000:]
