@@ -27,6 +27,7 @@ from . import fields as maps
 from . import io, landmarks
 from .headers import image_ext
 from .inputs import CSV_SYSTEMS, INTERPOLATORS
+from .metrics import warp_labels as warp_labels_as_registered
 from .pipeline import landmarks_input
 from .result import IMAGE_FORMATS, NOTES
 
@@ -98,7 +99,8 @@ def field_file(folder):
     old displacement.* there); without that list, the only displacement.* (several are
     refused), else transform.h5; None when there is none."""
     there = [n for n in FIELD_NAMES if os.path.isfile(os.path.join(folder, n))]
-    listed = [n for n in there if n in summary_files(folder)]
+    files = summary_files(folder)
+    listed = [n for n in there if n in files]
     if listed:
         return os.path.join(folder, listed[0])
     fields_there = [n for n in there if n.startswith("displacement.")]
@@ -173,7 +175,7 @@ def warp_labels(rmap, path, series=()):
     """The label map file at path resampled through the map: nearest, 0 where the map leaves
     it (as warped_labels); series: as for io.labels_input."""
     labels, _ = io.labels_input(path, "labels", series)
-    return maps.warp(labels, rmap.need_field(f"label map {path}"), LABELS_INTERPOLATOR, 0)
+    return warp_labels_as_registered(labels, rmap.need_field(f"label map {path}"))
 
 
 def move_points(rmap, path, system=CSV_SYSTEMS[0]):
@@ -208,7 +210,7 @@ def write_applied(folder, images=(), points=(), system=CSV_SYSTEMS[0], record=No
             if landmarks.landmark_format(name) == "csv":
                 landmarks.write_moved(st.path(name), moving, moved, rows, inside, system=system)
             else:
-                landmarks.write_landmarks(st.path(name), np.asarray(moved), extra=rows, csv_system=system)
+                landmarks.write_landmarks(st.path(name), np.asarray(moved), extra=rows)
         if record is not None:
             output.write_json(st.path(RECORD), {**record, "files": st.manifest()})
         written = sorted(os.listdir(st.tmp))

@@ -117,12 +117,6 @@ class ParameterSpace:
             a = x.getArray()
             a[list(self.held)] = 1.0
 
-    def decoupled(self, H):
-        """A Gauss-Newton matrix H whose first n_E rows and columns are the material entries,
-        with those of the held entries cut from the others (their diagonal kept): its inverse
-        then steps the free entries as the matrix of the free entries alone would."""
-        return cut_entries(H, sorted(self.held))
-
     # ---------------------------------------------------------------- x -> physical
     def _material_entries(self, x):
         xm = x.getArray(readonly=True)[:self.n_E_local].copy() if self.comm.rank == 0 else None

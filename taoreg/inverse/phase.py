@@ -51,6 +51,7 @@ class Phase:
             self._forward(ub, self.ub)
             lb.destroy()
             ub.destroy()
+        self.la, self.ua = self._whole(self.lb), self._whole(self.ub)  # fixed for the phase's life
 
     def _tao(self, max_it, joint):
         """TAO BLMVM over the part: its objective and gradient, monitor, bounds, the
@@ -127,13 +128,14 @@ class Phase:
         self.x = x
         if self.H0 is not None:
             H = self.opt.problem.gauss_newton(x, self.block)
-            if self.block != "loads":  # the material entries first: a held one cut from the rest
-                H = self.opt.params.decoupled(H)
             test = self.name == "joint" and self.opt.settings.alternate_rtol > 0
             bound = self.opt.step_bound
             # one gradient at x, for the test, the bound and the active set
             at = self._gradient_at(x) if test or bound else None
-            H = _cut(H, ~at["free"] if at is not None else self._at_bound(x))
+            active = ~at["free"] if at is not None else self._at_bound(x)
+            if self.block != "loads":  # the material entries first: a held one cut from the rest
+                active[sorted(self.opt.params.held)] = True
+            H = _cut(H, active)
             if test and self._nothing_to_gain(at, H):
                 self.H0.set(H)
                 self.opt._record(x, self.name, self.cycle, 0, at["gnorm"])  # its iteration 0
@@ -159,9 +161,7 @@ class Phase:
             gp, xp = self.xp.duplicate(), self.xp.duplicate()
             self._forward(g, gp)
             self._forward(x, xp)
-        comm = x.getComm().tompi4py()
-        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
-        ga, xa, la, ua = whole(gp), whole(xp), whole(self.lb), whole(self.ub)
+        ga, xa, la, ua = self._whole(gp), self._whole(xp), self.la, self.ua
         gnorm = gp.norm()
         g.destroy()
         if gp is not g:
@@ -175,12 +175,15 @@ class Phase:
         xp = x if self.scatter is None else self.xp.duplicate()
         if xp is not x:
             self._forward(x, xp)
-        comm = x.getComm().tompi4py()
-        whole = lambda v: np.concatenate(comm.allgather(v.getArray(readonly=True).copy()))  # noqa: E731
-        xa, la, ua = whole(xp), whole(self.lb), whole(self.ub)
+        xa = self._whole(xp)
         if xp is not x:
             xp.destroy()
-        return (xa <= la) | (xa >= ua)
+        return (xa <= self.la) | (xa >= self.ua)
+
+    @staticmethod
+    def _whole(v):
+        """The entries of a distributed Vec, whole on every rank (collective)."""
+        return np.concatenate(v.getComm().tompi4py().allgather(v.getArray(readonly=True).copy()))
 
     def _bounded(self, at, H, bound):
         """H + lam diag(H), lam the smallest (in factors of 4 from 1e-3, at most MAX_DAMPING)
