@@ -201,6 +201,9 @@ def taoreg_options():
           "(0: refactor at every new E)", sets=(O, "lag_pc"))
     t.add(s, "lag_max_its", "int", "refactor when the lagged factor would need more CG iterations than "
           "this (bounded from the E ratios)", sets=(O, "lag_max_its"))
+    t.add(s, "galerkin", "bool", "with pressure loads and the linear material, fit on the Galerkin model of "
+          "the full model's own solutions and solve K only at the fit's points, in rounds, until the full "
+          "model agrees (0: solve K at every evaluation)", sets=(O, "galerkin"))
 
     s = "outputs"  # the results written
     t.add(s, "outside_mesh", "choice", "the displacement fields beyond the mesh: the nearest simulated "

@@ -15,6 +15,7 @@ from petsc4py import PETSc
 from ..errors import InputError
 from ..labels import check_flag, check_label_list, check_labelmap, check_number, check_regions, region_values
 from ..mesh.distribute import distribute
+from .galerkin import GalerkinBasis
 from .solver import FACTOR_MEMORY_SHARE, ElasticSolver, choose_direct
 from .stiffness import Stiffness
 
@@ -97,6 +98,15 @@ class ForwardModel:
                                                         direct_max_tets, self.lm.n_elements)
         self.solver = ElasticSolver(self.stiffness.mat, self.lm.owned_coords, direct=self.direct)
         self.K = self.stiffness.mat
+        self.galerkin = None  # a GalerkinBasis once reduce() made one
+        self.reduced_last = False
+
+    def reduce(self):
+        """Make the Galerkin basis (fem.galerkin): from now on every solve's solution is added
+        to it, and while its `active` is set, solve() solves the Galerkin model instead."""
+        if self.galerkin is None:
+            self.galerkin = GalerkinBasis(self.stiffness, self.comm)
+        return self.galerkin
 
     @property
     def E(self):
@@ -150,14 +160,31 @@ class ForwardModel:
         return None
 
     def solve(self, f, u, what="forward"):
-        """K(E) u = f with the fixed dofs of f taken as zero."""
+        """K(E) u = f with the fixed dofs of f taken as zero.  While the Galerkin basis is
+        `active`, its solution instead (0 iterations): always, or with `checked` set only
+        where its residual passes galerkin.CHECK_RTOL (the full solve otherwise).  A full
+        solve's solution joins the basis when there is one; `reduced_last` says whether the
+        last solve was the Galerkin one."""
         self.zero_fixed(f)
-        return self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
+        g = self.galerkin
+        if g is not None and g.active:
+            g.solve(f, u, self.stiffness.E)
+            if not g.checked or g.passes(self.K, f, u, what):
+                self.reduced_last = True
+                return 0
+        self.reduced_last = False
+        its = self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
+        if g is not None:
+            g.add(u)
+        return its
 
     solve_linear = solve  # the linear model's state (HyperelasticModel keeps K for it)
 
     def refresh(self):
-        """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh)."""
+        """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh;
+        nothing while `reducing`)."""
+        if self.galerkin is not None and self.galerkin.active:
+            return False
         return self.solver.refresh(self.stiffness.coefficients)
 
     def derivative_products(self, lam, u, entries):
@@ -207,5 +234,7 @@ class ForwardModel:
         a[self.stiffness.fixed_owned] = 0.0
 
     def destroy(self):
+        if self.galerkin is not None:
+            self.galerkin.destroy()
         self.solver.destroy()
         self.stiffness.destroy()

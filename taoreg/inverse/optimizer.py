@@ -46,7 +46,10 @@ class OptimizerSettings:
     entry of x by more than this (Levenberg-Marquardt damping of H0; x is scaled so that a
     unit step changes the displacement by about its own size), None: NONLINEAR_STEP_BOUND
     with a nonlinear forward model (finite strain, whose equilibrium must be found by
-    Newton from the last state), no bound with the linear one; 0: no bound.
+    Newton from the last state), no bound with the linear one; 0: no bound.  galerkin: with
+    a load model of few parameters and the linear material, the fits run on the Galerkin
+    model of the full model's solutions, verified by the full model in rounds
+    (taoreg.inverse.rounds, taoreg.fem.galerkin).
     """
 
     alternate: bool = None
@@ -58,6 +61,7 @@ class OptimizerSettings:
     lag_max_its: int = LAG_MAX_ITS
     E_gauss_newton: bool = True
     step_bound: float = None
+    galerkin: bool = True
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
@@ -67,7 +71,7 @@ class OptimizerSettings:
         for name in ("alternate_rtol", "rms_tol"):
             set_(name, check_number(getattr(self, name), name, low=0.0))
         set_("step_bound", check_number(self.step_bound, "step_bound", low=0.0, none=True))
-        for name in ("lag_pc", "E_gauss_newton"):
+        for name in ("lag_pc", "E_gauss_newton", "galerkin"):
             set_(name, check_flag(getattr(self, name), name))
 
 

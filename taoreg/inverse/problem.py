@@ -47,14 +47,21 @@ class RegistrationProblem:
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
         self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
         self._last_gradient = None  # [Phi, dPhi/dx] of the last evaluation that had an equilibrium
+        self.galerkin_exact = None  # x where the forward model's Galerkin basis is exact (inverse.rounds)
 
     # ---------------------------------------------------------------- evaluation
+    def _count(self, name, n=1):
+        """Count n solves of the kind `name` after they were made: solves of K only (the
+        forward model's Galerkin solves, `reduced_last`, are counted by its basis)."""
+        if not getattr(self.forward, "reduced_last", False):
+            setattr(self, name, getattr(self, name) + n)
+
     def _solve_state(self, x):
         E = self.params.E(x)
         self.forward.set_moduli(E, self.params.nu(x))
         self.params.force_vector(x, self.f)
         self.forward.solve(self.f, self.u, "forward")
-        self.forward_solves += 1
+        self._count("forward_solves")
         return E
 
     def linear_state(self, x):
@@ -63,7 +70,7 @@ class RegistrationProblem:
         self.forward.set_moduli(self.params.E(x), self.params.nu(x))
         self.params.force_vector(x, self.f)
         self.forward.solve_linear(self.f, self.u)
-        self.forward_solves += 1
+        self._count("forward_solves")
 
     def _penalty(self, x):
         """The force and energy penalties at x (after the forward solve)."""
@@ -120,7 +127,7 @@ class RegistrationProblem:
     def _gradient_adjoint(self, x, g):
         p = self.params
         self.forward.solve(self.dphi, self.lam, "adjoint")  # K symmetric: K^T lambda = dPhi/du
-        self.adjoint_solves += 1
+        self._count("adjoint_solves")
         if self.beta:
             # d(F.u/2)/dF = u and d/dE_r = -u^T K_r u / 2: add beta/2 u to the adjoint
             self.lam.axpy(0.5 * self.beta, self.u)
@@ -136,14 +143,14 @@ class RegistrationProblem:
         for k, entry in enumerate(p.materials):
             self._sensitivity(entry, 1.0, rhs, J)
             dE[k] = J.dot(self.dphi)
-        self.adjoint_solves += p.n_E  # counted as sensitivity solves
+        self._count("adjoint_solves", p.n_E)  # counted as sensitivity solves
         # load parameters: J_j = K^-1 B e_j, in the global order of x's load entries
         dc_all = []
         for _ in p.loads.columns(rhs):
             J.set(0.0)
             fw.solve(rhs, J, "sensitivity")
             dc_all.append(J.dot(self.dphi))
-        self.adjoint_solves += len(dc_all)
+        self._count("adjoint_solves", len(dc_all))
         counts = fw.comm.allgather(p.loads.n_local)
         start = sum(counts[:fw.comm.rank])
         dc = np.array(dc_all[start:start + counts[fw.comm.rank]])
@@ -192,13 +199,13 @@ class RegistrationProblem:
         try:
             for k, entry in enumerate(p.materials[:n_E]):
                 self._sensitivity(entry, p.material_scale[k], rhs, J[k])
-                self.sensitivity_solves += 1
+                self._count("sensitivity_solves")
             if n_c:
                 for k, _ in enumerate(p.loads.columns(rhs), start=n_E):
                     rhs.scale(p.load_scale)
                     J[k].set(0.0)
                     fw.solve(rhs, J[k], "sensitivity")
-                    self.sensitivity_solves += 1
+                    self._count("sensitivity_solves")
             H = (self.misfit.surface if patch_mm is not None else self.misfit).gauss_newton(self.u, J)
             S = None if patch_mm is None else self.misfit.patch_scores(self.u, J, patch_mm)
             if n_c and self.alpha:
@@ -251,5 +258,7 @@ class RegistrationProblem:
     def destroy(self):
         for v in (self.u, self.f, self.lam, self.dphi):
             v.destroy()
+        if self.galerkin_exact is not None:
+            self.galerkin_exact.destroy()
         if self._last_gradient is not None:
             self._last_gradient[1].destroy()

@@ -24,6 +24,7 @@ from . import state as saved
 from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
 from .result import Registration
+from .rounds import fit, galerkin_where_exact
 from .settings import RegistrationSettings
 from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record
 from .setup import build, carry_solves, release, setup_for
@@ -68,7 +69,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
                                   f"no loads, E as given")
         log(f"taoreg: {stop}")
     else:
-        stop = opt.run(x)
+        stop = fit(opt, x, log)
         if s.full is not None and not opt.solver_failure and not checked:
             s, x, opt, stop = verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end)
         stop, opt = refit(comm, s, settings, x, opt, stop, log,
@@ -116,7 +117,7 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     s2.params.load_check = "fitting"
     log(f"taoreg: {s2.load_choice.describe(settings.label_names, 'fitting fewer walls to check the selection')}")
     opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
-    stop2 = opt2.run(x2)
+    stop2 = fit(opt2, x2, log)
     bics = [fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches) for r, xx in
             ((s, x), (s2, x2))]
     keep = 1 if bics[1] <= bics[0] and not opt2.solver_failure else 0
@@ -171,7 +172,8 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
     carried on).  Returns the last stop reason and Optimizer."""
     params, names = s.params, settings.label_names
     while settings.undetermined == "refit" and params.refits < REFIT_ROUNDS and not opt.solver_failure:
-        sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
+        with galerkin_where_exact(s.problem, x):
+            sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
         nu = params.nu(x)
         why = material_reasons(params, params.E(x), nu, sd)
         new = {k: w for k, w in enumerate(why) if w is not None and k not in params.held}
@@ -189,7 +191,7 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
         opt.destroy()
         opt = new_optimizer()
         opt.history, opt.reasons, opt.t0 = history, reasons, t0
-        stop = opt.run(x)
+        stop = fit(opt, x, log)
     return stop, opt
 
 
@@ -273,7 +275,8 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     nu = params.nu(x)
     nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
-    sd = E_uncertainty(comm, problem, x, sigma)
+    with galerkin_where_exact(problem, x):
+        sd = E_uncertainty(comm, problem, x, sigma)
     why = material_reasons(params, E, nu, sd)  # None: determined by the data
     why = [params.held.get(k, w) for k, w in enumerate(why)]
     E_sd, nu_sd = sd[:len(params.est)], sd[len(params.est):]

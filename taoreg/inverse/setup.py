@@ -80,6 +80,8 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     if m.material != "linear" and settings.energy_penalty:
         raise InputError("`energy_penalty` needs the linear material (it is u^T K u / 2)", collective=True)
     model = make_model(comm, mesh, nodes["fixed"] if comm.rank == 0 else None, m, variable_poisson=roles.poisson)
+    if galerkin_applies(settings, roles):
+        model.reduce()  # every solve's solution joins its Galerkin basis (taoreg.inverse.rounds)
     organ_nodes, force_mask = bcast_on_root(comm, distributed_nodes, nodes, model.lm)
     misfit = DataMisfit(SurfaceMisfit(model.lm, organ_nodes, maps),
                         data_terms(comm, settings, mesh, model, roles, dict(images=images, landmark_pairs=pairs),
@@ -134,6 +136,14 @@ def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d
     x0 = params.initial(F0 if settings.init == "distance" else None)
     init_scale = best_scale(problem, x0) if settings.init == "distance" and d is not None else 0.0
     return [params, problem, x0, init_scale]
+
+
+def galerkin_applies(settings, roles):
+    """Whether the fits run on the Galerkin model (`galerkin`, taoreg.fem.galerkin): for the
+    linear material with the Poisson ratios given (K linear in E) and a load model of few
+    parameters (pressures: every parameter's Gauss-Newton column goes into the basis)."""
+    return (settings.optimizer.galerkin and settings.model.material == "linear" and not roles.poisson
+            and settings.loads == "pressure")
 
 
 def selecting(settings):
