@@ -100,6 +100,7 @@ class ForwardModel:
         self.K = self.stiffness.mat
         self.galerkin = None  # a GalerkinBasis once reduce() made one
         self.reduced_last = False
+        self.refresh_pending = False  # refresh() asked for while checked: done at the next solve of K
 
     def reduce(self):
         """Make the Galerkin basis (fem.galerkin): from now on every solve's solution is added
@@ -173,6 +174,9 @@ class ForwardModel:
                 self.reduced_last = True
                 return 0
         self.reduced_last = False
+        if self.refresh_pending:  # a checked batch's first solve of K (refresh)
+            self.refresh_pending = False
+            self.solver.refresh(self.stiffness.coefficients)
         its = self.solver.solve(f, u, what, coefficients=self.stiffness.coefficients)
         if g is not None:
             g.add(u)
@@ -181,9 +185,12 @@ class ForwardModel:
     solve_linear = solve  # the linear model's state (HyperelasticModel keeps K for it)
 
     def refresh(self):
-        """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh;
-        nothing while `reducing`)."""
+        """Before a batch of solves with one K: refactor a lagged factor for it (solver.refresh).
+        While the Galerkin basis is active, nothing; with `checked`, at the batch's first solve
+        of K (refresh_pending), if any: a batch whose solutions the basis holds needs no
+        factor."""
         if self.galerkin is not None and self.galerkin.active:
+            self.refresh_pending = self.galerkin.checked
             return False
         return self.solver.refresh(self.stiffness.coefficients)
 

@@ -30,8 +30,9 @@ DROP_RTOL = 1e-9
 # With `checked` set, a Galerkin solution is taken where its residual ||K u - f|| is at most
 # this fraction of ||f||, by the kind of solve: a state to nearly the full solve's accuracy
 # (Phi and its gradient come from it), a sensitivity (a Gauss-Newton column: the curvature
-# model and the sd of E) to a relative 1e-4, far below what either needs.
-CHECK_RTOL = {"forward": 1e-9, "adjoint": 1e-9, "sensitivity": 1e-4}
+# model of a Gauss-Newton start and the sd of E) to a relative 1e-3 (on hard 1: the same Phi
+# to 1e-9 and E and sd to the digits printed as with 1e-4, in 124 solves instead of 143).
+CHECK_RTOL = {"forward": 1e-9, "adjoint": 1e-9, "sensitivity": 1e-3}
 
 
 class GalerkinBasis:

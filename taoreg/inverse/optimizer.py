@@ -118,6 +118,7 @@ class Optimizer:
         self.converged = False
         self.solver_failure = False
         self._phases = {}
+        self.galerkin_round = 0  # the Galerkin round running (taoreg.inverse.rounds; 0: the full model)
         bound = s.step_bound
         self.step_bound = (NONLINEAR_STEP_BOUND if problem.forward.nonlinear else 0.0) if bound is None \
             else float(bound)
@@ -268,7 +269,8 @@ class Optimizer:
                      rms_by_organ={int(k): v for k, v in rms.items()},
                      E={int(labels[r]): float(E[r]) for r in range(len(labels))},
                      gradient_norm=float(gnorm), forward_solves=problem.forward_solves,
-                     adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0)
+                     adjoint_solves=problem.adjoint_solves, time_s=time.perf_counter() - self.t0,
+                     round=self.galerkin_round)
         levels = problem.params.load_levels
         if levels:  # the load selection's walls and modes (what a resumed run fits with again)
             entry.update(loads=levels_record(levels))

@@ -47,7 +47,6 @@ class RegistrationProblem:
         self.last = None  # (x copy, Phi, misfit sums, E) of the last evaluation
         self.best = None  # (Phi, x copy) of the lowest objective evaluated so far
         self._last_gradient = None  # [Phi, dPhi/dx] of the last evaluation that had an equilibrium
-        self.galerkin_exact = None  # x where the forward model's Galerkin basis is exact (inverse.rounds)
 
     # ---------------------------------------------------------------- evaluation
     def _count(self, name, n=1):
@@ -258,7 +257,6 @@ class RegistrationProblem:
     def destroy(self):
         for v in (self.u, self.f, self.lam, self.dphi):
             v.destroy()
-        if self.galerkin_exact is not None:
-            self.galerkin_exact.destroy()
+
         if self._last_gradient is not None:
             self._last_gradient[1].destroy()

@@ -24,7 +24,7 @@ from . import state as saved
 from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
 from .result import Registration
-from .rounds import fit, galerkin_where_exact
+from .rounds import checked, fit
 from .settings import RegistrationSettings
 from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record
 from .setup import build, carry_solves, release, setup_for
@@ -118,8 +118,10 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     log(f"taoreg: {s2.load_choice.describe(settings.label_names, 'fitting fewer walls to check the selection')}")
     opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
     stop2 = fit(opt2, x2, log)
-    bics = [fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches) for r, xx in
-            ((s, x), (s2, x2))]
+    bics = []
+    for r, xx in ((s, x), (s2, x2)):
+        with checked(r.problem):  # the state at a fit's end: in the Galerkin basis already
+            bics.append(fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches))
     keep = 1 if bics[1] <= bics[0] and not opt2.solver_failure else 0
     fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
     log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "
@@ -172,7 +174,7 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
     carried on).  Returns the last stop reason and Optimizer."""
     params, names = s.params, settings.label_names
     while settings.undetermined == "refit" and params.refits < REFIT_ROUNDS and not opt.solver_failure:
-        with galerkin_where_exact(s.problem, x):
+        with checked(s.problem):
             sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
         nu = params.nu(x)
         why = material_reasons(params, params.E(x), nu, sd)
@@ -269,13 +271,14 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     """Collective: the final state, its log lines, and the Registration with its summary."""
     model, params, problem = s.model, s.params, s.problem
     lm, labels = model.lm, model.labels
-    phi = problem.objective(x)  # leaves the final state in problem.u
+    with checked(problem):
+        phi = problem.objective(x)  # leaves the final state in problem.u (to galerkin.CHECK_RTOL)
     rms_after = s.misfit.rms()
     E = params.E(x)
     nu = params.nu(x)
     nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
-    with galerkin_where_exact(problem, x):
+    with checked(problem):
         sd = E_uncertainty(comm, problem, x, sigma)
     why = material_reasons(params, E, nu, sd)  # None: determined by the data
     why = [params.held.get(k, w) for k, w in enumerate(why)]

@@ -133,6 +133,7 @@ def history_arrays(history):
     out = {k: np.array([e[k] for e in h]) for k in ("cycle", "iteration", "objective", "rms_mm",
                                                      "gradient_norm", "forward_solves",
                                                      "adjoint_solves", "time_s")}
+    out["round"] = np.array([e.get("round", 0) for e in h])  # a Galerkin round's evaluations (0: the full model's)
     out["phase"] = np.array([e["phase"] for e in h], dtype="S5")
     labels = sorted(h[0]["E"])
     out["E_labels"] = np.array(labels)

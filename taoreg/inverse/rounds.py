@@ -1,39 +1,40 @@
 """A fit on the Galerkin model of the full model's solutions (taoreg.fem.galerkin), verified
 by the full model in rounds.
 
-The full model is solved only at the round points x_n; between them the optimizer
-(taoreg.inverse.optimizer, unchanged: its phases, Gauss-Newton starts and line searches)
-runs on the Galerkin model, which costs no solve of K:
+K is solved only at the round points x_n; between them the optimizer (taoreg.inverse.
+optimizer, unchanged: its phases, Gauss-Newton starts and line searches) runs on the Galerkin
+model, whose solves cost two products with the basis V and a k x k Cholesky factor:
 
-    round n:  at x_n, the state u(x_n) and the Gauss-Newton columns of every parameter,
-              K^-1 B_j (loads) and -K^-1 K_r u (moduli): one factorization, k + 1 solves,
-              all added to the basis;
-              the optimizer on the Galerkin model from x_n  ->  x_{n+1}.
+    x_0 := the fit's start;  Phi_0 := exact_point(x_0)
+    round n:  x_n  --(the optimizer on the Galerkin model, to GALERKIN_RTOL)-->  x_{n+1}
+              Phi_{n+1} := full_objective(x_{n+1})
+              stop when Phi_n - Phi_{n+1} <= alternate_rtol Phi_n;  else exact_point(x_{n+1})
 
-With those columns in the basis the Galerkin model is exact at x_n: u is a combination of
-the load columns, and dPhi/dc_j = (K^-1 B_j)^T dPhi/du and dPhi/dE_r = -(K^-1 K_r u)^T
-dPhi/du hold for the Galerkin adjoint as soon as the columns lie in span V (its adjoint is
-the K-orthogonal projection of the full one).  So the Gauss-Newton start at x_n is the full
-model's, and the rounds stop when
+exact_point(x) solves the state u(x) and every parameter's Gauss-Newton column, K^-1 B_j
+(loads) and -K^-1 K_r u (moduli), each the Galerkin solution where its residual passes
+galerkin.CHECK_RTOL and the full one (which joins the basis) otherwise.  Once they lie in span
+V the Galerkin model is exact at x: u is a combination of the load columns, and the Galerkin
+adjoint (the K-orthogonal projection of the full one) gives dPhi/dc_j = (K^-1 B_j)^T dPhi/du
+and dPhi/dE_r = -(K^-1 K_r u)^T dPhi/du exactly.  So each round starts from the full
+model's Phi, gradient and Gauss-Newton matrix, and the rounds' stop is the optimizer's own
+test of a cycle, on the full model's Phi (full_objective: the state alone; the columns
+follow only when another round does).  The sd of E at the end is the full model's too, its
+columns checked (`checked`).  The Galerkin fits are converged far beyond
+it (GALERKIN_RTOL): where one ends is the Galerkin model's optimum, not a point of the
+optimizer's path, which 1 and 2 ranks share to rounding.
 
-- the optimizer leaves x_n where it is: the full model's Gauss-Newton model predicts a
-  decrease of at most alternate_rtol there, as the full fit's test would say; or
-- the full Phi at x_{n+1} is below Phi(x_n) by at most alternate_rtol (relative), the
-  optimizer's own test of a cycle; x_{n+1}'s columns are in the basis then, so the final
-  state and the sd of E are exact there too (finish solves the state once more).
-
-A round whose x_{n+1} is worse in the full model than x_n starts the next round from x_n
-again (the basis holds x_{n+1}'s solutions now).  After MAX_ROUNDS rounds, or once the
-basis is full, the fit goes on with the full model.  Collective.
+A round whose end is worse in the full model than its start goes back to its start (the
+basis holds the worse point's solutions now, and the next Galerkin fit knows better).  After
+MAX_ROUNDS rounds, or once the basis is full, the fit goes on with the full model.
+Collective.
 """
 from contextlib import contextmanager
 from dataclasses import replace
 
-import numpy as np
 
 from .optimizer import WORSE_RTOL
 
-__all__ = ["fit", "galerkin_where_exact", "MAX_ROUNDS"]
+__all__ = ["fit", "checked", "exact_point", "full_objective", "MAX_ROUNDS", "GALERKIN_RTOL"]
 
 MAX_ROUNDS = 6
 # The Galerkin fits' alternate_rtol: they cost no solve of K, so they are converged far
@@ -61,20 +62,21 @@ def fit(opt, x, log):
         if basis.full:
             break
         start = x.copy()
-        galerkin_run(opt, x, basis)
-        new = exact_point(problem, x)
+        galerkin_run(opt, x, basis, n)
+        new = full_objective(problem, x)
         log(f"taoreg: round {n}: the full model at the Galerkin fit's end: Phi {new:.6e} mm^2 (from {phi:.6e}); "
             f"{basis.size} solutions in the basis, {basis.solves} Galerkin solves")
         if new > phi * (1.0 + WORSE_RTOL):
-            start.copy(x)  # back to x_n: the next round's Galerkin model also holds x_{n+1}
+            exact_point(problem, x)  # so that the next Galerkin fit knows this point ...
+            start.copy(x)  # ... and starts from x_n again
             start.destroy()
-            exact_point(problem, x)
             continue
         start.destroy()
         if phi - new <= rtol * phi:
             return settled(opt, f"round {n}: the full model's objective at the Galerkin fit's end improved by "
                                 f"{(phi - new) / max(phi, 1e-300):.2e} (relative), below `alternate_rtol` {rtol:g}: "
                                 f"converged")
+        exact_point(problem, x)
         phi = new
     log(f"taoreg: the Galerkin rounds did not settle ({basis.size} solutions): going on with the full model")
     return opt.run(x)
@@ -89,58 +91,56 @@ def settled(opt, reason):
     return opt.stop_reason
 
 
-def galerkin_run(opt, x, basis):
-    """opt.run(x) with every solve on the Galerkin basis, to the tolerance GALERKIN_RTOL."""
+def galerkin_run(opt, x, basis, n):
+    """opt.run(x) with every solve on the Galerkin basis, to the tolerance GALERKIN_RTOL, its
+    history's records marked as round n's (`round`: Phi of the Galerkin model)."""
     basis.active = True
+    opt.galerkin_round = n
     settings = opt.settings
     opt.settings = replace(settings, alternate_rtol=min(settings.alternate_rtol, GALERKIN_RTOL))
     try:
         return opt.run(x)
     finally:
         basis.active = False
+        opt.galerkin_round = 0
         opt.settings = settings
         opt.resume = None  # a checkpoint's place is behind the first run
 
 
-def exact_point(problem, x):
-    """Collective: the full model's Phi at x, with its state and every parameter's
-    Gauss-Newton column (block "all") in the basis: each solve is the Galerkin one where its
-    residual passes (galerkin.CHECK_RTOL; the columns the basis holds already, such as the
-    screen's at E0) and the full one otherwise, which joins the basis.  The Galerkin model is
-    exact at x from then on, to that tolerance (exact_at)."""
-    basis = galerkin_of(problem)
-    basis.active = basis.checked = True
-    try:
-        phi = problem.objective(x)
-        problem.gauss_newton(x, "all")
-    finally:
-        basis.active = basis.checked = False
-    if problem.galerkin_exact is not None:
-        problem.galerkin_exact.destroy()
-    problem.galerkin_exact = x.copy()
-    return phi
-
-
-def exact_at(problem, x):
-    """Whether the Galerkin model is exact at x: its last exact_point (collective)."""
-    return problem.galerkin_exact is not None and same(problem.params.comm, x, problem.galerkin_exact)
-
-
 @contextmanager
-def galerkin_where_exact(problem, x):
-    """Solve on the Galerkin model inside the block when it is exact at x (the sd of E at the
-    fit's end: its Gauss-Newton columns are there already), on the full model otherwise."""
+def checked(problem):
+    """Inside the block, each of the problem's solves is the Galerkin one where its residual
+    passes galerkin.CHECK_RTOL, and the full one otherwise (which joins the basis): a state
+    near the last factor's E by CG on that factor (the lag rule), a batch of columns with a
+    factor of its own K made at its first solve of K, if any.  The full model exactly, to
+    that tolerance; without a basis, the full model."""
     basis = galerkin_of(problem)
-    on = basis is not None and exact_at(problem, x)
-    if on:
-        basis.active = True
+    if basis is None:
+        yield
+        return
+    fw = problem.forward
+    basis.active = basis.checked = True
+    fw.solver.lag(True)
     try:
         yield
     finally:
-        if on:
-            basis.active = False
+        basis.active = basis.checked = False
+        fw.solver.lag(False)
+        fw.refresh_pending = False
 
 
-def same(comm, a, b):
-    """Whether the distributed Vecs a and b are equal on every rank."""
-    return not comm.allreduce(bool(np.any(a.getArray(readonly=True) != b.getArray(readonly=True))))
+def full_objective(problem, x):
+    """Collective: the full model's Phi at x (checked: no solve where the basis holds the state)."""
+    with checked(problem):
+        return problem.objective(x)
+
+
+def exact_point(problem, x):
+    """Collective: the full model's Phi at x, with its state and every parameter's
+    Gauss-Newton column (block "all") in the basis (checked: the columns it holds already,
+    such as the screen's at E0, cost no solve).  The Galerkin model is exact at x from then
+    on, to galerkin.CHECK_RTOL."""
+    with checked(problem):
+        phi = problem.objective(x)
+        problem.gauss_newton(x, "all")
+    return phi

@@ -134,7 +134,8 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     with h5py.File(out / "result.h5") as h5:
         assert np.array_equal(saved.points, h5["mesh/points"][:]) and np.array_equal(saved.tets, h5["mesh/tetrahedra"][:])
         assert np.array_equal(saved.regions, h5["cell_data/region"][:])
-        first = h5["history/objective"][:][h5["history/cycle"][:] == 1]
+        # the first Galerkin round's first cycle (taoreg.inverse.rounds)
+        first = h5["history/objective"][:][(h5["history/cycle"][:] == 1) & (h5["history/round"][:] == 1)]
     again = tmp_path / "again"
     # and a label name that matplotlib would read as mathtext is drawn as it is
     args2 = base(phantom, again) + ["-taoreg_moving_mesh", str(out / "moving_mesh.xdmf"), "-taoreg_alternate_cycles", "1",
@@ -148,7 +149,7 @@ def test_end_to_end_on_a_small_phantom(phantom, tmp_path):
     assert s2["report"] == "report.png"
     assert s2["surface_rms_before_mm"] == s["surface_rms_before_mm"]
     with h5py.File(again / "result.h5") as h5:
-        path = h5["history/objective"][:]
+        path = h5["history/objective"][:][h5["history/round"][:] == 1]
     assert len(path) >= 2 and len(first) >= len(path)
     np.testing.assert_allclose(path, first[:len(path)], rtol=1e-6)
 

@@ -187,8 +187,10 @@ def test_tissue_poisson_ratio_is_identified(tmp_path_factory, taoreg_cli):
 
 def test_a_joint_cycle_with_nothing_to_gain_is_not_run(case, tmp_path, taoreg_cli):
     """Pressures and E jointly: once the Gauss-Newton model predicts less than
-    alternate_rtol, the run stops at that cycle's start, as good as running on, in fewer solves."""
-    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10"]
+    alternate_rtol, the run stops at that cycle's start, as good as running on, in fewer solves
+    (the optimizer on the full model: `galerkin` 0; tests/inverse/test_rounds.py has the rounds')."""
+    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10",
+                   "-taoreg_galerkin", "0"]
     out, on = tmp_path / "gn", tmp_path / "on"
     s = finished(taoreg_cli(args + ["-taoreg_output", str(out)]), out)
     assert "the Gauss-Newton model predicts a decrease of at most" in s["stop_reason"] and s["converged"]

@@ -1,0 +1,73 @@
+"""The fit on the Galerkin model, verified by the full model in rounds (taoreg.inverse.rounds):
+exact at its round points, a consistent gradient between them, and the full fit's answer in
+fewer solves, on 1 and 2 ranks."""
+import numpy as np
+import pytest
+
+from taoreg.inverse.gradcheck import taylor_test
+from taoreg.inverse.rounds import checked, exact_point
+from tests.helpers.cases import finished
+from tests.inverse.test_gradient import perturbed_point, tiny_setup
+
+
+def rel(a, b):
+    d = a.copy()
+    d.axpy(-1.0, b)
+    return d.norm() / b.norm()
+
+
+@pytest.mark.mpi
+def test_at_a_round_point_the_galerkin_model_is_the_full_one(comm):
+    s = tiny_setup(comm, loads="pressure", pressure_modes=4)
+    p, basis = s.problem, s.problem.forward.galerkin
+    assert basis is not None  # pressures and the linear material: the fits are reduced
+    x, _ = perturbed_point(s)
+    y, _ = perturbed_point(s, seed=5)
+    g = x.duplicate()
+    basis.active = True  # away from any round point first: an approximation only
+    phi_y = p.objective_gradient(y, g)
+    gy = g.copy()
+    basis.active = False
+    assert p.objective_gradient(y, g) != pytest.approx(phi_y, rel=1e-6) and rel(gy, g) > 1e-3
+    phi = p.objective_gradient(x, g)
+    gf, H = g.copy(), p.gauss_newton(x, "all")
+    assert exact_point(p, x) == pytest.approx(phi, rel=1e-12)
+    with checked(p):
+        assert basis.active
+        solves = p.forward.solver.solves
+        assert p.objective_gradient(x, g) == pytest.approx(phi, rel=1e-10)
+        Hg = p.gauss_newton(x, "all")
+        assert p.forward.solver.solves == solves  # no solve of K: every solution passes the check
+    assert not basis.active
+    assert rel(g, gf) < 1e-6 and np.abs(Hg - H).max() < 1e-4 * np.abs(H).max()
+
+
+@pytest.mark.mpi
+def test_the_galerkin_gradient_is_its_objective_s(comm):
+    s = tiny_setup(comm, loads="pressure", pressure_modes=4)
+    basis = s.problem.forward.galerkin
+    x, dx = perturbed_point(s)
+    basis.active = True  # a basis of the set-up's few solutions: far from the full model, but consistent
+    try:
+        eps, rem, rates = taylor_test(s.problem, x, dx, eps0=0.05, steps=5)
+    finally:
+        basis.active = False
+    assert rem[0] > 1e-10 and np.all(rates >= 1.9), rates
+
+
+def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, tmp_path, taoreg_cli):
+    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10"]
+    runs = {}
+    for on in (1, 0):
+        folder = tmp_path / f"g{on}"
+        r = taoreg_cli(args + ["-taoreg_galerkin", str(on), "-taoreg_output", str(folder)])
+        runs[on] = finished(r, folder)
+        assert ("round 1: the full model at the Galerkin fit's end" in r.stdout) == bool(on)
+    g, f = runs[1], runs[0]
+    assert g["converged"] and "round" in g["stop_reason"]
+    assert g["objective"] <= f["objective"] * (1 + 1e-3)
+    for label in ("2", "3", "4"):
+        assert g["E"][label] == pytest.approx(f["E"][label], rel=0.02)
+    solves = lambda s: s["forward_solves"] + s["adjoint_solves"] + s["sensitivity_solves"]  # noqa: E731
+    assert solves(g) < 0.7 * solves(f), (solves(g), solves(f))
+    assert g["solver"]["setups"] < f["solver"]["setups"]
