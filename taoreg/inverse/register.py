@@ -26,7 +26,7 @@ from .optimizer import Optimizer
 from .result import Registration
 from .rounds import checked, fit
 from .settings import RegistrationSettings
-from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record
+from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record, reachable_bic
 from .setup import build, carry_solves, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
 
@@ -117,11 +117,20 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     s2.params.load_check = "fitting"
     log(f"taoreg: {s2.load_choice.describe(settings.label_names, 'fitting fewer walls to check the selection')}")
     opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
-    stop2 = fit(opt2, x2, log)
-    bics = []
-    for r, xx in ((s, x), (s2, x2)):
-        with checked(r.problem):  # the state at a fit's end: in the Galerkin basis already
-            bics.append(fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches))
+    sigma, patches = settings.contour_uncertainty, s.load_choice.patches
+    with checked(s.problem):  # the state at a fit's end: in the Galerkin basis already
+        first = fitted_bic(s.problem, x, sigma, patches)
+
+    def lost():
+        # after a Galerkin round of the check: not even a further alternate_rtol off its misfit
+        # would bring it below the first fit's BIC (which the rounds' test then ends)
+        bound = reachable_bic(s2.problem, sigma, patches, settings.optimizer.alternate_rtol)
+        return None if bound <= first else (f"the check's fit can no longer win: its BIC could reach {bound:.4g} "
+                                            f"at best, against {first:.4g} with the screen's walls")
+
+    stop2 = fit(opt2, x2, log, give_up=lost)
+    with checked(s2.problem):
+        bics = [first, fitted_bic(s2.problem, x2, sigma, patches)]
     keep = 1 if bics[1] <= bics[0] and not opt2.solver_failure else 0
     fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
     log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "

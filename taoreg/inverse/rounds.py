@@ -48,10 +48,12 @@ def galerkin_of(problem):
     return getattr(problem.forward, "galerkin", None)
 
 
-def fit(opt, x, log):
+def fit(opt, x, log, give_up=None):
     """opt.run(x), on the Galerkin model in rounds when the problem's forward model has a
     basis (otherwise the full model throughout); returns the stop reason, with opt.converged
-    and opt.stop_reason set.  Collective."""
+    and opt.stop_reason set.  give_up(): called after each round's full objective (the
+    problem's misfit holds its terms), a reason to stop there unconverged, or None to go on
+    (the check by fitting's: a fit that can no longer win).  Collective."""
     problem = opt.problem
     basis = galerkin_of(problem)
     if basis is None:
@@ -72,6 +74,12 @@ def fit(opt, x, log):
             start.destroy()
             continue
         start.destroy()
+        why = give_up() if give_up is not None else None
+        if why is not None:
+            opt.converged = False
+            opt.stop_reason = f"round {n}: {why}"
+            log(f"taoreg: {opt.stop_reason}")
+            return opt.stop_reason
         if phi - new <= rtol * phi:
             return settled(opt, f"round {n}: the full model's objective at the Galerkin fit's end improved by "
                                 f"{(phi - new) / max(phi, 1e-300):.2e} (relative), below `alternate_rtol` {rtol:g}: "

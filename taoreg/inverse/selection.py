@@ -184,6 +184,16 @@ def fitted_bic(problem, x, sigma, patches):
     return bic(surface.value, float(surface.last[:, 1].sum()), sigma, max(patches, 1), k)
 
 
+def reachable_bic(problem, sigma, patches, rtol):
+    """The least BIC a fit could still reach from the last evaluation of its problem (its
+    surface misfit's) if that misfit fell by a further rtol (relative): the fit's rounds stop
+    once a round improves Phi by at most rtol (taoreg.inverse.rounds).  Local."""
+    surface = problem.misfit.surface
+    k = problem.params.n_E + problem.params.loads.n_params
+    weight, patches = float(surface.last[:, 1].sum()), max(patches, 1)
+    return bic(surface.value * (1.0 - rtol), weight, sigma, patches, k)
+
+
 def levels_record(levels):
     """The levels {wall: modes} as the history and its checkpoint keep them: [[wall, modes], ...]."""
     return [[str(w), int(k)] for w, k in levels.items()]

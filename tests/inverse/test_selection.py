@@ -4,8 +4,9 @@ only, that the screen keeps that wall and drops the others."""
 import os
 
 import numpy as np
+import pytest
 
-from taoreg.inverse.selection import kept_columns, predicted_misfit, wall_columns, wall_levels
+from taoreg.inverse.selection import bic, kept_columns, predicted_misfit, reachable_bic, wall_columns, wall_levels
 from taoreg.inverse.walls import OUTER
 from tests.helpers.cases import P, finished, make_case, summary
 
@@ -69,3 +70,32 @@ def test_the_selection_keeps_the_wall_the_truth_loads(tmp_path_factory, taoreg_c
     s2 = finished(r, again)
     assert s2["load_selection"]["modes"] == modes and s2["force_parameters"] == s["force_parameters"]
     assert abs(s2["objective"] / s["objective"] - 1) < 0.01
+
+
+def test_the_reachable_bic_is_the_fitted_one_less_a_further_rtol_of_misfit():
+    from types import SimpleNamespace
+
+    surface = SimpleNamespace(value=40.0, last=np.array([[30.0, 70.0], [10.0, 50.0]]))
+    problem = SimpleNamespace(misfit=SimpleNamespace(surface=surface), params=SimpleNamespace(
+        n_E=3, loads=SimpleNamespace(n_params=5)))
+    fitted = bic(40.0, 120.0, 0.5, 30, 8)
+    reachable = reachable_bic(problem, 0.5, 30, 1e-3)
+    assert reachable == pytest.approx(bic(40.0 * (1 - 1e-3), 120.0, 0.5, 30, 8), rel=1e-14)
+    assert fitted - reachable == pytest.approx(1e-3 * (fitted - 8 * np.log(30)), rel=1e-12)
+
+
+def test_a_check_that_can_no_longer_win_is_given_up(tmp_path_factory, taoreg_cli):
+    """The bladder and, harder, the rectum push in the truth: the check's fit without the
+    bladder cannot reach the first fit's BIC, and stops after its first Galerkin round (its
+    BIC, recorded, is the larger); the walls kept include both."""
+    folder = str(tmp_path_factory.mktemp("giveup"))
+    args = make_case(folder, 4.0, 6.0, {P.BLADDER: 20.0, P.RECTUM: 40.0})
+    out = os.path.join(folder, "out")
+    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_contour_uncertainty", "0.2",
+                           "-taoreg_output", out, "-taoreg_alternate_cycles", "5"])
+    s = finished(r, out)
+    assert "round 1: the check's fit can no longer win" in r.stdout
+    sel = s["load_selection"]
+    assert {int(l) for l, k in sel["modes"].items() if k} >= {P.BLADDER, P.RECTUM}, sel["modes"]
+    first, check = sel["fitted"]
+    assert check["bic"] > first["bic"] and s["converged"]
