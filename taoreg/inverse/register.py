@@ -24,7 +24,7 @@ from . import state as saved
 from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
 from .result import Registration
-from .rounds import checked, fit
+from .rounds import checked, fit, galerkin_model
 from .settings import RegistrationSettings
 from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record, reachable_bic
 from .setup import build, carry_solves, release, setup_for
@@ -183,7 +183,7 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
     carried on).  Returns the last stop reason and Optimizer."""
     params, names = s.params, settings.label_names
     while settings.undetermined == "refit" and params.refits < REFIT_ROUNDS and not opt.solver_failure:
-        with checked(s.problem):
+        with galerkin_model(s.problem):
             sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
         nu = params.nu(x)
         why = material_reasons(params, params.E(x), nu, sd)
@@ -287,7 +287,7 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     nu = params.nu(x)
     nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
-    with checked(problem):
+    with galerkin_model(problem):  # within 6e-4 of the full model's (docs/performance.md)
         sd = E_uncertainty(comm, problem, x, sigma)
     why = material_reasons(params, E, nu, sd)  # None: determined by the data
     why = [params.held.get(k, w) for k, w in enumerate(why)]

@@ -18,8 +18,8 @@ adjoint (the K-orthogonal projection of the full one) gives dPhi/dc_j = (K^-1 B_
 and dPhi/dE_r = -(K^-1 K_r u)^T dPhi/du exactly.  So each round starts from the full
 model's Phi, gradient and Gauss-Newton matrix, and the rounds' stop is the optimizer's own
 test of a cycle, on the full model's Phi (full_objective: the state alone; the columns
-follow only when another round does).  The sd of E at the end is the full model's too, its
-columns checked (`checked`).  The Galerkin fits are converged far beyond
+follow only when another round does).  The sd of E at the end is the Galerkin model's
+(galerkin_model), within a round of an exact point.  The Galerkin fits are converged far beyond
 it (GALERKIN_RTOL): where one ends is the Galerkin model's optimum, not a point of the
 optimizer's path, which 1 and 2 ranks share to rounding.
 
@@ -34,7 +34,7 @@ from dataclasses import replace
 
 from .optimizer import WORSE_RTOL
 
-__all__ = ["fit", "checked", "exact_point", "full_objective", "MAX_ROUNDS", "GALERKIN_RTOL"]
+__all__ = ["fit", "checked", "galerkin_model", "exact_point", "full_objective", "MAX_ROUNDS", "GALERKIN_RTOL"]
 
 MAX_ROUNDS = 6
 # The Galerkin fits' alternate_rtol: they cost no solve of K, so they are converged far
@@ -135,6 +135,23 @@ def checked(problem):
         basis.active = basis.checked = False
         fw.solver.lag(False)
         fw.refresh_pending = False
+
+
+@contextmanager
+def galerkin_model(problem):
+    """Inside the block, the problem's solves are the Galerkin model's (no solve of K): for the
+    sd of E at a fit's end, within a round of a point where the model is exact (on hard 1,
+    case 2, gravity 2, boundary 1, lung-like 1 and probe 1 within 6e-4 of the full model's,
+    docs/performance.md); the full model without a basis."""
+    basis = galerkin_of(problem)
+    if basis is None:
+        yield
+        return
+    basis.active = True
+    try:
+        yield
+    finally:
+        basis.active = False
 
 
 def full_objective(problem, x):

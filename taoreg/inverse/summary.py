@@ -56,6 +56,7 @@ def registration_summary(comm, s, opt, x, mesh, settings, started, *, phi, rms_a
         physically_valid=folding["inverted_elements"] == 0, **folding,
         phases=[dict(phase=p, cycle=c, reason=r) for p, c, r in opt.reasons],
         solver_iterations=model.solver.iterations, solver=solver_summary(model.solver, model.solver_choice),
+        **galerkin_summary(getattr(model, "galerkin", None), opt.history),
         time_s=time.perf_counter() - started, timing=s.timing,
         peak_rss_mb=comm.allreduce(peak_rss_mb()))
 
@@ -149,6 +150,16 @@ def selection_summary(choice):
                                     candidates=[dict(modes={str(l): int(k) for l, k in levels.items()},
                                                      parameters=n, predicted_rms_mm=rms, bic=bic)
                                                 for levels, n, rms, bic in choice.table]))
+
+
+def galerkin_summary(basis, history):
+    """The fits on the Galerkin model (taoreg.inverse.rounds): the basis's size, its solves
+    and the rounds the history went through ({} without a basis)."""
+    if basis is None:
+        return {}
+    return dict(galerkin=dict(basis_vectors=basis.size, galerkin_solves=basis.solves,
+                              rounds=sum(1 for h in history  # each Galerkin fit's first record
+                                         if h.get("round", 0) and h["iteration"] == 0 and h["cycle"] == 1)))
 
 
 def solver_summary(solver, choice=None):

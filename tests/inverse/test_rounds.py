@@ -71,3 +71,22 @@ def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, tmp_path, taoreg_cl
     solves = lambda s: s["forward_solves"] + s["adjoint_solves"] + s["sensitivity_solves"]  # noqa: E731
     assert solves(g) < 0.7 * solves(f), (solves(g), solves(f))
     assert g["solver"]["setups"] < f["solver"]["setups"]
+
+
+@pytest.mark.mpi
+def test_the_sd_of_E_near_a_round_point_is_the_full_model_s(comm):
+    from taoreg.inverse.rounds import galerkin_model
+    from taoreg.inverse.summary import E_uncertainty
+
+    s = tiny_setup(comm, loads="pressure", pressure_modes=4)
+    p = s.problem
+    x, dx = perturbed_point(s)
+    exact_point(p, x)
+    x.axpy(0.02, dx)  # a step past the round point, as a fit's last round takes
+    p.objective(x)
+    with galerkin_model(p):
+        solves = p.forward.solver.solves
+        sd_g = E_uncertainty(comm, p, x, 0.1)
+        assert p.forward.solver.solves == solves
+    sd = E_uncertainty(comm, p, x, 0.1)
+    assert np.all(sd > 0) and np.all(np.abs(sd_g / sd - 1) < 1e-2), (sd_g, sd)
