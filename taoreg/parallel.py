@@ -1,6 +1,7 @@
 """MPI helpers: rank-0 work whose errors reach every rank, printing from rank 0, and each
 process's peak memory."""
 import resource
+import time
 
 from petsc4py import PETSc
 
@@ -33,6 +34,34 @@ def on_root(comm, fn, *args, **kwargs):
     return result
 
 
+def shared(comm, fn, items, cost=None):
+    """[fn(item) for item in items], the items dealt over the ranks (the costliest first, each
+    to the rank with the least cost so far; cost(item): a number, default 1) and every result
+    on every rank; an error on any rank is raised on every rank, as on_root does.  Collective;
+    items: the same sequence on every rank."""
+    items = list(items)
+    costs = [1.0 if cost is None else float(cost(item)) for item in items]
+    load, owner = [0.0] * comm.size, [0] * len(items)
+    for k in sorted(range(len(items)), key=lambda k: -costs[k]):
+        owner[k] = min(range(comm.size), key=lambda r: load[r])
+        load[owner[k]] += costs[k]
+    mine, error = {}, None
+    try:
+        for k in range(len(items)):
+            if owner[k] == comm.rank:
+                mine[k] = fn(items[k])
+    except TaoregError as exc:
+        error = exc
+    except OSError as exc:
+        error = InputError(f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}")
+    parts = comm.allgather((mine, error))
+    for _, err in parts:
+        if err is not None:
+            raise everywhere(err)
+    results = {k: v for part, _ in parts for k, v in part.items()}
+    return [results[k] for k in range(len(items))]
+
+
 def bcast_on_root(comm, fn, *args, **kwargs):
     """Like on_root, and the result is broadcast to every rank."""
     return comm.bcast(on_root(comm, fn, *args, **kwargs), root=0)
@@ -47,3 +76,12 @@ def print0(comm, *args, **kwargs):
 def peak_rss_mb():
     """This process's peak resident memory so far (MB); local, not collective (sum it over ranks)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def stage_end(timing, stage, started):
+    """Record a stage's end in the dict `timing`: its seconds since `started` (perf_counter) as
+    timing[stage + "_s"], and this process's peak resident memory so far (MB) as
+    timing["peak_rss_mb"][stage] (the peak only grows: the stage that raised it is the first
+    whose value it is).  Local."""
+    timing[stage + "_s"] = time.perf_counter() - started
+    timing.setdefault("peak_rss_mb", {})[stage] = peak_rss_mb()

@@ -227,6 +227,8 @@ class ForwardModel:
         try:
             u.set(0.0)
             self.prescribed_iterations = solver.solve(b, u, "with prescribed displacements")
+            local = rows - 3 * lm.lo  # the lifted rows solve diag u = diag d: d itself, not its rounding
+            u.getArray()[local] = x.getArray(readonly=True)[local]
         finally:
             solver.destroy()
             A.destroy()

@@ -28,7 +28,7 @@ from ..mesh.io import read_mesh
 from ..mesh.labels import MeshingSettings, mesh_from_labels
 from ..mesh.quality import quality
 from ..mesh.tetmesh import TetMesh
-from ..parallel import bcast_on_root, on_root, world
+from ..parallel import bcast_on_root, on_root, stage_end, world
 from . import fields as maps
 from . import checks, io, landmarks, metrics
 from .refsurface import surfaces_from_labels
@@ -93,7 +93,8 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
         f"{q['tetrahedra']} tetrahedra, {q['nodes']} nodes, min dihedral angle {q['min_dihedral_deg']:.1f} deg, "
         f"{q['slivers']} slivers (< {q['sliver_threshold_deg']:g} deg), {q['inverted']} inverted "
         f"({time.perf_counter() - t:.1f} s)")
-    t_input = time.perf_counter() - t
+    stages = {}
+    stage_end(stages, "input_and_meshing", t)
     if settings.contour_uncertainty is None:  # half a voxel of the reference segmentation
         sigma = comm.bcast(0.5 * min(prepared.reference_labels.GetSpacing()) if comm.rank == 0 else None, root=0)
         settings = settings.replace(contour_uncertainty=sigma)
@@ -102,12 +103,17 @@ def register_images(inputs, settings=None, meshing=None, *, comm=None, log=None,
                         settings, comm=comm, log=log, on_phase_end=on_phase_end, resume=resume,
                         images=prepared.images if prepared else None,
                         landmark_pairs=prepared.landmark_pairs if prepared else None)
+    t = time.perf_counter()
     images, where = on_root(comm, resample, prepared, reg.displacement, inputs.outside_mesh,
                             inputs.default_value) or ({}, None)
+    stage_end(stages, "resampling", t)
     result = ImageRegistration(**{**vars(reg), "started": started}, organs=tuple(organs),
                                csv_coordinates=inputs.csv_coordinates, outside_mesh=inputs.outside_mesh, **images)
     summary = result.summary
-    summary["timing"] = dict(summary["timing"], input_and_meshing_s=t_input)
+    peaks = stages.pop("peak_rss_mb")  # the stages in their order: inputs, the registration's, resampling
+    peaks = dict(input_and_meshing=peaks["input_and_meshing"], **summary["timing"].get("peak_rss_mb", {}),
+                 resampling=peaks["resampling"])
+    summary["timing"] = dict(summary["timing"], **stages, peak_rss_mb=peaks)
     summary.update(bcast_on_root(comm, image_summary, result, where, q))
     log_outcome(log, summary, settings.label_names)
     return result

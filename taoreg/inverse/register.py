@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import Alert, InputError, plain, printable
 from ..labels import label_name
-from ..parallel import on_root, print0, world
+from ..parallel import on_root, print0, stage_end, world
 from . import state as saved
 from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
@@ -75,7 +75,7 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
         stop, opt = refit(comm, s, settings, x, opt, stop, log,
                           lambda: optimizer(s, settings, log, on_phase_end, None))
     opt.destroy()
-    s.timing["optimization_s"] = time.perf_counter() - t
+    stage_end(s.timing, "optimization", t)
     res = finish(comm, s, opt, x, stop, mesh, settings, log, started)
     res.log_lines = lines
     return res

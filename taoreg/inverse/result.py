@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import output
 from ..errors import plain
-from ..parallel import on_root
+from ..parallel import on_root, stage_end
 
 
 @dataclass
@@ -115,7 +115,7 @@ class Registration:
         provenance = provenance or output.library_provenance()
         provenance.write_into(staging, s, console or self.logged)
         s["stop_reason"] = render(self.stop_reason)
-        s["timing"]["output_s"] = time.perf_counter() - started_output
+        stage_end(s["timing"], "output", started_output)
         s["time_s"] = time.perf_counter() - self.started
         s["files"] = provenance.manifest(staging)  # the set this summary belongs to, by SHA-256
         output.write_json(staging.path("summary.json"), s)

@@ -16,7 +16,7 @@ from ..fem import boundary
 from ..fem.model import make_model
 from ..labels import region_values
 from ..mesh.tetmesh import signed_volumes
-from ..parallel import bcast_on_root, on_root
+from ..parallel import bcast_on_root, on_root, shared, stage_end
 from . import surfaces
 from .dataterms import DATA_TERMS
 from .distance import distance_map
@@ -67,10 +67,8 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     roles, nodes = on_root(comm, surface_roles, mesh, reference_surfaces, settings) or (None, None)
     roles = comm.bcast(roles, root=0)
     t = time.perf_counter()
-    maps = bcast_on_root(comm, lambda: {l: distance_map(s.vertices, s.triangles, settings.distance_spacing,
-                                                        settings.distance_margin)
-                                        for l, s in reference_surfaces.items()})
-    timing["distance_maps_s"] = time.perf_counter() - t
+    maps = distance_maps(comm, reference_surfaces, settings)
+    stage_end(timing, "distance_maps", t)
 
     t = time.perf_counter()
     need_F0 = settings.init == "distance" or not settings.force_scale  # F0 also gives the force unit
@@ -105,9 +103,24 @@ def build(comm, settings, mesh, reference_surfaces, images=None, pairs=None, log
     misfit(zero)
     zero.destroy()
     rms_before, rms_before_total = misfit.rms(), misfit.total_rms()
-    timing["setup_s"] = time.perf_counter() - t
+    stage_end(timing, "setup", t)
     return Setup(model, misfit, params, problem, roles, organ_nodes, force_mask, maps, x0, rms_before, timing,
                  init_scale, rms_before_total, choice, full)
+
+
+def distance_maps(comm, reference_surfaces, settings):
+    """Collective: {label: DistanceMap} of the reference surfaces (rank 0's) on every rank, the
+    organs dealt over the ranks by the volume of their grids (parallel.shared)."""
+    surfaces_ = comm.bcast(list(reference_surfaces.items()) if comm.rank == 0 else None, root=0)
+    margin = settings.distance_margin
+
+    def volume(item):
+        v = item[1].vertices
+        return float(np.prod(v.max(axis=0) - v.min(axis=0) + 2 * margin))
+
+    maps = shared(comm, lambda item: distance_map(item[1].vertices, item[1].triangles, settings.distance_spacing,
+                                                  margin), surfaces_, cost=volume)
+    return {label: m for (label, _), m in zip(surfaces_, maps)}
 
 
 def parametrize(comm, settings, mesh, model, misfit, roles, nodes, force_mask, d, levels=None, scale=None):

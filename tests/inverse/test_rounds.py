@@ -64,7 +64,8 @@ def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, tmp_path, taoreg_cl
         runs[on] = finished(r, folder)
         assert ("round 1: the full model at the Galerkin fit's end" in r.stdout) == bool(on)
     g, f = runs[1], runs[0]
-    assert g["converged"] and "round" in g["stop_reason"]
+    assert g["converged"] and "round" in g["stop_reason"] and "galerkin" not in f
+    assert g["galerkin"]["rounds"] >= 2 and g["galerkin"]["basis_vectors"] > 0 and g["galerkin"]["galerkin_solves"] > 0
     assert g["objective"] <= f["objective"] * (1 + 1e-3)
     for label in ("2", "3", "4"):
         assert g["E"][label] == pytest.approx(f["E"][label], rel=0.02)
