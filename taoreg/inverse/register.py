@@ -19,13 +19,14 @@ import numpy as np
 
 from ..errors import Alert, InputError, plain, printable
 from ..labels import label_name
-from ..parallel import on_root, print0, world
+from ..parallel import on_root, print0, stage_end, world
 from . import state as saved
 from .determined import REFIT_ROUNDS, estimate_text, material_reasons
 from .optimizer import Optimizer
 from .result import Registration
+from .rounds import checked, fit, galerkin_model
 from .settings import RegistrationSettings
-from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record
+from .selection import fewer_walls, fitted_bic, levels_of_record, levels_record, reachable_bic
 from .setup import build, carry_solves, release, setup_for
 from .summary import E_uncertainty, map_folding, registration_summary
 
@@ -68,13 +69,13 @@ def register_mesh(mesh, reference_surfaces, settings=None, *, comm=None, log=Non
                                   f"no loads, E as given")
         log(f"taoreg: {stop}")
     else:
-        stop = opt.run(x)
+        stop = fit(opt, x, log)
         if s.full is not None and not opt.solver_failure and not checked:
             s, x, opt, stop = verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end)
         stop, opt = refit(comm, s, settings, x, opt, stop, log,
                           lambda: optimizer(s, settings, log, on_phase_end, None))
     opt.destroy()
-    s.timing["optimization_s"] = time.perf_counter() - t
+    stage_end(s.timing, "optimization", t)
     res = finish(comm, s, opt, x, stop, mesh, settings, log, started)
     res.log_lines = lines
     return res
@@ -116,9 +117,20 @@ def verified(comm, settings, mesh, s, x, opt, stop, log, on_phase_end):
     s2.params.load_check = "fitting"
     log(f"taoreg: {s2.load_choice.describe(settings.label_names, 'fitting fewer walls to check the selection')}")
     opt2 = optimizer(s2, settings, log, on_phase_end, None, previous=opt)
-    stop2 = opt2.run(x2)
-    bics = [fitted_bic(r.problem, xx, settings.contour_uncertainty, r.load_choice.patches) for r, xx in
-            ((s, x), (s2, x2))]
+    sigma, patches = settings.contour_uncertainty, s.load_choice.patches
+    with checked(s.problem):  # the state at a fit's end: in the Galerkin basis already
+        first = fitted_bic(s.problem, x, sigma, patches)
+
+    def lost():
+        # after a Galerkin round of the check: not even a further alternate_rtol off its misfit
+        # would bring it below the first fit's BIC (which the rounds' test then ends)
+        bound = reachable_bic(s2.problem, sigma, patches, settings.optimizer.alternate_rtol)
+        return None if bound <= first else (f"the check's fit can no longer win: its BIC could reach {bound:.4g} "
+                                            f"at best, against {first:.4g} with the screen's walls")
+
+    stop2 = fit(opt2, x2, log, give_up=lost)
+    with checked(s2.problem):
+        bics = [first, fitted_bic(s2.problem, x2, sigma, patches)]
     keep = 1 if bics[1] <= bics[0] and not opt2.solver_failure else 0
     fits = tuple((dict(r.load_choice.levels), b) for r, b in zip((s, s2), bics))
     log(f"taoreg: fitted BIC {bics[0]:.4g} with the screen's walls, {bics[1]:.4g} with fewer: keeping "
@@ -171,7 +183,8 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
     carried on).  Returns the last stop reason and Optimizer."""
     params, names = s.params, settings.label_names
     while settings.undetermined == "refit" and params.refits < REFIT_ROUNDS and not opt.solver_failure:
-        sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
+        with galerkin_model(s.problem):
+            sd = E_uncertainty(comm, s.problem, x, settings.contour_uncertainty or 0.0)
         nu = params.nu(x)
         why = material_reasons(params, params.E(x), nu, sd)
         new = {k: w for k, w in enumerate(why) if w is not None and k not in params.held}
@@ -189,7 +202,7 @@ def refit(comm, s, settings, x, opt, stop, log, new_optimizer):
         opt.destroy()
         opt = new_optimizer()
         opt.history, opt.reasons, opt.t0 = history, reasons, t0
-        stop = opt.run(x)
+        stop = fit(opt, x, log)
     return stop, opt
 
 
@@ -267,13 +280,15 @@ def finish(comm, s, opt, x, stop, mesh, settings, log, started):
     """Collective: the final state, its log lines, and the Registration with its summary."""
     model, params, problem = s.model, s.params, s.problem
     lm, labels = model.lm, model.labels
-    phi = problem.objective(x)  # leaves the final state in problem.u
+    with checked(problem):
+        phi = problem.objective(x)  # leaves the final state in problem.u (to galerkin.CHECK_RTOL)
     rms_after = s.misfit.rms()
     E = params.E(x)
     nu = params.nu(x)
     nu = model.poisson if nu is None else nu
     sigma = settings.contour_uncertainty or 0.0
-    sd = E_uncertainty(comm, problem, x, sigma)
+    with galerkin_model(problem):  # within 6e-4 of the full model's (docs/performance.md)
+        sd = E_uncertainty(comm, problem, x, sigma)
     why = material_reasons(params, E, nu, sd)  # None: determined by the data
     why = [params.held.get(k, w) for k, w in enumerate(why)]
     E_sd, nu_sd = sd[:len(params.est)], sd[len(params.est):]
