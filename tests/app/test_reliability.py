@@ -69,33 +69,6 @@ def test_killed_run_resumes_to_the_same_result(case, tmp_path, taoreg_cli):
     assert not (tmp_path / "other").exists()
 
 
-def test_a_killed_run_on_the_galerkin_rounds_resumes_to_the_same_optimum(case, tmp_path, taoreg_cli):
-    """Pressures (the fits on the Galerkin model, taoreg.inverse.rounds): killed at its first
-    checkpoint, the resumed run starts a new basis from the checkpoint's point and ends where
-    the uninterrupted one does, to the rounds' tolerance."""
-    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10"]
-    whole = taoreg_cli(args + ["-taoreg_output", str(tmp_path / "whole")])
-    finished(whole, tmp_path / "whole")
-    assert "round 1: the full model" in whole.stdout
-    out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "taoreg", *args, "-taoreg_output", str(out)], env=env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = out / "checkpoint.h5"
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None and not ckpt.exists():
-        time.sleep(0.01)
-    assert proc.poll() is None, "the run ended before it could be killed"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    resumed = taoreg_cli(args + ["-taoreg_output", str(out), "-taoreg_restart", str(ckpt)])
-    finished(resumed, out)
-    assert "resuming" in resumed.stdout and "round 1: the full model" in resumed.stdout
-    a, b = summary(tmp_path / "whole"), summary(out)
-    assert b["converged"] and b["objective"] == pytest.approx(a["objective"], rel=1e-3)
-    for k in a["E"]:
-        assert b["E"][k] == pytest.approx(a["E"][k], rel=0.02)
-
-
 def test_restart_refuses_a_foreign_or_damaged_checkpoint(case, tmp_path, taoreg_cli):
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"not hdf5")

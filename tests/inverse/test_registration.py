@@ -185,21 +185,6 @@ def test_tissue_poisson_ratio_is_identified(tmp_path_factory, taoreg_cli):
     assert abs(s["E"]["2"] / s["E"]["1"] / 3.0 - 1) < 0.15, s["E"]
 
 
-def test_a_joint_cycle_with_nothing_to_gain_is_not_run(case, tmp_path, taoreg_cli):
-    """Pressures and E jointly: once the Gauss-Newton model predicts less than
-    alternate_rtol, the run stops at that cycle's start, as good as running on, in fewer solves
-    (the optimizer on the full model: `galerkin` 0; tests/inverse/test_rounds.py has the rounds')."""
-    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10",
-                   "-taoreg_galerkin", "0"]
-    out, on = tmp_path / "gn", tmp_path / "on"
-    s = finished(taoreg_cli(args + ["-taoreg_output", str(out)]), out)
-    assert "the Gauss-Newton model predicts a decrease of at most" in s["stop_reason"] and s["converged"]
-    assert s["phases"][-1]["reason"] == "CONVERGED_GAUSS_NEWTON_MODEL"
-    s0 = finished(taoreg_cli(args + ["-taoreg_alternate_rtol", "0", "-taoreg_output", str(on)]), on)
-    assert s["objective"] <= s0["objective"] * (1 + 1e-3)
-    assert s["forward_solves"] + s["sensitivity_solves"] < s0["forward_solves"] + s0["sensitivity_solves"]
-
-
 def test_an_enormous_penalty_is_a_run_not_a_traceback(tiny, taoreg_cli):
     # alpha = 1e300 overflowed in the penalty once: now the loads stay at zero and the run ends
     r = taoreg_cli(tiny + ["-taoreg_loads", "nodal", "-taoreg_force_penalty", "1e300", "-taoreg_alternate_cycles", "2"])

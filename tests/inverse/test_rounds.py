@@ -1,12 +1,18 @@
 """The fit on the Galerkin model, verified by the full model in rounds (taoreg.inverse.rounds):
 exact at its round points, a consistent gradient between them, and the full fit's answer in
 fewer solves, on 1 and 2 ranks."""
+import signal
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 
 from taoreg.inverse.gradcheck import taylor_test
 from taoreg.inverse.rounds import checked, exact_point
 from tests.helpers.cases import finished
+from tests.helpers.cli import env, run_taoreg
 from tests.inverse.test_gradient import perturbed_point, tiny_setup
 
 
@@ -55,15 +61,23 @@ def test_the_galerkin_gradient_is_its_objective_s(comm):
     assert rem[0] > 1e-10 and np.all(rates >= 1.9), rates
 
 
-def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, tmp_path, taoreg_cli):
-    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10"]
-    runs = {}
-    for on in (1, 0):
-        folder = tmp_path / f"g{on}"
-        r = taoreg_cli(args + ["-taoreg_galerkin", str(on), "-taoreg_output", str(folder)])
-        runs[on] = finished(r, folder)
-        assert ("round 1: the full model at the Galerkin fit's end" in r.stdout) == bool(on)
-    g, f = runs[1], runs[0]
+ARGS = ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10"]
+
+
+@pytest.fixture(scope="module")
+def rounds_run(case, tmp_path_factory):
+    """The phantom case with pressures, on the Galerkin rounds (the default): (stdout, summary)."""
+    folder = tmp_path_factory.mktemp("rounds") / "out"
+    r = run_taoreg(case + ARGS + ["-taoreg_output", str(folder)])
+    return r.stdout, finished(r, folder)
+
+
+def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, rounds_run, tmp_path, taoreg_cli):
+    stdout, g = rounds_run
+    assert "round 1: the full model at the Galerkin fit's end" in stdout
+    r = taoreg_cli(case + ARGS + ["-taoreg_galerkin", "0", "-taoreg_output", str(tmp_path / "full")])
+    f = finished(r, tmp_path / "full")
+    assert "round 1: the full model" not in r.stdout
     assert g["converged"] and "round" in g["stop_reason"] and "galerkin" not in f
     assert g["galerkin"]["rounds"] >= 2 and g["galerkin"]["basis_vectors"] > 0 and g["galerkin"]["galerkin_solves"] > 0
     assert g["objective"] <= f["objective"] * (1 + 1e-3)
@@ -72,6 +86,28 @@ def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, tmp_path, taoreg_cl
     solves = lambda s: s["forward_solves"] + s["adjoint_solves"] + s["sensitivity_solves"]  # noqa: E731
     assert solves(g) < 0.7 * solves(f), (solves(g), solves(f))
     assert g["solver"]["setups"] < f["solver"]["setups"]
+
+
+def test_a_killed_run_resumes_to_the_same_optimum(case, rounds_run, tmp_path, taoreg_cli):
+    """Killed at its first checkpoint, the resumed run starts a new basis from the
+    checkpoint's point and ends where the uninterrupted one does, to the rounds' tolerance."""
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "taoreg", *case, *ARGS, "-taoreg_output", str(out)], env=env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "checkpoint.h5"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None and not ckpt.exists():
+        time.sleep(0.01)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    resumed = taoreg_cli(case + ARGS + ["-taoreg_output", str(out), "-taoreg_restart", str(ckpt)])
+    b = finished(resumed, out)
+    assert "resuming" in resumed.stdout and "round 1: the full model" in resumed.stdout
+    a = rounds_run[1]
+    assert b["converged"] and b["objective"] == pytest.approx(a["objective"], rel=1e-3)
+    for k in a["E"]:
+        assert b["E"][k] == pytest.approx(a["E"][k], rel=0.02)
 
 
 @pytest.mark.mpi
