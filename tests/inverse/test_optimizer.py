@@ -1,13 +1,12 @@
-"""The optimizer's stopping rules (taoreg.inverse.optimizer), on 1 and 2 ranks, and the joint cycle
-that its Gauss-Newton model says is not worth running, on the command line."""
+"""The optimizer's stopping rules (taoreg.inverse.optimizer)."""
 import pytest
 
 from taoreg.inverse.optimizer import Optimizer, OptimizerSettings
-from tests.helpers.cases import finished
 from tests.inverse.test_gradient import tiny_setup
 
+pytestmark = pytest.mark.mpi
 
-@pytest.mark.mpi
+
 def test_a_cycle_that_makes_phi_worse_is_no_convergence_and_keeps_the_best(comm):
     s = tiny_setup(comm)
     opt = Optimizer(s.problem, OptimizerSettings(alternate_its=2, alternate_cycles=4, rms_tol=0.0),
@@ -31,7 +30,6 @@ def test_a_cycle_that_makes_phi_worse_is_no_convergence_and_keeps_the_best(comm)
     opt.destroy()
 
 
-@pytest.mark.mpi
 def test_a_line_search_failure_restarts_once_and_is_no_convergence(comm):
     """A cycle that ends in a failed line search below alternate_rtol is followed by one
     restart; a second in a row stops the run, not converged."""
@@ -52,18 +50,3 @@ def test_a_line_search_failure_restarts_once_and_is_no_convergence(comm):
     assert any("restarting after the line-search failure (cycle 2)" in t for t in lines)
     assert not opt.converged and stop.startswith("cycle 2 improved") and "DIVERGED_LS_FAILURE" in stop
     opt.destroy()
-
-
-def test_a_joint_cycle_with_nothing_to_gain_is_not_run(case, tmp_path, taoreg_cli):
-    """Pressures and E jointly: once the Gauss-Newton model predicts less than
-    alternate_rtol, the run stops at that cycle's start, as good as running on, in fewer solves
-    (the optimizer on the full model: `galerkin` 0; tests/inverse/test_rounds.py has the rounds')."""
-    args = case + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4", "-taoreg_alternate_cycles", "10",
-                   "-taoreg_galerkin", "0"]
-    out, on = tmp_path / "gn", tmp_path / "on"
-    s = finished(taoreg_cli(args + ["-taoreg_output", str(out)]), out)
-    assert "the Gauss-Newton model predicts a decrease of at most" in s["stop_reason"] and s["converged"]
-    assert s["phases"][-1]["reason"] == "CONVERGED_GAUSS_NEWTON_MODEL"
-    s0 = finished(taoreg_cli(args + ["-taoreg_alternate_rtol", "0", "-taoreg_output", str(on)]), on)
-    assert s["objective"] <= s0["objective"] * (1 + 1e-3)
-    assert s["forward_solves"] + s["sensitivity_solves"] < s0["forward_solves"] + s0["sensitivity_solves"]

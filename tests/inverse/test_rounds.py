@@ -1,6 +1,7 @@
 """The fit on the Galerkin model, verified by the full model in rounds (taoreg.inverse.rounds):
 exact at its round points, a consistent gradient between them, and the full fit's answer in
-fewer solves, on 1 and 2 ranks."""
+fewer solves, on 1 and 2 ranks; and, on the full model's run the comparison makes, the
+optimizer's stop by its Gauss-Newton model."""
 import signal
 import subprocess
 import sys
@@ -72,12 +73,19 @@ def rounds_run(case, tmp_path_factory):
     return r.stdout, finished(r, folder)
 
 
-def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, rounds_run, tmp_path, taoreg_cli):
+@pytest.fixture(scope="module")
+def full_run(case, tmp_path_factory):
+    """The same on the full model (`galerkin` 0): (stdout, summary)."""
+    folder = tmp_path_factory.mktemp("full") / "out"
+    r = run_taoreg(case + ARGS + ["-taoreg_galerkin", "0", "-taoreg_output", str(folder)])
+    return r.stdout, finished(r, folder)
+
+
+def test_the_rounds_reach_the_full_fit_in_fewer_solves(rounds_run, full_run):
     stdout, g = rounds_run
     assert "round 1: the full model at the Galerkin fit's end" in stdout
-    r = taoreg_cli(case + ARGS + ["-taoreg_galerkin", "0", "-taoreg_output", str(tmp_path / "full")])
-    f = finished(r, tmp_path / "full")
-    assert "round 1: the full model" not in r.stdout
+    assert "round 1: the full model" not in full_run[0]
+    f = full_run[1]
     assert g["converged"] and "round" in g["stop_reason"] and "galerkin" not in f
     assert g["galerkin"]["rounds"] >= 2 and g["galerkin"]["basis_vectors"] > 0 and g["galerkin"]["galerkin_solves"] > 0
     assert g["objective"] <= f["objective"] * (1 + 1e-3)
@@ -86,6 +94,20 @@ def test_the_rounds_reach_the_full_fit_in_fewer_solves(case, rounds_run, tmp_pat
     solves = lambda s: s["forward_solves"] + s["adjoint_solves"] + s["sensitivity_solves"]  # noqa: E731
     assert solves(g) < 0.7 * solves(f), (solves(g), solves(f))
     assert g["solver"]["setups"] < f["solver"]["setups"]
+
+
+def test_a_joint_cycle_with_nothing_to_gain_is_not_run(case, full_run, tmp_path, taoreg_cli):
+    """The optimizer on the full model, pressures and E jointly: once the Gauss-Newton model
+    predicts less than alternate_rtol, the run stops at that cycle's start, as good as running
+    on, in fewer solves."""
+    s = full_run[1]
+    assert "the Gauss-Newton model predicts a decrease of at most" in s["stop_reason"] and s["converged"]
+    assert s["phases"][-1]["reason"] == "CONVERGED_GAUSS_NEWTON_MODEL"
+    on = tmp_path / "on"
+    s0 = finished(taoreg_cli(case + ARGS + ["-taoreg_galerkin", "0", "-taoreg_alternate_rtol", "0",
+                                            "-taoreg_output", str(on)]), on)
+    assert s["objective"] <= s0["objective"] * (1 + 1e-3)
+    assert s["forward_solves"] + s["sensitivity_solves"] < s0["forward_solves"] + s0["sensitivity_solves"]
 
 
 def test_a_killed_run_resumes_to_the_same_optimum(case, rounds_run, tmp_path, taoreg_cli):
