@@ -1,13 +1,11 @@
-"""Registration end to end on the phantom: recovery without an inverse crime, identifiability of
-the prostate's stiffness, the alternating history, bounds, and 1 rank against 2."""
-import os
-
+"""Registration end to end on the phantom: recovery without an inverse crime, the alternating
+history, bounds, and 1 rank against 2 (what the data identify: test_identification.py)."""
 import h5py
 import meshio
 import numpy as np
 import pytest
 
-from tests.helpers.cases import DIRECT1, P, finished, make_case, summary
+from tests.helpers.cases import DIRECT1, P, finished, summary
 
 
 def test_recovery_on_a_coarser_mesh_one_and_two_ranks(case, tmp_path, taoreg_cli):
@@ -92,29 +90,6 @@ def test_a_phase_ends_when_its_gradient_dropped_by_gttol(case, tmp_path, taoreg_
     assert "CONVERGED_GTTOL" not in reasons["off"]
 
 
-def test_passive_prostate_stiffness_is_identified(tmp_path_factory, taoreg_cli):
-    """A uniform pressure on the bladder and rectum walls (the truth's loads, on a finer mesh);
-    the prostate, 3x stiffer than the tissue, deforms only through them: its E / E_tissue is
-    recovered within 10%, with a standard deviation, and a folded map is flagged."""
-    folder = str(tmp_path_factory.mktemp("ident"))
-    args = make_case(folder, 3.0, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0})
-    out = os.path.join(folder, "out")
-    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_force_labels", "3,4",
-                           "-taoreg_estimate_labels", "2", "-taoreg_E0", "10,3:5,4:5",
-                           "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
-    finished(r, out)
-    s = summary(out)
-    ratio = s["E"]["2"] / s["E"]["1"]
-    assert abs(ratio / 3.0 - 1) < 0.10, s["E"]
-    assert 0 < s["E_sd"]["2"] < 0.1 * s["E"]["2"]
-    for organ, p in ((P.BLADDER, 40.0), (P.RECTUM, 30.0)):  # the pressures, from the sizes of the shifts
-        assert abs(s["pressure_kPa"][str(organ)]["mode0"] / p - 1) < 0.15, s["pressure_kPa"]
-    # 40 kPa on walls of E = 5 kPa folds elements even in the truth: said, not reported as valid
-    assert s["physically_valid"] == (s["inverted_elements"] == 0)
-    if s["inverted_elements"]:
-        assert "not physically valid" in s["stop_reason"] and "WARNING" in r.stderr and "WARNING" not in r.stdout
-
-
 @pytest.fixture
 def tiny(tmp_path):
     """A 12 mm cube with a cubic organ, and a ball as the organ's reference surface, as files."""
@@ -162,27 +137,6 @@ def test_zero_initial_forces_and_area_weights(tiny, taoreg_cli, tmp_path):
     s = finished(r, tmp_path / "out")
     assert s["surface_rms_mm"]["2"] < s["surface_rms_before_mm"]["2"] / 5
     assert s["stop_reason"]
-
-
-def test_tissue_poisson_ratio_is_identified(tmp_path_factory, taoreg_cli):
-    """The truth's tissue is more compressible (nu 0.3) than its organs (0.45); registered
-    from nu0 = 0.45 with a uniform pressure per wall (the truth's loads) and the tissue's nu
-    estimated, nu comes back within 0.04 with a standard deviation that covers it, and the
-    prostate's E ratio within 15%."""
-    folder = str(tmp_path_factory.mktemp("nu"))
-    args = make_case(folder, 3.0, 4.0, {P.BLADDER: 40.0, P.RECTUM: 30.0},
-                     poisson={None: 0.3, P.PROSTATE: 0.45, P.BLADDER: 0.45, P.RECTUM: 0.45})
-    out = os.path.join(folder, "out")
-    r = taoreg_cli(args + ["-taoreg_loads", "pressure", "-taoreg_pressure_modes", "1", "-taoreg_force_labels", "3,4",
-                           "-taoreg_estimate_labels", "2", "-taoreg_estimate_poisson", "1", "-taoreg_E0", "10,3:5,4:5",
-                           "-taoreg_distance_spacing", "0.5", "-taoreg_output", out] + DIRECT1)
-    finished(r, out)
-    s = summary(out)
-    assert s["estimated_poisson"] == [1] and "nu tissue" in r.stdout
-    nu, sd = s["poisson"]["1"], s["poisson_sd"]["1"]
-    assert abs(nu - 0.3) < 0.04 and 0 < sd and abs(nu - 0.3) < 3 * sd, (nu, sd)
-    assert s["poisson"]["2"] == 0.45  # not estimated: as given
-    assert abs(s["E"]["2"] / s["E"]["1"] / 3.0 - 1) < 0.15, s["E"]
 
 
 def test_an_enormous_penalty_is_a_run_not_a_traceback(tiny, taoreg_cli):
