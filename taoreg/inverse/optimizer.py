@@ -285,7 +285,8 @@ class Optimizer:
             nu = problem.forward.nu  # of the state just evaluated
             Etxt += "  nu " + " ".join(f"{self._name(labels[r])}={nu[r]:.3f}" for r in problem.params.est_nu)
         organs = " ".join(f"{self._name(k)}={v:.3f}" for k, v in rms.items())
-        self.log(f"taoreg: {phase:5s} cycle {cycle:2d} it {its:3d}  Phi {phi:.4e} mm^2  "
+        where = f"round {self.galerkin_round} " if self.galerkin_round else ""  # the Galerkin model's Phi
+        self.log(f"taoreg: {phase:5s} {where}cycle {cycle:2d} it {its:3d}  Phi {phi:.4e} mm^2  "
                  f"RMS {total:.4f} mm ({organs})  E[kPa] {Etxt or '-'}  |g| {gnorm:.3e}  "
                  f"solves {problem.forward_solves}+{problem.adjoint_solves}")
 
