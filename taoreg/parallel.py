@@ -20,14 +20,7 @@ def on_root(comm, fn, *args, **kwargs):
 
     Returns fn's result on rank 0 and None elsewhere.
     """
-    result, error = None, None
-    if comm.rank == 0:
-        try:
-            result = fn(*args, **kwargs)
-        except TaoregError as exc:
-            error = exc
-        except OSError as exc:
-            error = InputError(f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}")
+    result, error = attempt(fn, *args, **kwargs) if comm.rank == 0 else (None, None)
     error = comm.bcast(error, root=0)
     if error is not None:
         raise everywhere(error)
@@ -45,21 +38,24 @@ def shared(comm, fn, items, cost=None):
     for k in sorted(range(len(items)), key=lambda k: -costs[k]):
         owner[k] = min(range(comm.size), key=lambda r: load[r])
         load[owner[k]] += costs[k]
-    mine, error = {}, None
-    try:
-        for k in range(len(items)):
-            if owner[k] == comm.rank:
-                mine[k] = fn(items[k])
-    except TaoregError as exc:
-        error = exc
-    except OSError as exc:
-        error = InputError(f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}")
-    parts = comm.allgather((mine, error))
+    mine, error = attempt(lambda: {k: fn(items[k]) for k in range(len(items)) if owner[k] == comm.rank})
+    parts = comm.allgather((mine or {}, error))
     for _, err in parts:
         if err is not None:
             raise everywhere(err)
     results = {k: v for part, _ in parts for k, v in part.items()}
     return [results[k] for k in range(len(items))]
+
+
+def attempt(fn, *args, **kwargs):
+    """(fn's result, None), or (None, the error) for a TaoregError or an OSError (as an
+    InputError of one line naming the file): what on_root and shared pass to every rank.  Local."""
+    try:
+        return fn(*args, **kwargs), None
+    except TaoregError as exc:
+        return None, exc
+    except OSError as exc:
+        return None, InputError(f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}")
 
 
 def bcast_on_root(comm, fn, *args, **kwargs):

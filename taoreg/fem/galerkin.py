@@ -40,15 +40,18 @@ class GalerkinBasis:
     solves go through it (`active`).
 
     stiffness: the fem.stiffness.Stiffness of the full model (its derivative_apply gives
-    K_r v); comm: the model's communicator.  `solves` counts the Galerkin solves."""
+    K_r v); comm: the model's communicator.  `size`: the number of vectors k; `solves` counts
+    the Galerkin solves."""
 
     def __init__(self, stiffness, comm, max_vectors=MAX_VECTORS):
         self.stiffness = stiffness
         self.comm = comm
         self.max_vectors = int(max_vectors)
         self.n_regions = len(stiffness.labels)
-        self.V = np.zeros((3 * stiffness.lm.n_owned, 0))
-        self.P = np.zeros((self.n_regions, 0, 0))
+        # V and P are views of storage grown by doubling (an added vector copies nothing)
+        self._Vs = np.zeros((3 * stiffness.lm.n_owned, 0))
+        self._Ps = np.zeros((self.n_regions, 0, 0))
+        self.size = 0
         self.active = False
         self.checked = False
         self.solves = 0
@@ -56,9 +59,14 @@ class GalerkinBasis:
         self._work = None  # two dof Vecs, made by the first add
 
     @property
-    def size(self):
-        """The number of basis vectors k."""
-        return self.V.shape[1]
+    def V(self):
+        """The basis, this rank's rows (dofs x k)."""
+        return self._Vs[:, :self.size]
+
+    @property
+    def P(self):
+        """P_r = V^T K_r V per region (n_regions x k x k)."""
+        return self._Ps[:, :self.size, :self.size]
 
     @property
     def full(self):
@@ -94,19 +102,21 @@ class GalerkinBasis:
     def _extend(self, w):
         """Append the unit vector w (this rank's rows) to V and its row and column to every P_r."""
         k = self.size
-        P = np.zeros((self.n_regions, k + 1, k + 1))
-        P[:, :k, :k] = self.P
-        V = np.empty((self.V.shape[0], k + 1))
-        V[:, :k] = self.V
-        V[:, k] = w
+        if k == self._Vs.shape[1]:
+            cap = min(max(2 * k, 16), self.max_vectors)
+            Vs, Ps = np.empty((self._Vs.shape[0], cap)), np.zeros((self.n_regions, cap, cap))
+            Vs[:, :k], Ps[:, :k, :k] = self._Vs[:, :k], self._Ps[:, :k, :k]
+            self._Vs, self._Ps = Vs, Ps
+        self._Vs[:, k] = w
+        V, P = self._Vs[:, :k + 1], self._Ps
         work, out = self._work
         work.getArray()[:] = w
         for r in range(self.n_regions):
             self.stiffness.derivative_apply((r, "E"), work, out)  # K_r w
             column = self.comm.allreduce(V.T @ out.getArray(readonly=True))
-            P[r, :, k] = column
-            P[r, k, :] = column
-        self.V, self.P = V, P
+            P[r, :k + 1, k] = column
+            P[r, k, :k + 1] = column
+        self.size = k + 1
         self._factor = None
 
     def solve(self, f, u, E):

@@ -257,6 +257,5 @@ class RegistrationProblem:
     def destroy(self):
         for v in (self.u, self.f, self.lam, self.dphi):
             v.destroy()
-
         if self._last_gradient is not None:
             self._last_gradient[1].destroy()

@@ -179,19 +179,22 @@ def fitted_bic(problem, x, sigma, patches):
     """Collective: the BIC of a fit at x (the screen's criterion, of the surface misfit reached
     there rather than predicted)."""
     problem.objective(x)
+    return surface_bic(problem, sigma, patches)
+
+
+def surface_bic(problem, sigma, patches, share=1.0):
+    """The criterion of the problem's parameters at its last evaluation, of that surface
+    misfit times `share`.  Local."""
     surface = problem.misfit.surface
     k = problem.params.n_E + problem.params.loads.n_params
-    return bic(surface.value, float(surface.last[:, 1].sum()), sigma, max(patches, 1), k)
+    return bic(surface.value * share, float(surface.last[:, 1].sum()), sigma, max(patches, 1), k)
 
 
 def reachable_bic(problem, sigma, patches, rtol):
     """The least BIC a fit could still reach from the last evaluation of its problem (its
     surface misfit's) if that misfit fell by a further rtol (relative): the fit's rounds stop
     once a round improves Phi by at most rtol (taoreg.inverse.rounds).  Local."""
-    surface = problem.misfit.surface
-    k = problem.params.n_E + problem.params.loads.n_params
-    weight, patches = float(surface.last[:, 1].sum()), max(patches, 1)
-    return bic(surface.value * (1.0 - rtol), weight, sigma, patches, k)
+    return surface_bic(problem, sigma, patches, 1.0 - rtol)
 
 
 def levels_record(levels):
